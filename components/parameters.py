@@ -1,0 +1,212 @@
+"""Physical parameters of the prosthesis test robot plant (robot + passive knee + treadmill).
+
+The field names of :class:`PlantParameters` are the FMI parameter names of the
+Plant FMU (``DESIGN.md``, "Plant"): SSV files and other tools rely on them.
+All values are SI: m, rad, s, kg, N.
+
+Sources (``research/parameters.md`` section 8, ``research/feasibility.md``
+section 6): the paper (Richter & Simon, JDSMC 2014) gives the gear ratio, the
+knee damper coefficients (1.57 / 0.533 N*s/mm), the belt speed (2.6 mph) and the
+structure of the model; the masses, lengths and inertias of refs. [9, 10] were
+not available, so those values are *proposed* estimates. ``PARAMETER_SOURCES``
+records the source of every field.
+
+Sign conventions (see ``components.kinematics``): q1 positive DOWN, q2 from the
+horizontal (hanging leg q2 = pi/2), q3 knee flexion positive; c2 is measured
+from the knee toward the hip and is therefore negative.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+__all__ = ["PlantParameters", "NOMINAL_PLANT", "PARAMETER_SOURCES"]
+
+#: Parameters that must be strictly positive (a zero would make M singular or
+#: the geometry degenerate).
+_POSITIVE = ("m1", "m2", "m3", "I2z", "I3z", "gear_ratio", "l2", "o_d",
+             "slide_friction_velocity", "belt_friction_velocity")
+
+#: Parameters that may be zero (the effect is then switched off) but not negative.
+_NON_NEGATIVE = ("m0", "Jm", "g", "f", "b", "b_slide", "b_flex", "b_ext", "r_d",
+                 "knee_stop_stiffness", "knee_stop_damping", "belt_stiffness",
+                 "belt_damping", "belt_friction")
+
+
+@dataclass(frozen=True)
+class PlantParameters:
+    """Parameters of the plant of Eq. (1)-(3) and the Appendix, SI units.
+
+    Defaults are the nominal set (``NOMINAL_PLANT``).
+
+    Attributes
+    ----------
+    m0 : float
+        Reflected inertia of the vertical drive (motor + ballscrew) as a mass, kg.
+        Enters M11 only, no gravity (Theta1(1)). 0 removes it (drive FMU carries it).
+    m1, m2, m3 : float
+        Carriage, thigh link and shank + foot masses, kg.
+    l2 : float
+        Hip axis to knee axis, m.
+    c2 : float
+        Thigh centre of mass measured from the knee toward the hip (negative), m.
+    c3 : float
+        Shank centre of mass measured from the knee along the shank, m.
+    I2z, I3z : float
+        Link inertias about their centres of mass, kg*m^2.
+    Jm : float
+        Rotary motor rotor inertia, kg*m^2; reflected as Jm*gear_ratio**2 (Theta2(3)).
+        0 removes it.
+    gear_ratio : float
+        Worm-gear ratio r of the thigh drive (80).
+    g : float
+        Gravitational acceleration, acting along +z (down), m/s^2.
+    f : float
+        Coulomb friction of the vertical slide, N (Theta1(5)).
+    b : float
+        Viscous damping of the thigh axis, N*m*s/rad (Theta2(6)).
+    b_slide : float
+        Viscous damping of the vertical slide, N*s/m (lumped c_v of the identified
+        actuator model; absent from the paper's RPBC model).
+    b_flex, b_ext : float
+        Knee damper coefficient b_k of Eq. (2) in flexion (q3_dot > 0) and
+        extension, N*s/m.
+    o_d, r_d : float
+        Damper offset and swing radius of Eq. (3), m.
+    knee_stop_stiffness, knee_stop_damping : float
+        Compliant knee extension stop at q3 = 0, N*m/rad and N*m*s/rad.
+    l_cx, l_cy : float
+        Contact point [l_cx, -l_cy, 0] in frame 3 (Eq. (A1)), m.
+    belt_z : float
+        Belt surface position along +z from the slide's zero, m.
+    belt_stiffness, belt_damping : float
+        Vertical compliance of foot + belt, N/m and N*s/m.
+    belt_speed : float
+        Belt surface speed toward -x (backward), m/s.
+    belt_friction : float
+        Friction coefficient mu between foot and belt (dimensionless).
+    slide_friction_velocity : float
+        Regularisation velocity v_s of the slide friction f*tanh(q1_dot/v_s), m/s.
+    belt_friction_velocity : float
+        Regularisation velocity of the belt friction mu*Fe*tanh(v_rel/v_s), m/s.
+    q1_start, q2_start, q3_start : float
+        Initial joint positions, m, rad, rad.
+    q1_dot_start, q2_dot_start, q3_dot_start : float
+        Initial joint velocities, m/s, rad/s, rad/s.
+    """
+
+    m0: float = 48.0
+    m1: float = 40.0
+    m2: float = 8.5
+    m3: float = 2.3
+    l2: float = 0.43
+    c2: float = -0.31
+    c3: float = 0.20
+    I2z: float = 0.15
+    I3z: float = 0.06
+    Jm: float = 1.0e-4
+    gear_ratio: float = 80.0
+    g: float = 9.81
+    f: float = 50.0
+    b: float = 12.25
+    b_slide: float = 4387.0
+    b_flex: float = 1570.0
+    b_ext: float = 533.0
+    o_d: float = 0.15
+    r_d: float = 0.025
+    knee_stop_stiffness: float = 2.0e4
+    knee_stop_damping: float = 50.0
+    l_cx: float = 0.27
+    l_cy: float = 0.05
+    belt_z: float = 0.95
+    belt_stiffness: float = 5.0e4
+    belt_damping: float = 500.0
+    belt_speed: float = 1.16
+    belt_friction: float = 0.5
+    slide_friction_velocity: float = 0.01
+    belt_friction_velocity: float = 0.05
+    q1_start: float = 0.0
+    q2_start: float = math.pi / 2
+    q3_start: float = 0.0
+    q1_dot_start: float = 0.0
+    q2_dot_start: float = 0.0
+    q3_dot_start: float = 0.0
+
+    def validated(self) -> "PlantParameters":
+        """Return ``self`` after checking every value.
+
+        Returns
+        -------
+        PlantParameters
+            ``self``, unchanged.
+
+        Raises
+        ------
+        ValueError
+            Naming the parameter and its value, if a value is NaN or infinite, a
+            mass, inertia, length or regularisation velocity that must be positive
+            is not, a dissipation, stiffness, friction, m0 or Jm is negative, or
+            o_d equals r_d (the damper length of Eq. (3) could reach zero).
+        """
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if not math.isfinite(value):
+                raise ValueError(f"parameter {field.name} must be finite; got {value!r}")
+        for name in _POSITIVE:
+            value = getattr(self, name)
+            if value <= 0.0:
+                raise ValueError(f"parameter {name} must be > 0; got {value!r}")
+        for name in _NON_NEGATIVE:
+            value = getattr(self, name)
+            if value < 0.0:
+                raise ValueError(f"parameter {name} must be >= 0; got {value!r}")
+        if self.o_d == self.r_d:
+            raise ValueError(f"parameter r_d must differ from o_d = {self.o_d!r} "
+                             f"(damper length would reach 0); got {self.r_d!r}")
+        return self
+
+
+NOMINAL_PLANT: PlantParameters = PlantParameters().validated()
+
+_PROPOSED = "proposed: refs. [9,10] not available (research/parameters.md s. 8)"
+
+PARAMETER_SOURCES: dict[str, str] = {
+    "m0": "derived: J_vert (2 pi / lead)^2, lead 12.7 mm (paper), J_vert 1.96e-4 kg m^2 (datasheet + proposed)",
+    "m1": _PROPOSED,
+    "m2": _PROPOSED,
+    "m3": _PROPOSED,
+    "l2": _PROPOSED,
+    "c2": _PROPOSED + "; negative, measured from the knee",
+    "c3": _PROPOSED,
+    "I2z": _PROPOSED,
+    "I3z": _PROPOSED,
+    "Jm": "proposed: typical NEMA-34 rotor, RP34 datasheet value not found",
+    "gear_ratio": "paper: 80:1 worm gear (Sec. 2)",
+    "g": "paper: standard gravity",
+    "f": "proposed: slide Coulomb friction (research/parameters.md s. 8)",
+    "b": "derived: (b2/J2) J2_eff = 6.5 x 1.885, identified rotary constants (paper Sec. 5.2)",
+    "b_slide": "derived: lumped c_v = (b1/J1) M_eq = 44.4 x 98.8 (paper Sec. 5.2)",
+    "b_flex": "paper: 1.57 N s/mm, Mauch setting 7 (Sec. 5)",
+    "b_ext": "paper: 0.533 N s/mm, Mauch setting 2 (Sec. 5)",
+    "o_d": _PROPOSED,
+    "r_d": _PROPOSED,
+    "knee_stop_stiffness": "proposed: research/feasibility.md s. 6 scenario default",
+    "knee_stop_damping": "proposed: research/feasibility.md s. 6 scenario default",
+    "l_cx": _PROPOSED + "; knee to sole 0.47 m",
+    "l_cy": _PROPOSED + "; contact point forward of the shank axis",
+    "belt_z": "proposed: hip zero 0.95 m above the belt, foot 50 mm clear with the leg hanging",
+    "belt_stiffness": "proposed: k_c, 1000 N at 20 mm (research/parameters.md s. 8)",
+    "belt_damping": "proposed: c_c (research/parameters.md s. 8)",
+    "belt_speed": "paper: 2.6 mph = 1.16 m/s (Sec. 5)",
+    "belt_friction": "proposed: mu = 0.5, research/feasibility.md s. 6 (mu = 0 sends the knee to 108 deg)",
+    "slide_friction_velocity": "proposed: regularisation of sign(q1_dot), small against the 0.24 m/s hip speed",
+    "belt_friction_velocity": "proposed: regularisation used in research/feasibility.md s. 7",
+    "q1_start": "proposed: foot 50 mm above the belt with the leg hanging",
+    "q2_start": "proposed: thigh hanging straight down (pi/2)",
+    "q3_start": "proposed: knee straight",
+    "q1_dot_start": "proposed: at rest",
+    "q2_dot_start": "proposed: at rest",
+    "q3_dot_start": "proposed: at rest",
+}
