@@ -1,0 +1,397 @@
+"""Servo drive with backlash: amplifier, drive-side inertia, geared mesh.
+
+One component serves both drives of the prosthesis test robot (Richter &
+Simon, JDSMC 2014, Sec. 2): the vertical ballscrew drive (load coordinate q1,
+m, effort in N) and the thigh worm-gear drive (load coordinate q2, rad,
+effort in N*m). Every quantity is reflected to the load side, so the same
+equations hold in both unit systems; "force" below means force or torque.
+
+Model
+-----
+Servo amplifier in torque mode (MR-J3-A TC input, ``research/parameters.md``
+sections 4 and 8)::
+
+    u_applied  = sat(u, u_max) = clip(u, -u_max, +u_max)
+    effort_cmd = gain * u_applied
+
+Drive side (motor rotor and gear reflected to the load, as an inertia
+``drive_inertia`` [kg or kg*m^2] with viscous ``drive_damping``)::
+
+    drive_inertia * a_drive = effort_cmd - drive_damping * v_drive
+                              - F_mesh - F_backdrive
+
+Transmission: a dead zone of TOTAL width ``backlash`` in the relative
+displacement ``delta = x_drive - x_load``. The flanks touch only while
+``|delta| > backlash / 2``; the penetration is then
+``p = delta - sign(delta) * backlash / 2`` and the mesh acts as a
+spring-damper::
+
+    F_mesh = mesh_stiffness * p + mesh_damping * (v_drive - v_load)
+
+clipped so that it never changes sign against the penetration (a flank can
+push but never pull: ``F_mesh * p >= 0``). ``F_mesh`` is the force on the
+load, along +x. The mesh is passive: its power intake ``F_mesh * d(delta)/dt``
+is never less than the rate of its stored energy ``mesh_stiffness * p**2 / 2``.
+
+Optional worm-gear back-drive friction: a Coulomb friction on the drive side
+proportional to the transmitted force, ``backdrive_friction * |F_mesh|``,
+opposing ``v_drive`` (regularised with tanh). ``research/feasibility.md``
+(section 5, rows "worm back-drive friction") found it unnecessary, so it
+defaults to 0.
+
+Ideal drive: with ``backlash == 0`` and ``drive_inertia == 0`` the drive has
+no state; it is the algebraic source ``effort = gain * sat(u) -
+drive_damping * v_load`` with ``x_drive = x_load`` and ``v_drive = v_load``.
+
+Coupling across a communication step
+------------------------------------
+The load (the Plant) is integrated by someone else. Inside :meth:`Actuator.step`
+over ``[t_k, t_k + h]`` the load is extrapolated from the received state,
+``x_load(t) = x_load + v_load * (t - t_k)``, the drive state is integrated
+with fixed RK4 substeps, and the output ``effort`` is the MEAN mesh force over
+the step, ``impulse / h``. The plant holds this effort over its next step, so
+the impulse the load receives equals the impulse the drive gave away:
+momentum is exchanged consistently, whatever the substep.
+
+Nominal values (``research/parameters.md`` section 8, ``feasibility.md``
+section 6, recommendation 4): hip drive K_a1 = 321.5 N/V, +-8 V, ideal; thigh
+drive K_a2 = 18.85 N*m/V, +-10 V; for the backlash scenario 0.75 deg total,
+mesh 5e4 N*m/rad and 100 N*m*s/rad, drive inertia J_m r^2 = 0.64 kg*m^2.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+__all__ = [
+    "ActuatorParameters",
+    "ActuatorOutput",
+    "Actuator",
+    "HIP_DRIVE",
+    "THIGH_DRIVE",
+    "THIGH_DRIVE_BACKLASH",
+    "saturate",
+    "penetration",
+    "mesh_force",
+]
+
+#: Largest RK4 substep inside one communication step, s. With the default
+#: mesh (5e4 N*m/rad on 0.64 kg*m^2, 44 Hz) this is 1/450 of a mesh period.
+MAX_SUBSTEP = 5.0e-5
+
+#: Fraction of the fastest drive time scale (1/omega of the mesh against a
+#: fixed load, or the damping rate) that one substep may take.
+SUBSTEP_PER_TIME_SCALE = 0.05
+
+#: Velocity scale of the tanh-regularised back-drive friction, in load units
+#: per s (1e-2 rad/s is 0.6 deg/s at the thigh).
+BACKDRIVE_SLIP_VELOCITY = 1.0e-2
+
+
+def _require(value: float, name: str, predicate, expected: str) -> None:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = math.nan
+    if not (math.isfinite(number) and predicate(number)):
+        raise ValueError(f"parameter {name} must be {expected}; got {value!r}")
+
+
+@dataclass(frozen=True)
+class ActuatorParameters:
+    """Parameters of one drive, reflected to the load side, SI units.
+
+    Parameters
+    ----------
+    gain : float
+        Amplifier and motor gain, N/V (linear) or N*m/V (rotary), > 0.
+    u_max : float
+        Amplifier input limit, V, > 0.
+    backlash : float, optional
+        Total dead-zone width, m or rad, >= 0. Default 0 (no gap).
+    drive_inertia : float, optional
+        Drive-side inertia reflected to the load, kg or kg*m^2, >= 0.
+        Default 0 (ideal drive). Must be > 0 when ``backlash > 0``.
+    drive_damping : float, optional
+        Drive-side viscous damping, N*s/m or N*m*s/rad, >= 0. Default 0.
+    mesh_stiffness : float, optional
+        Contact stiffness of the engaged mesh, N/m or N*m/rad, > 0.
+        Default 5e4 (``feasibility.md``, thigh drive, N*m/rad).
+    mesh_damping : float, optional
+        Contact damping of the engaged mesh, N*s/m or N*m*s/rad, >= 0.
+        Default 100 (``feasibility.md``, thigh drive, N*m*s/rad).
+    backdrive_friction : float, optional
+        Worm-gear back-drive friction coefficient, ratio of the Coulomb
+        friction on the drive to the transmitted force, in [0, 1).
+        Default 0 (``feasibility.md`` found it unnecessary).
+    """
+
+    gain: float
+    u_max: float
+    backlash: float = 0.0
+    drive_inertia: float = 0.0
+    drive_damping: float = 0.0
+    mesh_stiffness: float = 5.0e4
+    mesh_damping: float = 100.0
+    backdrive_friction: float = 0.0
+
+    def __post_init__(self) -> None:
+        _require(self.gain, "gain", lambda v: v > 0.0, "> 0")
+        _require(self.u_max, "u_max", lambda v: v > 0.0, "> 0")
+        _require(self.backlash, "backlash", lambda v: v >= 0.0, ">= 0")
+        _require(self.drive_inertia, "drive_inertia", lambda v: v >= 0.0, ">= 0")
+        _require(self.drive_damping, "drive_damping", lambda v: v >= 0.0, ">= 0")
+        _require(self.mesh_stiffness, "mesh_stiffness", lambda v: v > 0.0, "> 0")
+        _require(self.mesh_damping, "mesh_damping", lambda v: v >= 0.0, ">= 0")
+        _require(self.backdrive_friction, "backdrive_friction",
+                 lambda v: 0.0 <= v < 1.0, "in [0, 1)")
+        if self.backlash > 0.0 and self.drive_inertia == 0.0:
+            raise ValueError(
+                f"drive_inertia must be > 0 when backlash > 0 (a massless drive "
+                f"in the gap has no defined position); got drive_inertia = 0 "
+                f"with backlash = {self.backlash!r}")
+
+    @property
+    def ideal(self) -> bool:
+        """True for the stateless source (no backlash, no drive inertia)."""
+        return self.backlash == 0.0 and self.drive_inertia == 0.0
+
+
+#: Vertical ballscrew drive, ideal (``parameters.md`` section 8: K_a1, +-8 V).
+HIP_DRIVE = ActuatorParameters(gain=321.5, u_max=8.0)
+
+#: Thigh worm-gear drive, ideal (``parameters.md`` section 8: K_a2, +-10 V).
+THIGH_DRIVE = ActuatorParameters(gain=18.85, u_max=10.0)
+
+#: Thigh drive with the backlash that reproduces the paper's Fig. 12
+#: (``feasibility.md`` section 6, recommendation 4): 0.75 deg total gap,
+#: J_m r^2 = 1e-4 * 80^2 = 0.64 kg*m^2 moved out of the plant.
+THIGH_DRIVE_BACKLASH = replace(
+    THIGH_DRIVE, backlash=math.radians(0.75), drive_inertia=0.64,
+    mesh_stiffness=5.0e4, mesh_damping=100.0)
+
+
+@dataclass(frozen=True)
+class ActuatorOutput:
+    """Outputs of the drive at the end of a step (or now, if ideal).
+
+    Attributes
+    ----------
+    effort : float
+        Force (N) or torque (N*m) on the load along +x; after a step the
+        mean over the step (impulse / h).
+    u_applied : float
+        Amplifier input after saturation, V.
+    x_drive, v_drive : float
+        Drive-side position and velocity reflected to the load (m, m/s or
+        rad, rad/s).
+    engaged : bool
+        True while the flanks touch (``|x_drive - x_load| > backlash / 2``);
+        always True for a drive without backlash.
+    """
+
+    effort: float
+    u_applied: float
+    x_drive: float
+    v_drive: float
+    engaged: bool
+
+
+def saturate(u: float, u_max: float) -> float:
+    """Clip the amplifier input ``u`` (V) to ``[-u_max, u_max]``."""
+    return min(max(u, -u_max), u_max)
+
+
+def penetration(delta: float, backlash: float) -> float:
+    """Flank penetration of the relative displacement ``delta``.
+
+    Parameters
+    ----------
+    delta : float
+        ``x_drive - x_load``, m or rad.
+    backlash : float
+        Total dead-zone width, m or rad.
+
+    Returns
+    -------
+    float
+        0 inside the gap ``|delta| <= backlash / 2``, otherwise
+        ``delta - sign(delta) * backlash / 2``.
+    """
+    half_gap = 0.5 * backlash
+    if delta > half_gap:
+        return delta - half_gap
+    if delta < -half_gap:
+        return delta + half_gap
+    return 0.0
+
+
+def mesh_force(delta: float, delta_dot: float, params: ActuatorParameters) -> float:
+    """One-sided mesh force on the load, N or N*m.
+
+    Parameters
+    ----------
+    delta, delta_dot : float
+        Relative displacement ``x_drive - x_load`` and its rate.
+    params : ActuatorParameters
+        Uses ``backlash``, ``mesh_stiffness``, ``mesh_damping``.
+
+    Returns
+    -------
+    float
+        ``mesh_stiffness * p + mesh_damping * delta_dot`` while engaged,
+        clipped so that ``force * p >= 0`` (never pulls); 0 in the gap.
+    """
+    p = penetration(delta, params.backlash)
+    if p == 0.0:
+        return 0.0
+    force = params.mesh_stiffness * p + params.mesh_damping * delta_dot
+    return max(force, 0.0) if p > 0.0 else min(force, 0.0)
+
+
+class Actuator:
+    """Servo drive with backlash, stepped across communication steps.
+
+    Parameters
+    ----------
+    params : ActuatorParameters
+        Drive parameters; :data:`HIP_DRIVE`, :data:`THIGH_DRIVE` and
+        :data:`THIGH_DRIVE_BACKLASH` hold the nominal sets.
+
+    Examples
+    --------
+    >>> drive = Actuator(THIGH_DRIVE)
+    >>> drive.reset(x_load=1.2, v_load=0.0)
+    >>> drive.outputs(u=12.0, x_load=1.2, v_load=0.0).effort
+    188.5
+    """
+
+    def __init__(self, params: ActuatorParameters) -> None:
+        self.params = params
+        self._x_drive = 0.0
+        self._v_drive = 0.0
+        self._x_load = 0.0
+        self._effort = 0.0
+        self._u_applied = 0.0
+
+    @property
+    def ideal(self) -> bool:
+        """True if the drive is an algebraic source (no state)."""
+        return self.params.ideal
+
+    def reset(self, x_load: float, v_load: float) -> None:
+        """Start the drive at the load, centred in the gap, at rest relative to it.
+
+        Parameters
+        ----------
+        x_load, v_load : float
+            Initial load position (m or rad) and velocity (m/s or rad/s).
+        """
+        self._x_drive = float(x_load)
+        self._v_drive = float(v_load)
+        self._x_load = float(x_load)
+        self._effort = 0.0
+        self._u_applied = 0.0
+
+    def outputs(self, u: float, x_load: float, v_load: float) -> ActuatorOutput:
+        """Outputs for the current inputs without advancing time.
+
+        For an ideal drive every output follows the inputs algebraically.
+        Otherwise only ``u_applied`` does; ``effort`` is the mean mesh force
+        of the last step and ``x_drive``, ``v_drive`` are the drive state.
+        """
+        u_applied = saturate(float(u), self.params.u_max)
+        if self.ideal:
+            effort = (self.params.gain * u_applied
+                      - self.params.drive_damping * float(v_load))
+            return ActuatorOutput(effort, u_applied, float(x_load), float(v_load), True)
+        return ActuatorOutput(self._effort, u_applied, self._x_drive, self._v_drive,
+                              self._engaged(self._x_load))
+
+    def step(self, u: float, x_load: float, v_load: float, h: float) -> ActuatorOutput:
+        """Advance the drive over one communication step of length ``h``.
+
+        Parameters
+        ----------
+        u : float
+            Amplifier command, V, held over the step.
+        x_load, v_load : float
+            Load position and velocity at the start of the step; the load is
+            extrapolated as ``x_load + v_load * (t - t_k)``.
+        h : float
+            Step length, s, > 0.
+
+        Returns
+        -------
+        ActuatorOutput
+            ``effort`` is the mean mesh force over the step (impulse / h);
+            the other fields belong to the end of the step.
+        """
+        if not h > 0.0:
+            raise ValueError(f"step length h must be > 0; got {h!r}")
+        if self.ideal:
+            return self.outputs(u, x_load, v_load)
+        self._u_applied = saturate(float(u), self.params.u_max)
+        effort_cmd = self.params.gain * self._u_applied
+        n_sub = self._substeps(h)
+        dt = h / n_sub
+        state = (self._x_drive, self._v_drive, 0.0)
+        for i in range(n_sub):
+            state = self._rk4(state, i * dt, dt, effort_cmd, float(x_load), float(v_load))
+        self._x_drive, self._v_drive = state[0], state[1]
+        self._x_load = float(x_load) + float(v_load) * h
+        self._effort = float(state[2]) / h
+        return ActuatorOutput(self._effort, self._u_applied, self._x_drive,
+                              self._v_drive, self._engaged(self._x_load))
+
+    def stored_energy(self, x_load: float) -> float:
+        """Kinetic energy of the drive plus mesh spring energy, J.
+
+        Parameters
+        ----------
+        x_load : float
+            Load position the mesh is measured against, m or rad.
+        """
+        p = penetration(self._x_drive - x_load, self.params.backlash)
+        return (0.5 * self.params.drive_inertia * self._v_drive ** 2
+                + 0.5 * self.params.mesh_stiffness * p ** 2)
+
+    def _engaged(self, x_load: float) -> bool:
+        return penetration(self._x_drive - x_load, self.params.backlash) != 0.0
+
+    def _substeps(self, h: float) -> int:
+        p = self.params
+        rate = max(math.sqrt(p.mesh_stiffness / p.drive_inertia),
+                   (p.mesh_damping + p.drive_damping) / p.drive_inertia)
+        max_dt = min(MAX_SUBSTEP, SUBSTEP_PER_TIME_SCALE / rate)
+        return max(1, math.ceil(h / max_dt - 1e-9))
+
+    def _rhs(self, state: tuple[float, float, float], tau: float, effort_cmd: float,
+             x_load: float, v_load: float) -> tuple[float, float, float]:
+        """Derivative of (x_drive, v_drive, impulse) at time tau into the step."""
+        p = self.params
+        x_drive, v_drive = state[0], state[1]
+        delta = x_drive - (x_load + v_load * tau)
+        force = mesh_force(delta, v_drive - v_load, p)
+        friction = 0.0
+        if p.backdrive_friction:
+            friction = p.backdrive_friction * abs(force) * math.tanh(
+                v_drive / BACKDRIVE_SLIP_VELOCITY)
+        accel = (effort_cmd - p.drive_damping * v_drive - force - friction) / p.drive_inertia
+        return v_drive, accel, force
+
+    def _rk4(self, state: tuple[float, float, float], tau: float, dt: float,
+             effort_cmd: float, x_load: float, v_load: float) -> tuple[float, float, float]:
+        """One classical Runge-Kutta step of the drive state and the impulse."""
+        args = (effort_cmd, x_load, v_load)
+        k1 = self._rhs(state, tau, *args)
+        k2 = self._rhs(_axpy(state, 0.5 * dt, k1), tau + 0.5 * dt, *args)
+        k3 = self._rhs(_axpy(state, 0.5 * dt, k2), tau + 0.5 * dt, *args)
+        k4 = self._rhs(_axpy(state, dt, k3), tau + dt, *args)
+        return tuple(s + dt / 6.0 * (a + 2.0 * b + 2.0 * c + d)
+                     for s, a, b, c, d in zip(state, k1, k2, k3, k4))
+
+
+def _axpy(state: tuple[float, ...], scale: float, rate: tuple[float, ...]) -> tuple[float, ...]:
+    return tuple(s + scale * r for s, r in zip(state, rate))
