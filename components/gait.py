@@ -1,0 +1,421 @@
+"""Gait reference: hip vertical displacement and thigh angle of normal walking.
+
+The paper (Richter & Simon, JDSMC 2014, Sec. 5) drives the robot with hip
+and thigh trajectories of normal human walking (van den Bogert's data, its
+ref. [15]). The built-in cycle here is the Fourier fit (8 harmonics) of a
+public treadmill trial by the same lab, ``research/parameters.md`` section 6:
+
+    csu-hmc/GaitAnalysisToolKit, gaitanalysis/octave/2d_inverse_dynamics/
+    test/rawdata.txt (subject 7 of the HBM paper), Apache License 2.0,
+    Copyright 2014-2025 GaitAnalysisToolKit Authors.
+
+Each signal is ``y(phi) = a0 + sum_k a_k cos(2 pi k phi) + b_k sin(2 pi k phi)``
+with ``phi`` the gait-cycle fraction from right heel strike. Hip ``dz`` is the
+greater trochanter height about its mean (positive up, range 37.2 mm); the
+thigh angle is measured from the vertical, flexion positive (the paper's q2v,
+from -9.0 to +23.6 deg, range 32.6 deg).
+
+Robot coordinates (``research/parameters.md`` section 1: z0 points down, so
+q1 is positive DOWN, and q2 is measured from the horizontal)::
+
+    q1 = hip_offset - hip_scale * r(t) * dz(phi)                      [m]
+    thigh = mean + thigh_scale * r(t) * (thigh(phi) - mean) + thigh_offset
+    q2 = pi / 2 - thigh                                               [rad]
+    phi = frac(t / stride_period)
+
+``r(t)`` ramps the oscillation from rest: the quintic smoothstep
+``r = 10 s^3 - 15 s^4 + 6 s^5``, ``s = t / ramp_time`` clipped to [0, 1],
+whose value, slope and curvature are continuous at both ends. The
+derivatives are exact, with the product-rule terms of the ramp::
+
+    y'  = r' d + r d'
+    y'' = r'' d + 2 r' d' + r d''
+
+A user's own cycle can replace the built-in one: :func:`load_gait_profile`
+reads a CSV and fits the same Fourier form by least squares.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "GaitParameters",
+    "GaitProfile",
+    "GaitSample",
+    "GaitReference",
+    "NORMAL_WALK",
+    "PAPER_STRIDE_FREQUENCY",
+    "fourier_fit",
+    "load_gait_profile",
+    "quintic_ramp",
+]
+
+#: Fundamental of the paper's gait, Hz (Sec. 5: 0.87 Hz at 2.6 mph).
+PAPER_STRIDE_FREQUENCY = 0.87
+
+#: Harmonics of every fitted profile (``parameters.md`` section 6: 8
+#: harmonics leave 0.045 mm and 0.031 deg rms on the built-in cycle).
+N_HARMONICS = 8
+
+#: Largest mismatch between the rows at phase 0 and phase 1 of a user's CSV.
+PERIODIC_TOLERANCE_MM = 1.0
+PERIODIC_TOLERANCE_DEG = 1.0
+
+_MM = 1.0e-3
+_DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class GaitProfile:
+    """One gait cycle as Fourier series, SI units.
+
+    Attributes
+    ----------
+    hip_cos, hip_sin : tuple of float
+        Hip displacement dz (m, positive up): ``hip_cos[k]`` multiplies
+        ``cos(2 pi k phi)`` for k = 0..n, ``hip_sin[k]`` multiplies
+        ``sin(2 pi k phi)`` (``hip_sin[0]`` is 0).
+    thigh_cos, thigh_sin : tuple of float
+        Thigh angle from the vertical, flexion positive (rad), same layout.
+    source : str
+        Where the cycle comes from (file name or citation).
+    """
+
+    hip_cos: tuple[float, ...]
+    hip_sin: tuple[float, ...]
+    thigh_cos: tuple[float, ...]
+    thigh_sin: tuple[float, ...]
+    source: str
+
+    @property
+    def thigh_mean(self) -> float:
+        """Cycle mean of the thigh angle, rad."""
+        return self.thigh_cos[0]
+
+
+def _series(cos_mm_or_deg, sin_mm_or_deg, unit):
+    return (tuple(unit * c for c in cos_mm_or_deg),
+            tuple(unit * s for s in (0.0,) + tuple(sin_mm_or_deg)))
+
+
+_HIP_COS, _HIP_SIN = _series(
+    (0.000, 4.180, -13.339, -3.095, -1.012, -0.297, -0.348, -0.067, 0.029),
+    (0.914, -7.073, 1.339, 0.547, 0.378, 0.011, 0.107, -0.104), _MM)
+_THIGH_COS, _THIGH_SIN = _series(
+    (10.192, 15.425, -3.883, -0.045, 0.002, -0.017, 0.161, 0.081, 0.090),
+    (-3.515, -0.131, 1.838, 0.105, 0.296, 0.119, -0.030, -0.010), _DEG)
+
+#: Built-in normal walk (``research/parameters.md`` section 6, Fourier table,
+#: fitted to csu-hmc/GaitAnalysisToolKit rawdata.txt, Apache-2.0).
+NORMAL_WALK = GaitProfile(
+    _HIP_COS, _HIP_SIN, _THIGH_COS, _THIGH_SIN,
+    "csu-hmc/GaitAnalysisToolKit rawdata.txt (subject 7, Apache-2.0), "
+    "Fourier fit of research/parameters.md section 6")
+
+
+@dataclass(frozen=True)
+class GaitParameters:
+    """Timing, offsets and scales of the reference, SI units.
+
+    Parameters
+    ----------
+    stride_period : float, optional
+        Duration of one gait cycle, s, > 0. Default 1/0.87 (paper, Sec. 5).
+    hip_offset : float, optional
+        q1 about which the hip oscillates (the operator's manual bias of the
+        vertical stage), m. Default 0.064 (``feasibility.md``: 1000 N peak
+        ground force with belt_z = 0.95 m at thigh_scale 1).
+    thigh_offset : float, optional
+        Added to the thigh angle from the vertical, rad. Default 0.
+    hip_scale, thigh_scale : float, optional
+        Factors on the oscillation about the mean, >= 0. Default 1.
+    ramp_time : float, optional
+        Duration of the amplitude ramp from rest, s, >= 0 (0: no ramp).
+        Default 1.
+    """
+
+    stride_period: float = 1.0 / PAPER_STRIDE_FREQUENCY
+    hip_offset: float = 0.064
+    thigh_offset: float = 0.0
+    hip_scale: float = 1.0
+    thigh_scale: float = 1.0
+    ramp_time: float = 1.0
+
+    def __post_init__(self) -> None:
+        checks = (("stride_period", lambda v: v > 0.0, "> 0"),
+                  ("hip_offset", lambda v: True, "finite"),
+                  ("thigh_offset", lambda v: True, "finite"),
+                  ("hip_scale", lambda v: v >= 0.0, ">= 0"),
+                  ("thigh_scale", lambda v: v >= 0.0, ">= 0"),
+                  ("ramp_time", lambda v: v >= 0.0, ">= 0"))
+        for name, predicate, expected in checks:
+            value = getattr(self, name)
+            if not (math.isfinite(float(value)) and predicate(float(value))):
+                raise ValueError(f"parameter {name} must be {expected}; got {value!r}")
+
+
+@dataclass(frozen=True)
+class GaitSample:
+    """The reference at one time (or arrays of times).
+
+    Attributes
+    ----------
+    q1_ref, q1_ref_dot, q1_ref_ddot : float or ndarray
+        Hip slide position (m, positive down) and its derivatives.
+    q2_ref, q2_ref_dot, q2_ref_ddot : float or ndarray
+        Thigh angle from the horizontal (rad) and its derivatives.
+    phase : float or ndarray
+        Gait-cycle fraction in [0, 1), 0 at right heel strike.
+    """
+
+    q1_ref: float
+    q1_ref_dot: float
+    q1_ref_ddot: float
+    q2_ref: float
+    q2_ref_dot: float
+    q2_ref_ddot: float
+    phase: float
+
+
+def quintic_ramp(t, ramp_time: float):
+    """Quintic smoothstep from 0 to 1 over ``[0, ramp_time]`` and its derivatives.
+
+    Parameters
+    ----------
+    t : float or ndarray
+        Time, s.
+    ramp_time : float
+        Ramp duration, s, >= 0; 0 gives a constant 1.
+
+    Returns
+    -------
+    tuple
+        ``(r, r_dot, r_ddot)``, each like ``t`` (1/s and 1/s^2 for the rates).
+    """
+    t = np.asarray(t, dtype=float)
+    if ramp_time == 0.0:
+        return np.ones_like(t), np.zeros_like(t), np.zeros_like(t)
+    s = np.clip(t / ramp_time, 0.0, 1.0)
+    inside = (t > 0.0) & (t < ramp_time)
+    r = s ** 3 * (10.0 - 15.0 * s + 6.0 * s ** 2)
+    r_dot = np.where(inside, 30.0 * s ** 2 * (1.0 - s) ** 2 / ramp_time, 0.0)
+    r_ddot = np.where(inside, 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / ramp_time ** 2, 0.0)
+    return r, r_dot, r_ddot
+
+
+class GaitReference:
+    """Smooth periodic hip and thigh references with exact derivatives.
+
+    Parameters
+    ----------
+    params : GaitParameters, optional
+        Timing, offsets and scales; default ``GaitParameters()``.
+    profile : GaitProfile, optional
+        The gait cycle; default :data:`NORMAL_WALK`.
+
+    Examples
+    --------
+    >>> ref = GaitReference(GaitParameters(ramp_time=0.0))
+    >>> round(float(ref.evaluate(0.0).phase), 3)
+    0.0
+    """
+
+    def __init__(self, params: GaitParameters | None = None,
+                 profile: GaitProfile = NORMAL_WALK) -> None:
+        self.params = params if params is not None else GaitParameters()
+        self.profile = profile
+
+    def evaluate(self, t) -> GaitSample:
+        """Reference and its first two time derivatives at ``t``.
+
+        Parameters
+        ----------
+        t : float or ndarray
+            Time, s (the ramp starts at t = 0).
+
+        Returns
+        -------
+        GaitSample
+            Floats for a scalar ``t``, arrays shaped like ``t`` otherwise.
+        """
+        p = self.params
+        t_arr = np.asarray(t, dtype=float)
+        omega = 2.0 * math.pi / p.stride_period
+        phase = np.mod(t_arr / p.stride_period, 1.0)
+        r, r_dot, r_ddot = quintic_ramp(t_arr, p.ramp_time)
+        hip = _fourier(self.profile.hip_cos, self.profile.hip_sin, phase, omega)
+        thigh = _fourier(self.profile.thigh_cos, self.profile.thigh_sin, phase, omega)
+        dz = _ramped(hip, self.profile.hip_cos[0], r, r_dot, r_ddot)
+        dev = _ramped(thigh, self.profile.thigh_cos[0], r, r_dot, r_ddot)
+        q1 = (p.hip_offset - p.hip_scale * dz[0],
+              -p.hip_scale * dz[1], -p.hip_scale * dz[2])
+        thigh_angle = self.profile.thigh_mean + p.thigh_scale * dev[0] + p.thigh_offset
+        q2 = (0.5 * math.pi - thigh_angle, -p.thigh_scale * dev[1], -p.thigh_scale * dev[2])
+        values = (*q1, *q2, phase)
+        if t_arr.ndim == 0:
+            values = tuple(float(v) for v in values)
+        return GaitSample(*values)
+
+
+def fourier_fit(phase, values, n_harmonics: int = N_HARMONICS):
+    """Least-squares Fourier series of one periodic cycle.
+
+    Parameters
+    ----------
+    phase : array_like
+        Cycle fractions of the samples, shape (n,).
+    values : array_like
+        Samples, shape (n,), any unit.
+    n_harmonics : int, optional
+        Number of harmonics; needs ``n >= 2 * n_harmonics + 1`` distinct
+        phases. Default 8.
+
+    Returns
+    -------
+    tuple of tuple
+        ``(cos_coefficients, sin_coefficients)``, each of length
+        ``n_harmonics + 1`` (``sin_coefficients[0]`` is 0).
+    """
+    phase = np.asarray(phase, dtype=float)
+    k = np.arange(1, n_harmonics + 1)
+    angle = 2.0 * math.pi * np.outer(phase, k)
+    basis = np.hstack([np.ones((phase.size, 1)), np.cos(angle), np.sin(angle)])
+    coef, *_ = np.linalg.lstsq(basis, np.asarray(values, dtype=float), rcond=None)
+    cos_part = tuple(float(c) for c in coef[:n_harmonics + 1])
+    sin_part = (0.0,) + tuple(float(c) for c in coef[n_harmonics + 1:])
+    return cos_part, sin_part
+
+
+def load_gait_profile(path: str | Path) -> GaitProfile:
+    """Read a user's gait cycle from CSV and fit it with 8 harmonics.
+
+    The file has a header row and three columns, in this order: the phase
+    (cycle fraction from 0 to 1, strictly increasing, first row 0, last row 1
+    closing the cycle), the hip vertical displacement dz in mm (positive up)
+    and the thigh angle from the vertical in deg (flexion positive), the
+    layout of the table in ``research/parameters.md`` section 6. Blank lines
+    and lines starting with ``#`` are skipped.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+
+    Returns
+    -------
+    GaitProfile
+        The fitted cycle in SI units (m, rad), ``source`` = the file name.
+
+    Raises
+    ------
+    ValueError
+        Naming the file, the line and the problem: a missing header or
+        column, a non-numeric value, too few points, phases outside [0, 1]
+        or not increasing, or ends that do not close the cycle.
+    """
+    path = Path(path)
+    rows = _read_rows(path)
+    phase = np.array([row[1][0] for row in rows])
+    hip_mm = np.array([row[1][1] for row in rows])
+    thigh_deg = np.array([row[1][2] for row in rows])
+    _check_phases(path, rows, phase)
+    _check_periodic(path, rows, hip_mm, thigh_deg)
+    hip_cos, hip_sin = fourier_fit(phase[:-1], hip_mm[:-1] * _MM)
+    thigh_cos, thigh_sin = fourier_fit(phase[:-1], thigh_deg[:-1] * _DEG)
+    return GaitProfile(hip_cos, hip_sin, thigh_cos, thigh_sin, str(path))
+
+
+def _fourier(cos_coef, sin_coef, phase, omega):
+    """Series value and its first two time derivatives (omega = 2 pi / period)."""
+    value = np.zeros_like(phase) + cos_coef[0]
+    rate = np.zeros_like(phase)
+    accel = np.zeros_like(phase)
+    for k in range(1, len(cos_coef)):
+        angle = 2.0 * math.pi * k * phase
+        c, s = np.cos(angle), np.sin(angle)
+        wave = cos_coef[k] * c + sin_coef[k] * s
+        value = value + wave
+        rate = rate + k * omega * (sin_coef[k] * c - cos_coef[k] * s)
+        accel = accel - (k * omega) ** 2 * wave
+    return value, rate, accel
+
+
+def _ramped(series, mean, r, r_dot, r_ddot):
+    """Deviation from the mean times the ramp, with the product-rule derivatives."""
+    d, d_dot, d_ddot = series[0] - mean, series[1], series[2]
+    return (r * d, r_dot * d + r * d_dot, r_ddot * d + 2.0 * r_dot * d_dot + r * d_ddot)
+
+
+def _read_rows(path: Path) -> list[tuple[int, tuple[float, float, float]]]:
+    """Numeric rows of the CSV with their 1-based line numbers."""
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise ValueError(f"{path}: cannot read gait profile ({error.strerror})") from error
+    lines = [(n, row) for n, row in enumerate(csv.reader(text.splitlines()), start=1)
+             if row and any(cell.strip() for cell in row)
+             and not row[0].lstrip().startswith("#")]
+    if not lines:
+        raise ValueError(f"{path}: empty gait profile; expected a header row "
+                         f"'phase, hip_mm, thigh_deg' and one row per sample")
+    header_line, header = lines[0]
+    if _is_number(header[0]):
+        raise ValueError(f"{path}, line {header_line}: missing header row; expected "
+                         f"'phase, hip_mm, thigh_deg' but found numbers")
+    if len(header) < 3:
+        raise ValueError(f"{path}, line {header_line}: header has {len(header)} "
+                         f"column(s); expected 3 (phase, hip_mm, thigh_deg)")
+    rows = [(n, _parse_row(path, n, row)) for n, row in lines[1:]]
+    minimum = 2 * N_HARMONICS + 2
+    if len(rows) < minimum:
+        raise ValueError(f"{path}: too few points: {len(rows)} data rows; expected at "
+                         f"least {minimum} for a {N_HARMONICS}-harmonic fit")
+    return rows
+
+
+def _parse_row(path: Path, line: int, row: list[str]) -> tuple[float, float, float]:
+    names = ("phase", "hip_mm", "thigh_deg")
+    if len(row) < 3:
+        raise ValueError(f"{path}, line {line}: {len(row)} column(s); expected 3 "
+                         f"(phase, hip_mm, thigh_deg)")
+    values = []
+    for name, cell in zip(names, row):
+        if not _is_number(cell):
+            raise ValueError(f"{path}, line {line}: {name} is not a number: {cell.strip()!r}")
+        values.append(float(cell))
+    return tuple(values)
+
+
+def _is_number(cell: str) -> bool:
+    try:
+        return math.isfinite(float(cell))
+    except ValueError:
+        return False
+
+
+def _check_phases(path: Path, rows, phase: np.ndarray) -> None:
+    for (line, _), previous, current in zip(rows[1:], phase[:-1], phase[1:]):
+        if not current > previous:
+            raise ValueError(f"{path}, line {line}: phases not increasing: "
+                             f"{current!r} after {previous!r}")
+    for (line, _), value, expected in ((rows[0], phase[0], 0.0), (rows[-1], phase[-1], 1.0)):
+        if value != expected:
+            raise ValueError(f"{path}, line {line}: phase {value!r}; expected {expected} "
+                             f"(the rows must cover one cycle from phase 0 to phase 1)")
+
+
+def _check_periodic(path: Path, rows, hip_mm: np.ndarray, thigh_deg: np.ndarray) -> None:
+    line = rows[-1][0]
+    checks = (("hip_mm", hip_mm, PERIODIC_TOLERANCE_MM, "mm"),
+              ("thigh_deg", thigh_deg, PERIODIC_TOLERANCE_DEG, "deg"))
+    for name, values, tolerance, unit in checks:
+        if abs(values[-1] - values[0]) > tolerance:
+            raise ValueError(f"{path}, line {line}: non-periodic ends: {name} at phase 1 "
+                             f"is {values[-1]!r} but {values[0]!r} at phase 0 (tolerance "
+                             f"{tolerance} {unit})")
