@@ -1,0 +1,321 @@
+"""Build the FMUs of ``fmus/`` reproducibly: ``cosim build``.
+
+An FMU script is a module ``fmus/prosthesis_rig_<name>.py`` that defines a
+subclass of ``prosthesis_rig_fmi.RigSlave`` with a ``MODEL_NAME``.  For each
+one, :func:`build_fmu` writes ``<MODEL_NAME>.fmu`` containing
+
+* ``modelDescription.xml`` generated from the class's variable table (units,
+  display units, descriptions, variabilities, InitialUnknowns and ModelStructure
+  dependencies: see ``prosthesis_rig_fmi.model_description_xml``);
+* ``binaries/<platform>/<MODEL_NAME>.so|.dll``: pythonfmu's native wrapper;
+* ``resources/``: the script, the non-FMU modules of ``fmus/`` (the adapter
+  base), the whole ``components`` package, pythonfmu's Python package,
+  ``slavemodule.txt`` (the module pythonfmu imports), ``build_stamp.txt``
+  (the runtime compatibility stamp of ``components`` + adapter base) and
+  ``source_hash.txt`` (everything the FMU was built from, for staleness checks).
+
+The archive is deterministic: sorted members, fixed time stamps and a GUID
+derived from the source hash, so two builds of the same sources are
+byte-identical.  No pythonfmu build step runs user code at build time beyond
+importing the script to read its class attributes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import importlib.util
+import sys
+import uuid
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = [
+    "FmuSource",
+    "project_root",
+    "default_fmu_dir",
+    "find_fmu_sources",
+    "build_fmu",
+    "build_all",
+    "is_stale",
+    "ensure_built",
+    "register",
+]
+
+_PACKAGE_DIR = Path(__file__).resolve().parent
+_FMUS_DIR = _PACKAGE_DIR.parent / "fmus"
+_COMPONENTS_DIR = _PACKAGE_DIR.parent / "components"
+_ADAPTER_MODULE = "prosthesis_rig_fmi"
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+_PLATFORM_BINARIES = {"linux64": ".so", "win64": ".dll", "darwin64": ".dylib"}
+
+
+@dataclass(frozen=True)
+class FmuSource:
+    """An FMU script and the class it defines."""
+
+    script: Path
+    model_name: str
+    class_name: str
+
+
+def project_root() -> Path:
+    """The checkout this package runs from (the folder holding ``pyproject.toml``)."""
+    return _PACKAGE_DIR.parent
+
+
+def default_fmu_dir() -> Path:
+    """Where built FMUs go by default: ``<project>/build/fmus``."""
+    return project_root() / "build" / "fmus"
+
+
+def _import_script(script: Path):
+    """Import an FMU script with ``fmus/`` on sys.path (as inside the FMU)."""
+    folder = str(script.parent)
+    added = folder not in sys.path
+    if added:
+        sys.path.insert(0, folder)
+    try:
+        name = script.stem
+        if name in sys.modules and getattr(sys.modules[name], "__file__", None) == str(script):
+            return sys.modules[name]
+        spec = importlib.util.spec_from_file_location(name, script)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+        return module
+    finally:
+        if added:
+            sys.path.remove(folder)
+
+
+def _slave_class(module):
+    base = sys.modules[_ADAPTER_MODULE].RigSlave
+    found = [obj for obj in vars(module).values()
+             if isinstance(obj, type) and issubclass(obj, base) and obj.__module__ == module.__name__
+             and getattr(obj, "MODEL_NAME", "")]
+    if len(found) > 1:
+        names = sorted(c.__name__ for c in found)
+        raise ValueError(f"{module.__file__}: defines {len(found)} FMU classes {names}; expected one")
+    return found[0] if found else None
+
+
+def find_fmu_sources(folder: Path | None = None) -> list[FmuSource]:
+    """List the FMU scripts in ``folder`` (default: this project's ``fmus/``).
+
+    Modules there without a ``RigSlave`` subclass that has a ``MODEL_NAME`` are
+    helper modules: they are bundled into every FMU instead.
+    """
+    folder = Path(folder or _FMUS_DIR)
+    sources = []
+    for script in sorted(folder.glob("*.py")):
+        if script.name == "__init__.py" or script.stem == _ADAPTER_MODULE:
+            continue
+        _ensure_adapter_importable(_FMUS_DIR)
+        cls = _slave_class(_import_script(script))
+        if cls is not None:
+            sources.append(FmuSource(script, cls.MODEL_NAME, cls.__name__))
+    return sources
+
+
+def _ensure_adapter_importable(folder: Path) -> None:
+    if _ADAPTER_MODULE not in sys.modules:
+        _import_script(folder / f"{_ADAPTER_MODULE}.py")
+
+
+def _helper_modules(folder: Path, fmu_scripts: set[Path]) -> list[Path]:
+    return [p for p in sorted(folder.glob("*.py"))
+            if p.name != "__init__.py" and p not in fmu_scripts]
+
+
+def _python_files(package_dir: Path) -> list[Path]:
+    return sorted(p for p in package_dir.rglob("*.py") if "__pycache__" not in p.parts)
+
+
+def _pythonfmu_dir() -> Path:
+    import pythonfmu
+
+    return Path(pythonfmu.__file__).resolve().parent
+
+
+def _resource_members(script: Path, helpers: list[Path], components_dir: Path) -> dict[str, bytes]:
+    members: dict[str, bytes] = {f"resources/{script.name}": script.read_bytes()}
+    for helper in helpers:
+        members[f"resources/{helper.name}"] = helper.read_bytes()
+    for path in _python_files(components_dir):
+        rel = path.relative_to(components_dir.parent).as_posix()
+        members[f"resources/{rel}"] = path.read_bytes()
+    for path in sorted(_pythonfmu_dir().glob("*.py")):
+        members[f"resources/pythonfmu/{path.name}"] = path.read_bytes()
+    members["resources/slavemodule.txt"] = script.stem.encode()
+    return members
+
+
+def _binary_members(model_name: str) -> dict[str, bytes]:
+    binaries = _pythonfmu_dir() / "resources" / "binaries"
+    members = {}
+    for platform, suffix in _PLATFORM_BINARIES.items():
+        for lib in sorted((binaries / platform).glob(f"*{suffix}")):
+            members[f"binaries/{platform}/{model_name}{suffix}"] = lib.read_bytes()
+    if not members:
+        raise RuntimeError(f"pythonfmu ships no native binaries under {binaries}")
+    return members
+
+
+def _hash_members(members: dict[str, bytes]) -> str:
+    digest = hashlib.sha256()
+    for name in sorted(members):
+        digest.update(name.encode() + b"\0" + members[name] + b"\0")
+    digest.update(Path(__file__).read_bytes())
+    return digest.hexdigest()
+
+
+def _write_zip(path: Path, members: dict[str, bytes]) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+        for name in sorted(members):
+            info = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            archive.writestr(info, members[name])
+    tmp.replace(path)
+
+
+def _members_for(source: FmuSource, components_dir: Path) -> dict[str, bytes]:
+    from importlib.metadata import version
+
+    folder = source.script.parent
+    _ensure_adapter_importable(_FMUS_DIR)
+    adapter = sys.modules[_ADAPTER_MODULE]
+    adapter_file = Path(adapter.__file__).resolve()
+    scripts = {s.script for s in find_fmu_sources(folder)}
+    helpers = [p for p in _helper_modules(folder, scripts) if p.stem != _ADAPTER_MODULE]
+    members = _resource_members(source.script, helpers + [adapter_file], components_dir)
+    members.update(_binary_members(source.model_name))
+    stamp_files = [str(p) for p in sorted(components_dir.glob("*.py"))] + [str(adapter_file)]
+    members[f"resources/{adapter.BUILD_STAMP_FILE}"] = adapter.source_stamp(stamp_files).encode()
+    source_hash = _hash_members(members)
+    members["resources/source_hash.txt"] = source_hash.encode()
+    cls = getattr(_import_script(source.script), source.class_name)
+    guid = "{" + str(uuid.UUID(hex=source_hash[:32])) + "}"
+    tool = f"prosthesis-rig-cosim build (pythonfmu {version('pythonfmu')})"
+    members["modelDescription.xml"] = adapter.model_description_xml(cls, guid, tool)
+    return members
+
+
+def _read_member(path: Path, name: str) -> bytes | None:
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return archive.read(name)
+    except (OSError, KeyError, zipfile.BadZipFile):
+        return None
+
+
+def is_stale(source: FmuSource, dest_dir: Path | None = None) -> bool:
+    """True if the FMU of ``source`` is missing or was built from other sources."""
+    dest = Path(dest_dir or default_fmu_dir()) / f"{source.model_name}.fmu"
+    members = _members_for(source, _COMPONENTS_DIR)
+    return _read_member(dest, "resources/source_hash.txt") != members["resources/source_hash.txt"]
+
+
+def build_fmu(script: Path | str, dest_dir: Path | str | None = None,
+              components_dir: Path | str | None = None) -> Path:
+    """Build the FMU defined by ``script`` into ``dest_dir``.
+
+    Parameters
+    ----------
+    script : path
+        An FMU script (see the module docstring).  Its folder must contain
+        ``prosthesis_rig_fmi.py`` or that module must be importable.
+    dest_dir : path, optional
+        Output folder; None means :func:`default_fmu_dir`.
+    components_dir : path, optional
+        The ``components`` package to bundle; None means this project's.
+
+    Returns
+    -------
+    Path
+        The written ``<MODEL_NAME>.fmu``.
+    """
+    script = Path(script).resolve()
+    _ensure_adapter_importable(_FMUS_DIR)
+    cls = _slave_class(_import_script(script))
+    if cls is None:
+        raise ValueError(f"{script}: defines no RigSlave subclass with a MODEL_NAME")
+    source = FmuSource(script, cls.MODEL_NAME, cls.__name__)
+    dest = Path(dest_dir or default_fmu_dir())
+    dest.mkdir(parents=True, exist_ok=True)
+    members = _members_for(source, Path(components_dir or _COMPONENTS_DIR))
+    path = dest / f"{source.model_name}.fmu"
+    _write_zip(path, members)
+    return path
+
+
+def build_all(dest_dir: Path | str | None = None, *, force: bool = False,
+              report=print) -> list[Path]:
+    """Build every FMU of ``fmus/`` that is missing or stale (all if ``force``).
+
+    Returns the paths of all FMUs (built or already up to date).
+    """
+    dest = Path(dest_dir or default_fmu_dir())
+    paths = []
+    for source in find_fmu_sources():
+        path = dest / f"{source.model_name}.fmu"
+        if force or is_stale(source, dest):
+            build_fmu(source.script, dest)
+            if report:
+                report(f"built {path}")
+        paths.append(path)
+    return paths
+
+
+def ensure_built(ssp_path: Path | str, report=print) -> Path:
+    """Build what ``cosim run ssp_path`` needs if it is one of this project's systems.
+
+    FMUs are rebuilt when stale; an archive under this project's ``ssp/`` whose
+    system source is known is (re)packaged when missing or older than its
+    sources.  Any other path is returned unchanged.
+    """
+    ssp_path = Path(ssp_path)
+    try:
+        from cosim import systems
+    except ImportError:
+        return ssp_path
+    if not systems.is_project_system(ssp_path):
+        return ssp_path
+    fmus = build_all(report=report)
+    return systems.package(ssp_path, fmus, report=report)
+
+
+# ---------------------------------------------------------------------------
+# CLI
+# ---------------------------------------------------------------------------
+
+def register(subparsers) -> None:
+    """Add ``cosim build`` to an argparse subparsers object."""
+    parser = subparsers.add_parser(
+        "build", help="build the FMUs (and the SSP archives) from the sources",
+        description="Build every FMU in fmus/ into build/fmus/ and package the "
+                    "systems of ssp/ into ssp/*.ssp. Only missing or stale "
+                    "artefacts are rebuilt unless --force is given.",
+        epilog="examples:\n  cosim build\n  cosim build --force --fmu-dir /tmp/fmus",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--fmu-dir", type=Path, default=None,
+                        help="output folder for the FMUs (default: build/fmus)")
+    parser.add_argument("--force", action="store_true", help="rebuild everything")
+    parser.add_argument("--fmus-only", action="store_true",
+                        help="build the FMUs but not the SSP archives")
+    parser.set_defaults(handler=_run_build)
+
+
+def _run_build(args) -> int:
+    fmus = build_all(args.fmu_dir, force=args.force)
+    if not args.fmus_only:
+        try:
+            from cosim import systems
+        except ImportError:
+            return 0
+        for path in systems.package_all(fmus, force=args.force):
+            print(f"packaged {path}")
+    return 0

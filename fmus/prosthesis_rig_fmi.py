@@ -1,0 +1,633 @@
+"""Glue between pythonfmu's ``Fmi2Slave`` and a table of FMI variables.
+
+Every FMU of this project is a subclass of :class:`RigSlave` that declares
+
+* ``MODEL_NAME``: the FMI modelIdentifier (the FMU becomes ``<MODEL_NAME>.fmu``);
+* ``DESCRIPTION``: one line for modelDescription.xml;
+* ``VARIABLES``: a tuple of :class:`Var`, the single source of truth from which
+  the pythonfmu registration *and* the complete modelDescription.xml (units,
+  display units, variabilities, InitialUnknowns, ModelStructure dependencies)
+  are generated (see :func:`model_description_xml`);
+
+and implements up to four hooks, with no FMI in them:
+
+``configure()``
+    Read the parameters from the attributes (``self.<name>``), validate them
+    and build the component.  Raise ``ValueError`` naming the parameter and its
+    value.  Called before ``start`` and again before the next step after a
+    tunable parameter was set.
+``start()``
+    Set the initial state and every output attribute.  Called when
+    initialization mode is left and, lazily, when outputs are read during
+    initialization mode.
+``step(t, h)``
+    Advance from ``t`` to ``t + h`` with the current inputs and write the outputs.
+``feedthrough()``
+    Optional: recompute the outputs that have direct feedthrough
+    (``Var.depends_on``) from the current inputs.  Called lazily when such an
+    output is read after an input was set.
+
+Every variable's value lives in the attribute of the same name.  The base class
+guards ``do_step`` the way the Modelica Reference-FMUs do (the communication
+point must continue where the last step ended, the step must be positive),
+checks that every Real output is finite after each step, and turns an
+exception from a hook into a message on the FMU logger followed by fmi2Error.
+
+This module is bundled into every FMU next to its script, together with the
+``components`` package.  pythonfmu runs all FMUs of a process in one Python
+interpreter, so a module loaded by one FMU is seen by all: at instantiation
+each FMU compares the source stamp written into its own ``resources/`` at build
+time with the stamp of the ``components`` package and of this module actually
+loaded in the process, and refuses to run on a mismatch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+import os
+import sys
+from dataclasses import dataclass
+from typing import Any, Callable, ClassVar, Iterable, Sequence
+from xml.etree.ElementTree import Element, SubElement, tostring
+
+__all__ = [
+    "Var",
+    "RigSlave",
+    "UNITS",
+    "DISPLAY_UNITS",
+    "model_description_xml",
+    "source_stamp",
+    "BUILD_STAMP_FILE",
+]
+
+#: Name of the file in ``resources/`` that holds the build's source stamp.
+BUILD_STAMP_FILE = "build_stamp.txt"
+
+#: SI base-unit exponents of every unit an FMU of this project may declare
+#: (FMI 2.0 ``BaseUnit`` attributes: kg, m, s, A, K, mol, cd, rad).
+UNITS: dict[str, dict[str, int]] = {
+    "1": {},
+    "s": {"s": 1},
+    "m": {"m": 1},
+    "rad": {"rad": 1},
+    "kg": {"kg": 1},
+    "V": {"kg": 1, "m": 2, "s": -3, "A": -1},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "J": {"kg": 1, "m": 2, "s": -2},
+    "m/s": {"m": 1, "s": -1},
+    "rad/s": {"rad": 1, "s": -1},
+    "m/s2": {"m": 1, "s": -2},
+    "rad/s2": {"rad": 1, "s": -2},
+    "1/s": {"s": -1},
+    "Hz": {"s": -1},
+    "kg.m": {"kg": 1, "m": 1},
+    "kg.m2": {"kg": 1, "m": 2},
+    "N/m": {"kg": 1, "s": -2},
+    "N.s/m": {"kg": 1, "s": -1},
+    "N.m/rad": {"kg": 1, "m": 2, "s": -2, "rad": -1},
+    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
+    "N/V": {"s": 1, "A": 1, "m": -1},
+    "N.m/V": {"s": 1, "A": 1},
+    "V/m": {"kg": 1, "m": 1, "s": -3, "A": -1},
+    "V/rad": {"kg": 1, "m": 2, "s": -3, "A": -1, "rad": -1},
+    "V.s/m": {"kg": 1, "m": 1, "s": -2, "A": -1},
+    "V.s/rad": {"kg": 1, "m": 2, "s": -2, "A": -1, "rad": -1},
+    "m/s2/V": {"m": -1, "s": 1, "A": 1, "kg": -1},
+    "rad/s2/V": {"rad": 1, "m": -2, "s": 1, "A": 1, "kg": -1},
+    "kg.m2/s": {"kg": 1, "m": 2, "s": -1},
+}
+
+#: Display units: name -> (unit it displays, factor), value_display = value / factor.
+DISPLAY_UNITS: dict[str, tuple[str, float]] = {
+    "mm": ("m", 1e-3),
+    "mm/s": ("m/s", 1e-3),
+    "deg": ("rad", math.pi / 180.0),
+    "deg/s": ("rad/s", math.pi / 180.0),
+    "deg/s2": ("rad/s2", math.pi / 180.0),
+}
+
+_CAUSALITIES = ("parameter", "calculatedParameter", "input", "output", "local")
+_TYPES = ("Real", "Integer", "Boolean", "String")
+_VARIABILITIES = ("constant", "fixed", "tunable", "discrete", "continuous")
+
+
+@dataclass(frozen=True)
+class Var:
+    """One FMI scalar variable of an FMU's table.
+
+    Parameters
+    ----------
+    name : str
+        FMI variable name, also the attribute that holds the value.
+    causality : str
+        ``"parameter"``, ``"calculatedParameter"``, ``"input"``, ``"output"`` or ``"local"``.
+    description : str
+        Human-readable description (required: every variable has one).
+    start : float, int, bool or str
+        Start value (for outputs: the value before the first computation).
+    unit : str, optional
+        SI unit name from :data:`UNITS` (Real only); ``""`` means none.
+    display_unit : str, optional
+        A key of :data:`DISPLAY_UNITS` whose base is ``unit``.
+    type : str
+        ``"Real"``, ``"Integer"``, ``"Boolean"`` or ``"String"``.
+    variability : str, optional
+        Default: ``fixed`` for parameters, ``continuous`` for Real inputs,
+        outputs and locals, ``discrete`` for the other types.
+    depends_on : tuple of str
+        Outputs only: the inputs this output depends on directly within a
+        communication point (step-mode direct feedthrough).  Empty: none.
+    initial_depends_on : tuple of str or None
+        Outputs only: the inputs this output depends on during initialization
+        mode.  ``None`` means the same as ``depends_on``.  Parameters (and
+        calculated parameters) are always added.
+    min, max : float, optional
+        Declared range (Real and Integer).
+    """
+
+    name: str
+    causality: str
+    description: str
+    start: Any = 0.0
+    unit: str = ""
+    display_unit: str = ""
+    type: str = "Real"
+    variability: str = ""
+    depends_on: tuple[str, ...] = ()
+    initial_depends_on: tuple[str, ...] | None = None
+    min: float | None = None
+    max: float | None = None
+
+    def __post_init__(self):
+        problems = []
+        if self.causality not in _CAUSALITIES:
+            problems.append(f"causality {self.causality!r} is not one of {_CAUSALITIES}")
+        if self.type not in _TYPES:
+            problems.append(f"type {self.type!r} is not one of {_TYPES}")
+        if self.variability and self.variability not in _VARIABILITIES:
+            problems.append(f"variability {self.variability!r} is not one of {_VARIABILITIES}")
+        if not self.description:
+            problems.append("has no description")
+        if self.unit and self.unit not in UNITS:
+            problems.append(f"unit {self.unit!r} is not defined in UNITS")
+        if self.unit and self.type != "Real":
+            problems.append(f"is of type {self.type} and cannot have a unit")
+        if self.display_unit:
+            base = DISPLAY_UNITS.get(self.display_unit, (None,))[0]
+            if base != self.unit:
+                problems.append(
+                    f"display unit {self.display_unit!r} does not display unit {self.unit!r}")
+        if (self.depends_on or self.initial_depends_on) and self.causality != "output":
+            problems.append("only outputs can declare dependencies")
+        if problems:
+            raise ValueError(f"variable {self.name!r} " + "; ".join(problems))
+
+    @property
+    def effective_variability(self) -> str:
+        """The declared variability, or the default for its causality and type."""
+        if self.variability:
+            return self.variability
+        if self.causality in ("parameter", "calculatedParameter"):
+            return "fixed"
+        return "continuous" if self.type == "Real" else "discrete"
+
+
+def _check_table(variables: Sequence[Var]) -> None:
+    names = [v.name for v in variables]
+    duplicates = sorted({n for n in names if names.count(n) > 1})
+    if duplicates:
+        raise ValueError(f"duplicate variable names {duplicates}")
+    inputs = {v.name for v in variables if v.causality == "input"}
+    for var in variables:
+        for dep in var.depends_on + (var.initial_depends_on or ()):
+            if dep not in inputs:
+                raise ValueError(
+                    f"output {var.name!r} depends on {dep!r}, which is not an input")
+
+
+# ---------------------------------------------------------------------------
+# modelDescription.xml
+# ---------------------------------------------------------------------------
+
+def _format_start(var: Var) -> str:
+    if var.type == "Boolean":
+        return "true" if var.start else "false"
+    if var.type == "Real":
+        return repr(float(var.start))
+    if var.type == "Integer":
+        return str(int(var.start))
+    return str(var.start)
+
+
+def _needs_start(var: Var) -> bool:
+    # Outputs are "calculated" (listed in InitialUnknowns) and carry no start.
+    return var.causality in ("parameter", "input") or var.effective_variability == "constant"
+
+
+def _unit_definitions(root: Element, variables: Iterable[Var]) -> None:
+    used = sorted({v.unit for v in variables if v.unit})
+    if not used:
+        return
+    displays: dict[str, list[str]] = {}
+    for var in variables:
+        if var.display_unit:
+            displays.setdefault(var.unit, [])
+            if var.display_unit not in displays[var.unit]:
+                displays[var.unit].append(var.display_unit)
+    units = SubElement(root, "UnitDefinitions")
+    for name in used:
+        unit = SubElement(units, "Unit", name=name)
+        SubElement(unit, "BaseUnit", {k: str(e) for k, e in UNITS[name].items()})
+        for display in sorted(displays.get(name, ())):
+            factor = DISPLAY_UNITS[display][1]
+            # FMI: value_unit = factor * value_display_unit  ->  display = value / factor
+            SubElement(unit, "DisplayUnit", name=display, factor=repr(1.0 / factor))
+
+
+def _scalar_variable(var: Var, value_reference: int) -> Element:
+    attrib = {
+        "name": var.name,
+        "valueReference": str(value_reference),
+        "description": var.description,
+        "causality": var.causality,
+        "variability": var.effective_variability,
+    }
+    if var.causality in ("output", "calculatedParameter", "local"):
+        attrib["initial"] = "calculated"
+    sv = Element("ScalarVariable", attrib)
+    type_attrib: dict[str, str] = {}
+    if var.unit:
+        type_attrib["unit"] = var.unit
+    if var.display_unit:
+        type_attrib["displayUnit"] = var.display_unit
+    if var.min is not None:
+        type_attrib["min"] = repr(var.min) if var.type == "Real" else str(int(var.min))
+    if var.max is not None:
+        type_attrib["max"] = repr(var.max) if var.type == "Real" else str(int(var.max))
+    if _needs_start(var):
+        type_attrib["start"] = _format_start(var)
+    SubElement(sv, var.type, type_attrib)
+    return sv
+
+
+def _model_structure(root: Element, variables: Sequence[Var]) -> None:
+    index = {v.name: i + 1 for i, v in enumerate(variables)}
+    parameters = [index[v.name] for v in variables if v.causality == "parameter"]
+    structure = SubElement(root, "ModelStructure")
+    outputs = [v for v in variables if v.causality == "output"]
+    if outputs:
+        node = SubElement(structure, "Outputs")
+        for var in outputs:
+            deps = " ".join(str(index[d]) for d in var.depends_on)
+            SubElement(node, "Unknown", index=str(index[var.name]), dependencies=deps)
+    calculated = [v for v in variables if v.causality in ("output", "calculatedParameter")]
+    if calculated:
+        node = SubElement(structure, "InitialUnknowns")
+        for var in calculated:
+            init_inputs = var.depends_on if var.initial_depends_on is None else var.initial_depends_on
+            deps = sorted({index[d] for d in init_inputs} | set(parameters))
+            SubElement(node, "Unknown", index=str(index[var.name]),
+                       dependencies=" ".join(map(str, deps)))
+
+
+def model_description_xml(slave_class: type, guid: str, generation_tool: str) -> bytes:
+    """Return the complete modelDescription.xml of a :class:`RigSlave` subclass.
+
+    Parameters
+    ----------
+    slave_class : type
+        The FMU class (its ``MODEL_NAME``, ``DESCRIPTION``, ``VARIABLES``,
+        ``DEFAULT_STEP_SIZE`` and ``DEFAULT_STOP_TIME`` are read).
+    guid : str
+        The GUID to write (the build derives it from the FMU's content).
+    generation_tool : str
+        Written to ``generationTool``.
+
+    Returns
+    -------
+    bytes
+        UTF-8 XML, deterministic for the same arguments (no date is written).
+    """
+    variables = slave_class.VARIABLES
+    _check_table(variables)
+    root = Element("fmiModelDescription", {
+        "fmiVersion": "2.0",
+        "modelName": slave_class.MODEL_NAME,
+        "guid": guid,
+        "description": slave_class.DESCRIPTION,
+        "generationTool": generation_tool,
+        "variableNamingConvention": "structured",
+        "numberOfEventIndicators": "0",
+    })
+    SubElement(root, "CoSimulation", {
+        "modelIdentifier": slave_class.MODEL_NAME,
+        "needsExecutionTool": "true",
+        "canHandleVariableCommunicationStepSize": "true",
+        "canInterpolateInputs": "false",
+        "canBeInstantiatedOnlyOncePerProcess": "false",
+        "canNotUseMemoryManagementFunctions": "true",
+        "canGetAndSetFMUstate": "false",
+        "canSerializeFMUstate": "false",
+    })
+    _unit_definitions(root, variables)
+    categories = SubElement(root, "LogCategories")
+    for name, text in _LOG_CATEGORIES.items():
+        SubElement(categories, "Category", name=name, description=text)
+    SubElement(root, "DefaultExperiment", {
+        "startTime": "0.0",
+        "stopTime": repr(float(slave_class.DEFAULT_STOP_TIME)),
+        "stepSize": repr(float(slave_class.DEFAULT_STEP_SIZE)),
+    })
+    model_variables = SubElement(root, "ModelVariables")
+    for value_reference, var in enumerate(variables):
+        model_variables.append(_scalar_variable(var, value_reference))
+    _model_structure(root, variables)
+    _indent(root)
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + tostring(root, encoding="utf-8") + b"\n"
+
+
+def _indent(element: Element, level: int = 0) -> None:
+    pad = "\n" + "  " * level
+    if len(element):
+        element.text = pad + "  "
+        for child in element:
+            _indent(child, level + 1)
+        child.tail = pad
+    if level:
+        element.tail = pad
+
+
+_LOG_CATEGORIES = {
+    "logStatusWarning": "Log messages with fmi2Warning status.",
+    "logStatusError": "Log messages with fmi2Error status.",
+    "logStatusFatal": "Log messages with fmi2Fatal status.",
+    "logAll": "Log all messages.",
+}
+
+
+# ---------------------------------------------------------------------------
+# Source stamps (one interpreter per process: see module docstring)
+# ---------------------------------------------------------------------------
+
+def source_stamp(paths: Iterable[str]) -> str:
+    """SHA-256 (first 16 hex digits) of the given files' bytes, in sorted path order.
+
+    Parameters
+    ----------
+    paths : iterable of str
+        Files; each contributes its base name relative to its package and its bytes.
+    """
+    digest = hashlib.sha256()
+    for path in sorted(paths, key=lambda p: (os.path.basename(os.path.dirname(p)), os.path.basename(p))):
+        digest.update(os.path.basename(path).encode())
+        with open(path, "rb") as handle:
+            digest.update(handle.read())
+    return digest.hexdigest()[:16]
+
+
+def _package_files(package_dir: str) -> list[str]:
+    return [os.path.join(package_dir, name) for name in os.listdir(package_dir)
+            if name.endswith(".py")]
+
+
+def loaded_stamp() -> str:
+    """Stamp of the ``components`` package and this module as loaded in this process."""
+    import components  # the bundled copy, or whichever was imported first
+
+    files = _package_files(os.path.dirname(components.__file__)) + [os.path.abspath(__file__)]
+    return source_stamp(files)
+
+
+_STAMP_CACHE: dict[str, str] = {}
+
+
+def _check_stamp(resources: str | None) -> None:
+    if not resources:
+        return
+    stamp_path = os.path.join(resources, BUILD_STAMP_FILE)
+    if not os.path.exists(stamp_path):
+        return
+    with open(stamp_path, encoding="utf-8") as handle:
+        expected = handle.read().strip()
+    if "loaded" not in _STAMP_CACHE:
+        _STAMP_CACHE["loaded"] = loaded_stamp()
+    actual = _STAMP_CACHE["loaded"]
+    if actual != expected:
+        import components
+
+        raise RuntimeError(
+            f"this FMU was built with components/adapter sources {expected}, but sources "
+            f"{actual} are already loaded in this process (components from "
+            f"{os.path.dirname(components.__file__)}); rebuild the FMUs from one checkout "
+            f"(cosim build) or run them in separate processes")
+
+
+# ---------------------------------------------------------------------------
+# The slave
+# ---------------------------------------------------------------------------
+
+def _pythonfmu():
+    import pythonfmu
+    from pythonfmu import enums
+
+    return pythonfmu, enums
+
+
+_TYPE_CAST: dict[str, Callable[[Any], Any]] = {
+    "Real": float, "Integer": int, "Boolean": bool, "String": str,
+}
+
+
+class RigSlave(_pythonfmu()[0].Fmi2Slave):
+    """Base class of this project's FMUs: a variable table plus four hooks.
+
+    See the module docstring for the contract of ``configure``, ``start``,
+    ``step`` and ``feedthrough``.
+    """
+
+    MODEL_NAME: ClassVar[str] = ""
+    DESCRIPTION: ClassVar[str] = ""
+    VARIABLES: ClassVar[tuple[Var, ...]] = ()
+    DEFAULT_STEP_SIZE: ClassVar[float] = 5e-4
+    DEFAULT_STOP_TIME: ClassVar[float] = 1.0
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.modelName = self.MODEL_NAME
+        self.description = self.DESCRIPTION
+        table = self.VARIABLES
+        self._names = [v.name for v in table]
+        self._casts = [_TYPE_CAST[v.type] for v in table]
+        self._causality = [v.causality for v in table]
+        self._feedthrough_vrs = frozenset(
+            i for i, v in enumerate(table) if v.causality == "output" and v.depends_on)
+        self._output_vrs = frozenset(i for i, v in enumerate(table) if v.causality == "output")
+        self._tunable_vrs = frozenset(
+            i for i, v in enumerate(table)
+            if v.causality == "parameter" and v.effective_variability == "tunable")
+        self._real_outputs = [v.name for v in table if v.causality == "output" and v.type == "Real"]
+        self._input_names = [v.name for v in table if v.causality == "input"]
+        for var in table:
+            setattr(self, var.name, var.start)
+        self._register_table()
+        self._mode = "instantiated"     # instantiated | initialization | stepping | failed
+        self._time = 0.0
+        self._start_time = 0.0
+        self._dirty_init = True         # something was set since start() ran in init mode
+        self._dirty_inputs = False      # an input was set since feedthrough() ran
+        self._dirty_tunables = False
+        self._guarded(lambda: _check_stamp(self.resources), "instantiation")
+
+    # -- registration -------------------------------------------------------
+    def _register_table(self) -> None:
+        pythonfmu, enums = _pythonfmu()
+        classes = {"Real": pythonfmu.Real, "Integer": pythonfmu.Integer,
+                   "Boolean": pythonfmu.Boolean, "String": pythonfmu.String}
+        for var in self.VARIABLES:
+            variable = classes[var.type](
+                var.name,
+                causality=enums.Fmi2Causality[var.causality],
+                variability=enums.Fmi2Variability[var.effective_variability],
+                description=var.description,
+                getter=(lambda name=var.name: getattr(self, name)),
+                setter=(lambda value, name=var.name: setattr(self, name, value)),
+            )
+            self.register_variable(variable)
+
+    # -- values -------------------------------------------------------------
+    def _before_get(self, vrs) -> None:
+        if self._mode == "initialization" and self._dirty_init:
+            if any(vr in self._output_vrs for vr in vrs):
+                self._guarded(self._prepare, "initialization")
+        elif self._dirty_inputs and self._mode == "stepping":
+            if any(vr in self._feedthrough_vrs for vr in vrs):
+                self._dirty_inputs = False
+                self._guarded(self.feedthrough, "feedthrough")
+
+    def _get(self, vrs, wanted: Callable[[Any], Any]) -> list:
+        self._before_get(vrs)
+        names = self._names
+        return [wanted(getattr(self, names[vr])) for vr in vrs]
+
+    def _set(self, vrs, values) -> None:
+        names, casts, causality = self._names, self._casts, self._causality
+        for vr, value in zip(vrs, values):
+            setattr(self, names[vr], casts[vr](value))
+            if causality[vr] == "input":
+                self._dirty_inputs = True
+            if vr in self._tunable_vrs and self._mode == "stepping":
+                self._dirty_tunables = True
+        self._dirty_init = True
+
+    def get_real(self, vrs):
+        return self._get(vrs, float)
+
+    def get_integer(self, vrs):
+        return self._get(vrs, int)
+
+    def get_boolean(self, vrs):
+        return self._get(vrs, bool)
+
+    def get_string(self, vrs):
+        return self._get(vrs, str)
+
+    set_real = _set
+    set_integer = _set
+    set_boolean = _set
+    set_string = _set
+
+    def parameters_as(self, cls: type):
+        """Build dataclass ``cls`` from the attributes named like its fields."""
+        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(cls)
+                  if hasattr(self, f.name)}
+        return cls(**values)
+
+    # -- hooks (overridden by the FMUs) -----------------------------------------
+    def configure(self) -> None:
+        """Read and validate parameters; build the component."""
+
+    def start(self) -> None:
+        """Set the initial state and all outputs."""
+
+    def step(self, t: float, h: float) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def feedthrough(self) -> None:
+        """Recompute direct-feedthrough outputs from the current inputs."""
+
+    # -- FMI life cycle -----------------------------------------------------
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._start_time = float(start_time)
+        self._time = float(start_time)
+
+    def enter_initialization_mode(self):
+        self._mode = "initialization"
+        self._dirty_init = True
+
+    def exit_initialization_mode(self):
+        self._guarded(self._prepare, "initialization")
+        self._mode = "stepping"
+        self._dirty_inputs = False
+
+    def _prepare(self) -> None:
+        self.configure()
+        self.start()
+        self._dirty_init = False
+
+    def do_step(self, current_time, step_size):
+        if self._mode != "stepping":
+            self._fail(f"doStep called in state {self._mode!r}; expected after "
+                       f"exitInitializationMode")
+        if not math.isclose(current_time, self._time, rel_tol=1e-12, abs_tol=1e-12):
+            self._fail(f"expected currentCommunicationPoint = {self._time!r} but was "
+                       f"{current_time!r}")
+        if not step_size > 0.0:
+            self._fail(f"communicationStepSize must be positive but is {step_size!r}")
+        if self._dirty_tunables:
+            self._dirty_tunables = False
+            self._guarded(self.configure, f"t = {current_time!r} s (tunable parameter change)")
+        self._check_inputs_finite(current_time)
+        self._guarded(lambda: self.step(current_time, step_size), f"t = {current_time!r} s")
+        self._time = current_time + step_size
+        self._dirty_inputs = False
+        self._check_outputs_finite(current_time + step_size)
+        return True
+
+    def terminate(self):
+        self._mode = "terminated"
+
+    # -- guards ---------------------------------------------------------------
+    def _check_inputs_finite(self, t: float) -> None:
+        for name in self._input_names:
+            value = getattr(self, name)
+            if isinstance(value, float) and not math.isfinite(value):
+                self._fail(f"at t = {t!r} s: input {name} is {value!r}")
+
+    def _check_outputs_finite(self, t: float) -> None:
+        for name in self._real_outputs:
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                self._fail(f"at t = {t!r} s: output {name} is {value!r}")
+
+    def _guarded(self, action: Callable[[], None], where: str) -> None:
+        try:
+            action()
+        except _FmuFailure:
+            raise
+        except Exception as exc:  # report any model error through the FMU logger
+            self._fail(f"{where}: {exc}")
+
+    def _fail(self, message: str) -> None:
+        _, enums = _pythonfmu()
+        self._mode = "failed"
+        # pythonfmu passes log messages to the host as printf formats: escape '%'.
+        text = f"{self.MODEL_NAME} instance {self.instance_name!r}: {message}"
+        self.log(text.replace("%", "%%"), enums.Fmi2Status.error)
+        raise _FmuFailure(text)
+
+
+class _FmuFailure(RuntimeError):
+    """Raised (and turned into fmi2Error by pythonfmu) after the reason was logged."""
