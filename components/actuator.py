@@ -159,7 +159,11 @@ class ActuatorParameters:
 
 
 #: Vertical ballscrew drive, ideal (``parameters.md`` section 8: K_a1, +-8 V).
-HIP_DRIVE = ActuatorParameters(gain=321.5, u_max=8.0)
+#: Its mesh values (proposed; used only once backlash or inertia is set) give
+#: the same mesh frequency and damping rate against the reflected m0 = 48 kg
+#: as the thigh setting against 0.64 kg*m^2: 3.75e6 N/m and 7.5e3 N*s/m.
+HIP_DRIVE = ActuatorParameters(gain=321.5, u_max=8.0,
+                               mesh_stiffness=3.75e6, mesh_damping=7.5e3)
 
 #: Thigh worm-gear drive, ideal (``parameters.md`` section 8: K_a2, +-10 V).
 THIGH_DRIVE = ActuatorParameters(gain=18.85, u_max=10.0)

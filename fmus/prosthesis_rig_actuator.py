@@ -1,0 +1,130 @@
+"""Shared adapter of the LinearActuator and RotaryActuator FMUs.
+
+Both FMU types wrap the one component :class:`components.actuator.Actuator`;
+they differ only in names, units and default parameters.  This helper module
+(no ``MODEL_NAME``, so the build bundles it into every FMU instead of making
+an FMU of it) holds the variable table, built from a :class:`DriveUnits`, and
+the hooks.
+
+Direct feedthrough: an ideal drive (``backlash = 0``, ``drive_inertia = 0``)
+is algebraic, ``effort = gain * sat(u) - drive_damping * v_load``,
+``x_drive = x_load``, ``v_drive = v_load``, so ModelStructure declares
+``effort`` <- ``u``, ``v_load``; ``u_applied`` <- ``u``; ``x_drive`` <-
+``x_load``; ``v_drive`` <- ``v_load``, and :meth:`ActuatorSlave.feedthrough`
+recomputes them when an input was set.  With backlash or inertia only
+``u_applied`` really feeds through; the other outputs come from the drive
+state and the last step's mean mesh force.  The declaration is then a safe
+over-approximation (a master orders the drive before the plant either way,
+and no algebraic loop arises because the plant has no feedthrough).
+
+Outputs after ``doStep(t, h)``: ``effort`` is the mean mesh force over
+``[t, t + h]`` (impulse / h, see ``components.actuator``), the others belong
+to ``t + h``.  ``gain`` and ``u_max`` are tunable (they hold no state); the
+other parameters are fixed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from prosthesis_rig_fmi import RigSlave, Var
+
+from components.actuator import Actuator, ActuatorOutput, ActuatorParameters
+
+__all__ = ["DriveUnits", "LINEAR_UNITS", "ROTARY_UNITS", "actuator_variables", "ActuatorSlave"]
+
+
+@dataclass(frozen=True)
+class DriveUnits:
+    """FMI unit names of one drive type (load-side quantities)."""
+
+    effort: str
+    position: str
+    velocity: str
+    position_display: str
+    velocity_display: str
+    gain: str
+    inertia: str
+    damping: str
+    stiffness: str
+    effort_word: str
+
+
+LINEAR_UNITS = DriveUnits("N", "m", "m/s", "mm", "mm/s", "N/V", "kg", "N.s/m", "N/m", "force")
+ROTARY_UNITS = DriveUnits("N.m", "rad", "rad/s", "deg", "deg/s", "N.m/V", "kg.m2",
+                          "N.m.s/rad", "N.m/rad", "torque")
+
+
+def actuator_variables(units: DriveUnits, defaults: ActuatorParameters) -> tuple[Var, ...]:
+    """The FMI variable table of a drive FMU.
+
+    Parameters
+    ----------
+    units : DriveUnits
+        :data:`LINEAR_UNITS` or :data:`ROTARY_UNITS`.
+    defaults : ActuatorParameters
+        Start values of the parameters.
+    """
+    u, word = units, units.effort_word
+    return (
+        Var("u", "input", "Amplifier command voltage", unit="V", start=0.0),
+        Var("x_load", "input", "Load-side position (from the plant)", unit=u.position,
+            display_unit=u.position_display, start=0.0),
+        Var("v_load", "input", "Load-side velocity (from the plant)", unit=u.velocity,
+            display_unit=u.velocity_display, start=0.0),
+        Var("effort", "output", f"Drive {word} on the load; mean over the last step",
+            unit=u.effort, start=0.0, depends_on=("u", "v_load")),
+        Var("u_applied", "output", "Amplifier command after saturation", unit="V",
+            start=0.0, depends_on=("u",)),
+        Var("x_drive", "output", "Drive-side position reflected to the load", unit=u.position,
+            display_unit=u.position_display, start=0.0, depends_on=("x_load",)),
+        Var("v_drive", "output", "Drive-side velocity reflected to the load", unit=u.velocity,
+            display_unit=u.velocity_display, start=0.0, depends_on=("v_load",)),
+        Var("engaged", "output", "True while the gear flanks touch (always without backlash)",
+            type="Boolean", start=True),
+        Var("gain", "parameter", f"Amplifier and motor gain, {word} per volt", unit=u.gain,
+            start=defaults.gain, variability="tunable"),
+        Var("u_max", "parameter", "Amplifier input limit (symmetric)", unit="V",
+            start=defaults.u_max, variability="tunable"),
+        Var("backlash", "parameter", "Total width of the transmission dead zone",
+            unit=u.position, display_unit=u.position_display, start=defaults.backlash),
+        Var("drive_inertia", "parameter", "Drive-side inertia reflected to the load "
+            "(0 with backlash 0: ideal drive)", unit=u.inertia, start=defaults.drive_inertia),
+        Var("drive_damping", "parameter", "Drive-side viscous damping reflected to the load",
+            unit=u.damping, start=defaults.drive_damping),
+        Var("mesh_stiffness", "parameter", "Stiffness of the engaged mesh", unit=u.stiffness,
+            start=defaults.mesh_stiffness),
+        Var("mesh_damping", "parameter", "Damping of the engaged mesh (one-sided, never pulls)",
+            unit=u.damping, start=defaults.mesh_damping),
+        Var("backdrive_friction", "parameter", "Worm-gear back-drive Coulomb friction per "
+            "unit transmitted effort (0: off)", unit="1", start=defaults.backdrive_friction),
+    )
+
+
+class ActuatorSlave(RigSlave):
+    """Hooks shared by both drive FMUs; subclasses set the names and the table."""
+
+    def configure(self) -> None:
+        params = self.parameters_as(ActuatorParameters)
+        drive = getattr(self, "_drive", None)
+        if drive is not None and drive.ideal == params.ideal:
+            drive.params = params     # a tunable change keeps the drive state
+        else:
+            self._drive = Actuator(params)
+
+    def start(self) -> None:
+        self._drive.reset(self.x_load, self.v_load)
+        self._write(self._drive.outputs(self.u, self.x_load, self.v_load))
+
+    def step(self, t: float, h: float) -> None:
+        self._write(self._drive.step(self.u, self.x_load, self.v_load, h))
+
+    def feedthrough(self) -> None:
+        self._write(self._drive.outputs(self.u, self.x_load, self.v_load))
+
+    def _write(self, out: ActuatorOutput) -> None:
+        self.effort = out.effort
+        self.u_applied = out.u_applied
+        self.x_drive = out.x_drive
+        self.v_drive = out.v_drive
+        self.engaged = out.engaged

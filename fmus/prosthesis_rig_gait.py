@@ -1,0 +1,70 @@
+"""GaitReference FMU: hip and thigh references of normal walking.
+
+Physics in ``components.gait`` (built-in cycle: csu-hmc/GaitAnalysisToolKit
+treadmill trial, Apache-2.0, Fourier fit of ``research/parameters.md``
+section 6).  The outputs depend on time only (no inputs): after
+``doStep(t, h)`` they are the reference at ``t + h``, after initialization
+the reference at the start time.  ``profile`` names a user's CSV cycle
+(see ``components.gait.load_gait_profile``; relative paths are taken from
+the working directory); empty means the built-in normal walk.
+"""
+
+from prosthesis_rig_fmi import RigSlave, Var
+
+from components.gait import (NORMAL_WALK, GaitParameters, GaitReference, GaitSample,
+                             load_gait_profile)
+
+__all__ = ["GaitReferenceFmu"]
+
+_DEFAULTS = GaitParameters()
+
+
+class GaitReferenceFmu(RigSlave):
+    """Smooth periodic q1/q2 references with exact first and second derivatives."""
+
+    MODEL_NAME = "GaitReference"
+    DESCRIPTION = "Hip displacement and thigh angle references of normal walking"
+    VARIABLES = (
+        Var("q1_ref", "output", "Hip slide position reference (positive down)", unit="m",
+            display_unit="mm", start=0.0),
+        Var("q1_ref_dot", "output", "Hip slide velocity reference", unit="m/s",
+            display_unit="mm/s", start=0.0),
+        Var("q1_ref_ddot", "output", "Hip slide acceleration reference", unit="m/s2", start=0.0),
+        Var("q2_ref", "output", "Thigh angle reference from the horizontal", unit="rad",
+            display_unit="deg", start=0.0),
+        Var("q2_ref_dot", "output", "Thigh angular velocity reference", unit="rad/s",
+            display_unit="deg/s", start=0.0),
+        Var("q2_ref_ddot", "output", "Thigh angular acceleration reference", unit="rad/s2",
+            display_unit="deg/s2", start=0.0),
+        Var("phase", "output", "Gait cycle fraction from right heel strike, 0..1", unit="1",
+            start=0.0),
+        Var("stride_period", "parameter", "Duration of one gait cycle", unit="s",
+            start=_DEFAULTS.stride_period),
+        Var("hip_offset", "parameter", "q1 about which the hip oscillates (manual bias)",
+            unit="m", display_unit="mm", start=_DEFAULTS.hip_offset),
+        Var("thigh_offset", "parameter", "Offset added to the thigh angle from the vertical",
+            unit="rad", display_unit="deg", start=_DEFAULTS.thigh_offset),
+        Var("hip_scale", "parameter", "Factor on the hip oscillation", unit="1",
+            start=_DEFAULTS.hip_scale),
+        Var("thigh_scale", "parameter", "Factor on the thigh oscillation about its mean",
+            unit="1", start=_DEFAULTS.thigh_scale),
+        Var("ramp_time", "parameter", "Duration of the smooth amplitude ramp from rest",
+            unit="s", start=_DEFAULTS.ramp_time),
+        Var("profile", "parameter", "CSV file of a user's gait cycle (empty: built-in "
+            "normal walk)", type="String", start=""),
+    )
+
+    def configure(self) -> None:
+        profile = load_gait_profile(self.profile) if self.profile else NORMAL_WALK
+        self._reference = GaitReference(self.parameters_as(GaitParameters), profile)
+
+    def start(self) -> None:
+        self._write(self._reference.evaluate(self._start_time))
+
+    def step(self, t: float, h: float) -> None:
+        self._write(self._reference.evaluate(t + h))
+
+    def _write(self, sample: GaitSample) -> None:
+        for name in ("q1_ref", "q1_ref_dot", "q1_ref_ddot", "q2_ref", "q2_ref_dot",
+                     "q2_ref_ddot", "phase"):
+            setattr(self, name, getattr(sample, name))

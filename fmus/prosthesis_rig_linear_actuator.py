@@ -1,0 +1,20 @@
+"""LinearActuator FMU: the vertical ballscrew drive (N, m, m/s).
+
+Adapter in ``prosthesis_rig_actuator``; physics in ``components.actuator``.
+Defaults: the ideal hip drive, K_a1 = 321.5 N/V, +-8 V
+(``research/parameters.md`` section 8).
+"""
+
+from prosthesis_rig_actuator import LINEAR_UNITS, ActuatorSlave, actuator_variables
+
+from components.actuator import HIP_DRIVE
+
+__all__ = ["LinearActuator"]
+
+
+class LinearActuator(ActuatorSlave):
+    """Servo amplifier, ballscrew drive and backlash on the vertical slide."""
+
+    MODEL_NAME = "LinearActuator"
+    DESCRIPTION = "Linear servo drive with amplifier saturation, drive inertia and backlash"
+    VARIABLES = actuator_variables(LINEAR_UNITS, HIP_DRIVE)

@@ -1,0 +1,22 @@
+"""RotaryActuator FMU: the thigh worm-gear drive (N.m, rad, rad/s).
+
+Adapter in ``prosthesis_rig_actuator``; physics in ``components.actuator``.
+Defaults: the ideal thigh drive, K_a2 = 18.85 N*m/V, +-10 V
+(``research/parameters.md`` section 8), with the backlash scenario's mesh
+(5e4 N*m/rad, 100 N*m*s/rad, ``research/feasibility.md``) ready for when
+``backlash`` and ``drive_inertia`` are set.
+"""
+
+from prosthesis_rig_actuator import ROTARY_UNITS, ActuatorSlave, actuator_variables
+
+from components.actuator import THIGH_DRIVE
+
+__all__ = ["RotaryActuator"]
+
+
+class RotaryActuator(ActuatorSlave):
+    """Servo amplifier, worm-gear drive and backlash on the thigh axis."""
+
+    MODEL_NAME = "RotaryActuator"
+    DESCRIPTION = "Rotary servo drive with amplifier saturation, drive inertia and backlash"
+    VARIABLES = actuator_variables(ROTARY_UNITS, THIGH_DRIVE)
