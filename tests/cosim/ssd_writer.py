@@ -1,0 +1,139 @@
+"""Write small schema-valid SSD/SSV/SSM files and SSP archives for the tests."""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+SSD_NS = ('xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" '
+          'xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon" '
+          'xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" '
+          'xmlns:ssm="http://ssp-standard.org/SSP1/SystemStructureParameterMapping"')
+
+
+def a(v):
+    return quoteattr(str(v))
+
+
+def connector(name, kind, type_="Real", unit=None):
+    u = f" unit={a(unit)}" if unit else ""
+    return (f'<ssd:Connector name={a(name)} kind={a(kind)}>'
+            f'<ssc:{type_}{u}/></ssd:Connector>')
+
+
+def parameter(name, type_, value, unit=None):
+    attr = "name" if type_ == "Enumeration" else "value"
+    if isinstance(value, bool):
+        value = "true" if value else "false"
+    u = f" unit={a(unit)}" if unit else ""
+    return f'<ssv:Parameter name={a(name)}><ssv:{type_} {attr}={a(value)}{u}/></ssv:Parameter>'
+
+
+def parameter_set(params, name="set"):
+    body = "".join(parameter(*p) for p in params)
+    return f'<ssv:ParameterSet version="1.0" name={a(name)}><ssv:Parameters>{body}</ssv:Parameters></ssv:ParameterSet>'
+
+
+def ssv_file(params):
+    return ('<?xml version="1.0" encoding="UTF-8"?>\n'
+            + parameter_set(params).replace(
+                "<ssv:ParameterSet ",
+                '<ssv:ParameterSet xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" ', 1))
+
+
+def binding(params=None, source=None, prefix=None, mapping=None):
+    attrs = ""
+    if source:
+        attrs += f" source={a(source)}"
+    if prefix:
+        attrs += f" prefix={a(prefix)}"
+    body = ""
+    if params is not None:
+        body += f"<ssd:ParameterValues>{parameter_set(params)}</ssd:ParameterValues>"
+    if mapping is not None:
+        entries = "".join(
+            f'<ssm:MappingEntry source={a(s)} target={a(t)}>{tr}</ssm:MappingEntry>'
+            for s, t, tr in mapping)
+        body += (f'<ssd:ParameterMapping><ssm:ParameterMapping version="1.0">'
+                 f'{entries}</ssm:ParameterMapping></ssd:ParameterMapping>')
+    return f"<ssd:ParameterBinding{attrs}>{body}</ssd:ParameterBinding>"
+
+
+def component(name, source, connectors, bindings=()):
+    cons = "".join(connector(*c) for c in connectors)
+    pbs = "".join(bindings)
+    pbs = f"<ssd:ParameterBindings>{pbs}</ssd:ParameterBindings>" if pbs else ""
+    return (f'<ssd:Component name={a(name)} source={a(source)}>'
+            f'<ssd:Connectors>{cons}</ssd:Connectors>{pbs}</ssd:Component>')
+
+
+def connection(start, end, transformation="", suppress=False):
+    se, sc = start.split(".", 1)
+    ee, ec = end.split(".", 1)
+    s = ' suppressUnitConversion="true"' if suppress else ""
+    return (f'<ssd:Connection startElement={a(se)} startConnector={a(sc)} '
+            f'endElement={a(ee)} endConnector={a(ec)}{s}>{transformation}</ssd:Connection>')
+
+
+def linear(factor, offset=0.0):
+    return f'<ssc:LinearTransformation factor={a(factor)} offset={a(offset)}/>'
+
+
+UNITS = {
+    "degC": ('K="1"', 1.0, 273.15),
+    "K": ('K="1"', 1.0, 0.0),
+    "m": ('m="1"', 1.0, 0.0),
+    "mm": ('m="1"', 0.001, 0.0),
+    "s": ('s="1"', 1.0, 0.0),
+}
+
+
+def ssd(components, connections=(), *, units=(), start=None, stop=None,
+        step=None, system_bindings=(), order=None, version="1.0",
+        name="test"):
+    comps = "".join(components)
+    conns = "".join(connections)
+    conns = f"<ssd:Connections>{conns}</ssd:Connections>" if conns else ""
+    pbs = "".join(system_bindings)
+    pbs = f"<ssd:ParameterBindings>{pbs}</ssd:ParameterBindings>" if pbs else ""
+    ann = ""
+    if order is not None:
+        ann = ('<ssd:Annotations><ssc:Annotation type="org.prosthesis-rig.stepping">'
+               f'<rig:Stepping xmlns:rig="urn:org.prosthesis-rig" order={a(" ".join(order))}/>'
+               '</ssc:Annotation></ssd:Annotations>')
+    us = ""
+    if units:
+        us = "<ssd:Units>" + "".join(
+            f'<ssc:Unit name={a(u)}><ssc:BaseUnit {UNITS[u][0]} factor={a(UNITS[u][1])} '
+            f'offset={a(UNITS[u][2])}/></ssc:Unit>' for u in units) + "</ssd:Units>"
+    de = ""
+    if start is not None or stop is not None or step is not None:
+        attrs = ""
+        if start is not None:
+            attrs += f" startTime={a(start)}"
+        if stop is not None:
+            attrs += f" stopTime={a(stop)}"
+        inner = ""
+        if step is not None:
+            inner = ('<ssd:Annotations><ssc:Annotation type="org.prosthesis-rig.experiment">'
+                     f'<rig:Experiment xmlns:rig="urn:org.prosthesis-rig" stepSize={a(step)}/>'
+                     '</ssc:Annotation></ssd:Annotations>')
+        de = f"<ssd:DefaultExperiment{attrs}>{inner}</ssd:DefaultExperiment>"
+    return (f'<?xml version="1.0" encoding="UTF-8"?>\n'
+            f'<ssd:SystemStructureDescription {SSD_NS} version={a(version)} name={a(name)}>'
+            f'<ssd:System name="root">{pbs}<ssd:Elements>{comps}</ssd:Elements>{conns}{ann}</ssd:System>'
+            f'{us}{de}</ssd:SystemStructureDescription>\n')
+
+
+def write_ssp(path, ssd_text, files=None):
+    """Write an .ssp archive with SystemStructure.ssd and `files` {arcname: Path|str}."""
+    path = Path(path)
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("SystemStructure.ssd", ssd_text)
+        for arc, src in (files or {}).items():
+            if isinstance(src, Path):
+                zf.write(src, arc)
+            else:
+                zf.writestr(arc, src)
+    return path
