@@ -71,15 +71,20 @@ def default_fmu_dir() -> Path:
 
 
 def _import_script(script: Path):
-    """Import an FMU script with ``fmus/`` on sys.path (as inside the FMU)."""
+    """Import an FMU script privately, with ``fmus/`` on sys.path (as inside the FMU).
+
+    The module is registered under a private name so that the build never shares
+    module objects with FMUs that pythonfmu later loads into this process.
+    """
+    name = f"_cosim_build_{script.stem}"
+    cached = sys.modules.get(name)
+    if cached is not None and getattr(cached, "__file__", None) == str(script):
+        return cached
     folder = str(script.parent)
     added = folder not in sys.path
     if added:
         sys.path.insert(0, folder)
     try:
-        name = script.stem
-        if name in sys.modules and getattr(sys.modules[name], "__file__", None) == str(script):
-            return sys.modules[name]
         spec = importlib.util.spec_from_file_location(name, script)
         module = importlib.util.module_from_spec(spec)
         sys.modules[name] = module
@@ -88,6 +93,15 @@ def _import_script(script: Path):
     finally:
         if added:
             sys.path.remove(folder)
+
+
+def _ensure_adapter_importable(folder: Path) -> None:
+    """Make ``import prosthesis_rig_fmi`` work for the scripts being imported."""
+    if _ADAPTER_MODULE not in sys.modules:
+        spec = importlib.util.spec_from_file_location(_ADAPTER_MODULE, folder / f"{_ADAPTER_MODULE}.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[_ADAPTER_MODULE] = module
+        spec.loader.exec_module(module)
 
 
 def _slave_class(module):
@@ -117,11 +131,6 @@ def find_fmu_sources(folder: Path | None = None) -> list[FmuSource]:
         if cls is not None:
             sources.append(FmuSource(script, cls.MODEL_NAME, cls.__name__))
     return sources
-
-
-def _ensure_adapter_importable(folder: Path) -> None:
-    if _ADAPTER_MODULE not in sys.modules:
-        _import_script(folder / f"{_ADAPTER_MODULE}.py")
 
 
 def _helper_modules(folder: Path, fmu_scripts: set[Path]) -> list[Path]:

@@ -31,7 +31,11 @@ Every variable's value lives in the attribute of the same name.  The base class
 guards ``do_step`` the way the Modelica Reference-FMUs do (the communication
 point must continue where the last step ended, the step must be positive),
 checks that every Real output is finite after each step, and turns an
-exception from a hook into a message on the FMU logger followed by fmi2Error.
+exception from a hook into a message on the FMU logger followed by an FMI
+failure.  Note: pythonfmu 0.7.0 reports every Python exception as fmi2Fatal
+(status 4), not fmi2Error; and after a fatal failure, instantiating further
+pythonfmu FMUs in the same process can crash it, so tests of failing FMUs run
+the failing simulation in a subprocess.
 
 This module is bundled into every FMU next to its script, together with the
 ``components`` package.  pythonfmu runs all FMUs of a process in one Python
@@ -615,10 +619,14 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     def _guarded(self, action: Callable[[], None], where: str) -> None:
         try:
             action()
+            return
         except _FmuFailure:
             raise
         except Exception as exc:  # report any model error through the FMU logger
-            self._fail(f"{where}: {exc}")
+            message = f"{where}: {exc}"
+        # Raised outside the handler on purpose: pythonfmu 0.7.0 mishandles the
+        # reference counts of chained exceptions (a later instantiation segfaults).
+        self._fail(message)
 
     def _fail(self, message: str) -> None:
         _, enums = _pythonfmu()

@@ -1,0 +1,147 @@
+"""The FMU adapter base and the build: generated modelDescription, hooks, guards."""
+
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave
+from fmpy.validation import validate_fmu
+
+from cosim.build import build_fmu
+
+SCRIPT = Path(__file__).parent / "scripts" / "prosthesis_rig_test_gain.py"
+COMPONENTS = Path(__file__).parents[2] / "components"
+
+
+@pytest.fixture(scope="module")
+def gain_fmu(tmp_path_factory):
+    return build_fmu(SCRIPT, tmp_path_factory.mktemp("adapter"))
+
+
+class Instance:
+    """A started FMU2Slave with name -> value reference lookup."""
+
+    def __init__(self, path, name="g1", **parameters):
+        self.md = read_model_description(path)
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=extract(path),
+                             modelIdentifier=self.md.coSimulation.modelIdentifier,
+                             instanceName=name)
+        self.fmu.instantiate(loggingOn=True)
+        self.fmu.setupExperiment(startTime=0.0)
+        for key, value in parameters.items():
+            self.fmu.setReal([self.vr[key]], [value])
+
+    def real(self, name):
+        return self.fmu.getReal([self.vr[name]])[0]
+
+    def set(self, name, value):
+        self.fmu.setReal([self.vr[name]], [value])
+
+    def close(self):
+        try:
+            self.fmu.terminate()
+        finally:
+            self.fmu.freeInstance()
+
+
+def test_model_description_validates_with_no_problems(gain_fmu):
+    assert validate_fmu(str(gain_fmu)) == []
+
+
+def test_model_description_declares_units_descriptions_and_dependencies(gain_fmu):
+    md = read_model_description(gain_fmu)
+    assert all(v.description for v in md.modelVariables)
+    by_name = {v.name: v for v in md.modelVariables}
+    assert by_name["u"].declaredType is None and by_name["u"].unit == "m"
+    assert by_name["y"].displayUnit == "mm"
+    deps = {u.variable.name: [d.name for d in u.dependencies] for u in md.outputs}
+    assert deps == {"y": ["u"], "x": [], "flag": []}
+    assert [u.variable.name for u in md.initialUnknowns] == ["y", "x", "flag"]
+    units = {u.name: u for u in md.unitDefinitions}
+    assert units["m"].displayUnits[0].name == "mm" and units["m"].displayUnits[0].factor == 1000.0
+
+
+def test_build_is_byte_reproducible(gain_fmu, tmp_path):
+    again = build_fmu(SCRIPT, tmp_path)
+    assert again.read_bytes() == gain_fmu.read_bytes(), "two builds of the same sources differ"
+
+
+def test_build_bundles_components_and_adapter(gain_fmu):
+    names = zipfile.ZipFile(gain_fmu).namelist()
+    for member in ("resources/prosthesis_rig_test_gain.py", "resources/prosthesis_rig_fmi.py",
+                   "resources/components/__init__.py", "resources/pythonfmu/fmi2slave.py",
+                   "resources/slavemodule.txt", "resources/build_stamp.txt",
+                   "binaries/linux64/AdapterTestGain.so"):
+        assert member in names, f"{member} missing from the FMU"
+
+
+def test_output_with_feedthrough_follows_input_without_a_step(gain_fmu):
+    inst = Instance(gain_fmu, k=3.0)
+    try:
+        inst.fmu.enterInitializationMode()
+        inst.set("u", 2.0)
+        assert inst.real("y") == 6.0, "initial output must be computed from the input"
+        inst.fmu.exitInitializationMode()
+        inst.set("u", -1.5)
+        assert inst.real("y") == -4.5
+        assert inst.real("x") == 0.0, "a state output must not change without doStep"
+        inst.fmu.doStep(0.0, 0.5)
+        assert inst.real("x") == -0.75
+    finally:
+        inst.close()
+
+
+def test_impossible_parameter_fails_initialization_naming_it(gain_fmu, capfd):
+    inst = Instance(gain_fmu, k=-1.0)
+    inst.fmu.enterInitializationMode()
+    with pytest.raises(FMICallException):
+        inst.fmu.exitInitializationMode()
+    inst.fmu.freeInstance()
+    out = capfd.readouterr().out
+    assert "parameter k must be positive; got -1.0" in out
+    assert "AdapterTestGain instance 'g1'" in out
+
+
+def test_do_step_refuses_a_discontinuous_communication_point(gain_fmu, capfd):
+    inst = Instance(gain_fmu)
+    inst.fmu.enterInitializationMode()
+    inst.fmu.exitInitializationMode()
+    inst.fmu.doStep(0.0, 0.25)
+    with pytest.raises(FMICallException):
+        inst.fmu.doStep(0.5, 0.25)
+    inst.fmu.freeInstance()
+    assert "expected currentCommunicationPoint = 0.25 but was 0.5" in capfd.readouterr().out
+
+
+def test_fmu_refuses_to_run_beside_other_components_sources(tmp_path):
+    # In a fresh process (pythonfmu shares one interpreter per process, which is
+    # exactly the trap under test): load the project's components, then an FMU
+    # built from a changed copy of them.
+    changed = tmp_path / "components"
+    shutil.copytree(COMPONENTS, changed, ignore=shutil.ignore_patterns("__pycache__"))
+    with open(changed / "__init__.py", "a") as handle:
+        handle.write("\n# a different version\n")
+    other = build_fmu(SCRIPT, tmp_path / "fmu", components_dir=changed)
+    program = f"""
+import components
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+md = read_model_description({str(other)!r})
+fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract({str(other)!r}),
+                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="other")
+try:
+    fmu.instantiate(loggingOn=True)
+except Exception as exc:
+    print("refused:", exc)
+"""
+    run = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True,
+                         timeout=120)
+    assert "refused:" in run.stdout, run.stdout + run.stderr
+    assert "are already loaded in this process" in run.stdout
+    assert str(COMPONENTS) in run.stdout, "the message must say where the loaded sources are"
