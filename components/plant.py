@@ -310,8 +310,10 @@ def plant_outputs(x, p: PlantParameters) -> PlantOutputs:
         Fe, Fx in N, z_foot in m, in_contact, energy in J (gravity potential zero
         with all centres of mass at the level of the slide's zero, z = 0).
     """
-    k = _constants(p)
-    state = tuple(float(v) for v in x)
+    return _outputs(_constants(p), tuple(float(v) for v in x))
+
+
+def _outputs(k: PlantConstants, state) -> PlantOutputs:
     q1, q2, q3, qd1, qd2, qd3 = state
     fe, penetration, jx2, jx3 = _normal_force(k, state)
     slip = jx2 * qd2 + jx3 * qd3 + k.belt_speed
@@ -401,6 +403,10 @@ class PlantIntegrator:
             state = _rk4_step(k, state, f1, tau2, hi)
             state = _belt_friction_flow(k, state, half)
         return state
+
+    def outputs(self, x) -> PlantOutputs:
+        """:func:`plant_outputs` of state ``x`` with this integrator's parameters."""
+        return _outputs(self.constants, tuple(float(v) for v in x))
 
     def simulate(self, x0, u, duration: float, h: float) -> np.ndarray:
         """States at 0, h, 2h, ..., duration with a constant input ``u``.
