@@ -403,10 +403,10 @@ def _check_phases(path: Path, rows, phase: np.ndarray) -> None:
     for (line, _), previous, current in zip(rows[1:], phase[:-1], phase[1:]):
         if not current > previous:
             raise ValueError(f"{path}, line {line}: phases not increasing: "
-                             f"{current!r} after {previous!r}")
+                             f"{float(current)!r} after {float(previous)!r}")
     for (line, _), value, expected in ((rows[0], phase[0], 0.0), (rows[-1], phase[-1], 1.0)):
         if value != expected:
-            raise ValueError(f"{path}, line {line}: phase {value!r}; expected {expected} "
+            raise ValueError(f"{path}, line {line}: phase {float(value)!r}; expected {expected} "
                              f"(the rows must cover one cycle from phase 0 to phase 1)")
 
 
@@ -417,5 +417,5 @@ def _check_periodic(path: Path, rows, hip_mm: np.ndarray, thigh_deg: np.ndarray)
     for name, values, tolerance, unit in checks:
         if abs(values[-1] - values[0]) > tolerance:
             raise ValueError(f"{path}, line {line}: non-periodic ends: {name} at phase 1 "
-                             f"is {values[-1]!r} but {values[0]!r} at phase 0 (tolerance "
+                             f"is {float(values[-1])!r} but {float(values[0])!r} at phase 0 (tolerance "
                              f"{tolerance} {unit})")
