@@ -65,7 +65,8 @@ def component(name, source, connectors, bindings=()):
     pbs = "".join(bindings)
     pbs = f"<ssd:ParameterBindings>{pbs}</ssd:ParameterBindings>" if pbs else ""
     return (f'<ssd:Component name={a(name)} source={a(source)}>'
-            f'<ssd:Connectors>{cons}</ssd:Connectors>{pbs}</ssd:Component>')
+            + (f'<ssd:Connectors>{cons}</ssd:Connectors>' if cons else '')
+            + f'{pbs}</ssd:Component>')
 
 
 def connection(start, end, transformation="", suppress=False):
