@@ -325,6 +325,5 @@ def _run_build(args) -> int:
             from cosim import systems
         except ImportError:
             return 0
-        for path in systems.package_all(fmus, force=args.force):
-            print(f"packaged {path}")
+        systems.package_all(fmus, force=args.force, report=print)
     return 0

@@ -1,0 +1,204 @@
+"""This project's scenario archives: packaging ``ssp/*.ssp`` from their sources.
+
+Sources, all under ``ssp/``:
+
+* ``rpbc.ssd`` and ``smc.ssd``: one topology per controller (schema-valid SSDs);
+* ``parameters/*.ssv``: parameter sets shared by scenarios;
+* ``scenarios.json``: each scenario's topology, the parameter sets it binds (in
+  order: later ones win), its own parameter values, and the seeded factors of
+  the off-nominal controller models.
+
+:func:`package` writes ``ssp/<scenario>.ssp`` (SSP 1.0 layout: the SSD as
+``SystemStructure.ssd`` at the root, FMUs and .ssv files under ``resources/``)
+with the scenario's ParameterBindings added at system level, the last one
+being the generated ``resources/scenario.ssv``.  Archives are deterministic and
+carry the hash of everything they were made from, so :func:`package` rebuilds
+only what is stale.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+from cosim.build import project_root
+
+__all__ = ["ssp_dir", "load_scenarios", "is_project_system", "package", "package_all",
+           "scenario_parameters"]
+
+_NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+}
+for _prefix, _uri in _NS.items():
+    ET.register_namespace(_prefix, _uri)
+
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+_HASH_MEMBER = "extra/org.prosthesis-rig/source_hash.txt"
+
+
+def ssp_dir() -> Path:
+    """The folder holding the system sources and the packaged archives."""
+    return project_root() / "ssp"
+
+
+def load_scenarios() -> dict[str, dict]:
+    """The scenario table of ``ssp/scenarios.json`` (keys starting with ``_`` dropped)."""
+    table = json.loads((ssp_dir() / "scenarios.json").read_text())
+    return {name: entry for name, entry in table.items() if not name.startswith("_")}
+
+
+def is_project_system(path: Path | str) -> bool:
+    """True if ``path`` names one of this project's scenario archives."""
+    path = Path(path)
+    return (path.suffix == ".ssp" and path.resolve().parent == ssp_dir().resolve()
+            and path.stem in load_scenarios())
+
+
+def _fmu_sources(ssd: ET.Element) -> list[str]:
+    return [c.get("source") for c in ssd.iter(f"{{{_NS['ssd']}}}Component")]
+
+
+def _default_starts(fmu: Path) -> dict[str, str]:
+    with zipfile.ZipFile(fmu) as archive:
+        root = ET.fromstring(archive.read("modelDescription.xml"))
+    starts = {}
+    for var in root.iter("ScalarVariable"):
+        for child in var:
+            if child.get("start") is not None:
+                starts[var.get("name")] = child.get("start")
+    return starts
+
+
+def scenario_parameters(entry: dict, fmus: dict[str, Path]) -> dict[str, float]:
+    """The values of a scenario's own ``scenario.ssv``: ``parameters`` plus perturbed defaults.
+
+    Parameters
+    ----------
+    entry : dict
+        One scenario of ``scenarios.json``.
+    fmus : dict
+        Component name -> built FMU path (the perturbed component's defaults are read there).
+    """
+    values = {name: float(value) for name, value in entry.get("parameters", {}).items()}
+    perturb = entry.get("perturb")
+    if perturb:
+        component = perturb["component"]
+        starts = _default_starts(fmus[component])
+        for name, factor in perturb["factors"].items():
+            if name not in starts:
+                raise ValueError(f"scenario perturbs {component}.{name}, which the FMU "
+                                 f"{fmus[component].name} does not have")
+            values[f"{component}.{name}"] = float(starts[name]) * float(factor)
+    return values
+
+
+def _ssv_bytes(name: str, values: dict[str, float]) -> bytes:
+    root = ET.Element(f"{{{_NS['ssv']}}}ParameterSet", {"version": "1.0", "name": name})
+    params = ET.SubElement(root, f"{{{_NS['ssv']}}}Parameters")
+    for key in sorted(values):
+        param = ET.SubElement(params, f"{{{_NS['ssv']}}}Parameter", {"name": key})
+        ET.SubElement(param, f"{{{_NS['ssv']}}}Real", {"value": repr(values[key])})
+    ET.indent(root)
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root) + b"\n"
+
+
+def _ssd_bytes(topology: Path, bindings: list[str], description: str) -> bytes:
+    tree = ET.parse(topology)
+    system = tree.getroot().find("ssd:System", _NS)
+    system.set("description", description)
+    node = ET.Element(f"{{{_NS['ssd']}}}ParameterBindings")
+    for source in bindings:
+        ET.SubElement(node, f"{{{_NS['ssd']}}}ParameterBinding", {"source": source})
+    position = 1 if system.find("ssd:Connectors", _NS) is not None else 0
+    system.insert(position, node)
+    ET.indent(tree.getroot())
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(tree.getroot()) + b"\n"
+
+
+def _members(name: str, entry: dict, fmu_paths: list[Path]) -> dict[str, bytes]:
+    root = ssp_dir()
+    topology = root / entry["system"]
+    by_file = {p.name: p for p in fmu_paths}
+    sources = _fmu_sources(ET.parse(topology).getroot())
+    components = {c.get("name"): by_file[Path(c.get("source")).name]
+                  for c in ET.parse(topology).getroot().iter(f"{{{_NS['ssd']}}}Component")}
+    members = {f"resources/{Path(s).name}": by_file[Path(s).name].read_bytes() for s in sources}
+    bindings = []
+    for ssv in entry.get("parameter_sets", []):
+        members[f"resources/{ssv}"] = (root / "parameters" / ssv).read_bytes()
+        bindings.append(f"resources/{ssv}")
+    values = scenario_parameters(entry, components)
+    if values:
+        members["resources/scenario.ssv"] = _ssv_bytes(name, values)
+        bindings.append("resources/scenario.ssv")
+    members["SystemStructure.ssd"] = _ssd_bytes(topology, bindings,
+                                                entry.get("description", name))
+    return members
+
+
+def _hash(members: dict[str, bytes]) -> bytes:
+    digest = hashlib.sha256(Path(__file__).read_bytes())
+    for key in sorted(members):
+        digest.update(key.encode() + b"\0" + members[key] + b"\0")
+    return digest.hexdigest().encode()
+
+
+def _stored_hash(path: Path) -> bytes | None:
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return archive.read(_HASH_MEMBER)
+    except (OSError, KeyError, zipfile.BadZipFile):
+        return None
+
+
+def _write(path: Path, members: dict[str, bytes]) -> None:
+    tmp = path.with_suffix(".ssp.tmp")
+    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+        for key in sorted(members):
+            info = zipfile.ZipInfo(key, date_time=_ZIP_DATE)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            archive.writestr(info, members[key])
+    tmp.replace(path)
+
+
+def package(ssp_path: Path | str, fmu_paths: list[Path], *, force: bool = False,
+            report=print) -> Path:
+    """Write the scenario archive ``ssp_path`` if it is missing or stale.
+
+    Parameters
+    ----------
+    ssp_path : path
+        ``ssp/<scenario>.ssp`` of this project.
+    fmu_paths : list of Path
+        The built FMUs (see ``cosim.build.build_all``).
+    force : bool
+        Rewrite even if up to date.
+    report : callable or None
+        Called with one line when an archive is written.
+    """
+    ssp_path = Path(ssp_path)
+    scenarios = load_scenarios()
+    if ssp_path.stem not in scenarios:
+        raise ValueError(f"{ssp_path}: no scenario {ssp_path.stem!r} in ssp/scenarios.json; "
+                         f"known: {', '.join(sorted(scenarios))}")
+    members = _members(ssp_path.stem, scenarios[ssp_path.stem], fmu_paths)
+    digest = _hash(members)
+    if force or _stored_hash(ssp_path) != digest:
+        members[_HASH_MEMBER] = digest
+        _write(ssp_path, members)
+        if report:
+            report(f"packaged {ssp_path}")
+    return ssp_path
+
+
+def package_all(fmu_paths: list[Path], *, force: bool = False, report=None) -> list[Path]:
+    """Package every scenario of ``ssp/scenarios.json``; returns the archive paths."""
+    return [package(ssp_dir() / f"{name}.ssp", fmu_paths, force=force, report=report)
+            for name in load_scenarios()]
