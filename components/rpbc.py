@@ -37,7 +37,7 @@ w_a = K_a u_a - F_a (Eq. (4)), the controller adds F_a to w_a: row 1 gets +Fe
 
 Knee acceleration estimate a3_hat (Remark 2): 0 (``KNEE_ACCEL_ZERO``, the
 paper's simpler choice, with rho_2 covering M_12 a_u) or the backward
-difference of q3_dot across samples (``KNEE_ACCEL_DIFFERENCE``,
+low-pass filtered difference of q3_dot across samples (``KNEE_ACCEL_DIFFERENCE``,
 :class:`KneeAccelerationEstimator`).
 
 Outputs besides u: s_a; the Lyapunov function of Eq. (9),
@@ -84,6 +84,7 @@ __all__ = [
     "rpbc_control",
     "actuated_mass_matrix",
     "uub_radius",
+    "DEFAULT_KNEE_ACCEL_TIME_CONSTANT",
     "KneeAccelerationEstimator",
     "RpbcController",
 ]
@@ -92,7 +93,10 @@ KNEE_ACCEL_ZERO = 0
 """Knee acceleration estimate a3_hat = 0 (Remark 2, the default)."""
 
 KNEE_ACCEL_DIFFERENCE = 1
-"""Knee acceleration estimate by backward difference of q3_dot across samples."""
+"""Knee acceleration estimate by filtered backward difference of q3_dot across samples."""
+
+DEFAULT_KNEE_ACCEL_TIME_CONSTANT = 5e-3
+"""Default filter time constant of the knee acceleration estimate, s (10 samples)."""
 
 _THETA1_LENGTH = 5
 _THETA2_LENGTH = 6
@@ -373,31 +377,57 @@ def rpbc_control(
 
 
 class KneeAccelerationEstimator:
-    """Knee acceleration a3_hat by backward difference across samples (Remark 2).
+    """Knee acceleration a3_hat by filtered backward difference across samples (Remark 2).
 
-    a3_hat(t_k) = (q3_dot(t_k) - q3_dot(t_k-1)) / T; 0 at the first sample.
-    Its error is O(T |q3_dddot|) plus the velocity noise amplified by 1/T,
-    which rho_2 of Eq. (14) must cover.
+    d_k = (q3_dot(t_k) - q3_dot(t_k-1)) / T is low-pass filtered,
+
+        a3_hat(t_k) = alpha a3_hat(t_k-1) + (1 - alpha) d_k,  alpha = exp(-T / tau),
+
+    with a3_hat = 0 at the first sample; tau = 0 gives the raw difference.
+
+    Why the filter: a3_hat enters u through M_12 a3_hat, and u changes the knee
+    acceleration of the next period. With the raw difference this loop maps an
+    estimation error onto the next sample with the factor -G / (1 - G),
+    G = M_ua M_aa^-1 M_au / M_uu (the share of the knee's inertia coupled to the
+    actuated joints; about 0.4-0.5 for the nominal leg), which is at the
+    edge of stability and diverges in the closed loop with the plant (see
+    tests/components/test_rpbc.py). The filter's pole alpha bounds that
+    factor by alpha + (1 - alpha) G / (1 - G) < 1 for any G < 1/2 and keeps
+    it < 1 for larger G when tau >> T. The estimation error is then about
+    tau |q3_dddot|, which rho_2 of Eq. (14) must cover.
 
     Parameters
     ----------
     sample_period : float
         Sample period T, s (> 0).
+    time_constant : float, optional
+        Filter time constant tau, s (>= 0; default ``DEFAULT_KNEE_ACCEL_TIME_CONSTANT``).
     """
 
-    def __init__(self, sample_period: float) -> None:
+    def __init__(self, sample_period: float,
+                 time_constant: float = DEFAULT_KNEE_ACCEL_TIME_CONSTANT) -> None:
         _require_positive("sample_period", sample_period)
+        if not (math.isfinite(_as_number(time_constant)) and time_constant >= 0.0):
+            raise ValueError(f"RPBC parameter knee_accel_time_constant must be a finite number "
+                             f">= 0; got {time_constant!r}")
         self.sample_period = float(sample_period)
+        self.time_constant = float(time_constant)
+        self._alpha = math.exp(-self.sample_period / self.time_constant) if time_constant else 0.0
         self._last: float | None = None
+        self._estimate = 0.0
 
     def reset(self) -> None:
-        """Forget the previous sample (the next estimate is 0)."""
+        """Forget the previous samples (the next estimate is 0)."""
         self._last = None
+        self._estimate = 0.0
 
     def update(self, q3_dot: float) -> float:
         """Take the sample q3_dot(t_k), rad/s; return a3_hat(t_k), rad/s^2."""
         last, self._last = self._last, q3_dot
-        return 0.0 if last is None else (q3_dot - last) / self.sample_period
+        if last is not None:
+            difference = (q3_dot - last) / self.sample_period
+            self._estimate = self._alpha * self._estimate + (1.0 - self._alpha) * difference
+        return self._estimate
 
 
 class RpbcController:
@@ -410,10 +440,14 @@ class RpbcController:
         Controller sample period T, s (> 0).
     knee_accel_estimate : int
         ``KNEE_ACCEL_ZERO`` (0) or ``KNEE_ACCEL_DIFFERENCE`` (1).
+    knee_accel_time_constant : float, optional
+        Filter time constant of the difference estimate, s (see
+        :class:`KneeAccelerationEstimator`).
     """
 
     def __init__(self, params: RpbcParameters, sample_period: float,
-                 knee_accel_estimate: int = KNEE_ACCEL_ZERO) -> None:
+                 knee_accel_estimate: int = KNEE_ACCEL_ZERO,
+                 knee_accel_time_constant: float = DEFAULT_KNEE_ACCEL_TIME_CONSTANT) -> None:
         if knee_accel_estimate not in (KNEE_ACCEL_ZERO, KNEE_ACCEL_DIFFERENCE):
             raise ValueError(
                 f"RPBC parameter knee_accel_estimate must be {KNEE_ACCEL_ZERO} (zero) or "
@@ -421,7 +455,7 @@ class RpbcController:
         self.params = params
         self.knee_accel_estimate = knee_accel_estimate
         self.uub_radius = uub_radius(params.gains, params.b)
-        self._estimator = KneeAccelerationEstimator(sample_period)
+        self._estimator = KneeAccelerationEstimator(sample_period, knee_accel_time_constant)
 
     def reset(self) -> None:
         """Restart the estimator (call when a run restarts)."""
