@@ -27,6 +27,10 @@ def _parameter(name, description, unit, display_unit="", variability=""):
                start=getattr(_N, name), variability=variability)
 
 
+def _describe(state) -> str:
+    return ", ".join(f"{name} = {value!r}" for name, value in zip(_STATE, state))
+
+
 class PlantFmu(RigSlave):
     """Rigid-body robot and prosthesis with knee damper, knee stop and belt contact."""
 
@@ -111,10 +115,16 @@ class PlantFmu(RigSlave):
         self._write(self._state)
 
     def step(self, t: float, h: float) -> None:
-        state = self._integrator.step(self._state, (self.F1, self.tau2), h)
+        try:
+            state = self._integrator.step(self._state, (self.F1, self.tau2), h)
+        except (ArithmeticError, ValueError) as exc:  # math domain error, overflow
+            state = (math.nan,) * 6
+            reason = str(exc)
+        else:
+            reason = "non-finite result"
         if not all(math.isfinite(v) for v in state):
-            raise ValueError(f"state became non-finite in the step to t = {t + h!r} s: "
-                             + ", ".join(f"{n} = {v!r}" for n, v in zip(_STATE, state)))
+            raise ValueError(f"state became non-finite in the step from t = {t!r} s to "
+                             f"{t + h!r} s ({reason}); state at t: " + _describe(self._state))
         self._state = state
         self._write(state)
 
