@@ -1,0 +1,122 @@
+"""Tests of cosim.metrics on hand-made arrays with analytic answers."""
+
+import math
+
+import numpy as np
+import pytest
+
+from cosim import metrics
+
+DT = metrics.CHATTER_SAMPLE
+
+
+def _grid(duration):
+    return DT * np.arange(int(round(duration / DT)))
+
+
+def _mixture(t):
+    """5 Hz (out of band) + 50 Hz (2 V) + 300 Hz (0.5 V) + a 1 V offset."""
+    return (1.0 + 3.0 * np.sin(2 * math.pi * 5 * t) + 2.0 * np.sin(2 * math.pi * 50 * t + 0.3)
+            + 0.5 * np.cos(2 * math.pi * 300 * t))
+
+
+BAND_RMS = math.sqrt(2.0 ** 2 / 2 + 0.5 ** 2 / 2)
+
+
+@pytest.mark.parametrize("duration", [2.0, 6.0, 10.0], ids=["2s", "6s", "10s"])
+def test_chatter_sinusoid_mixture_equals_band_rms_for_any_length(duration):
+    t = _grid(duration)
+    assert metrics.chatter(_mixture(t)) == pytest.approx(BAND_RMS, rel=1e-9)
+
+
+def test_chatter_odd_length_matches_even_length():
+    t = _grid(6.0)
+    even = metrics.chatter(_mixture(t))
+    odd = metrics.chatter(_mixture(t[:-2000 - 1]))  # 5 s minus one sample: N odd
+    assert odd == pytest.approx(even, rel=2e-3)
+
+
+def test_chatter_nyquist_tone_counted_once():
+    n = 4000
+    x = np.cos(math.pi * np.arange(n))  # +1, -1, ...: 1 kHz, rms 1 V
+    assert metrics.chatter(x) == pytest.approx(1.0, rel=1e-12)
+
+
+def test_chatter_ignores_dc_and_slow_motion():
+    t = _grid(4.0)
+    assert metrics.chatter(2.0 + 5.0 * np.sin(2 * math.pi * 2.0 * t)) < 1e-9
+
+
+def test_chatter_resamples_a_finer_zero_order_hold_record():
+    t = _grid(4.0)
+    x = _mixture(t)
+    fine_t = np.arange(t.size * 5) * DT / 5
+    fine_x = np.repeat(x, 5)
+    assert metrics.chatter(fine_x, fine_t) == pytest.approx(metrics.chatter(x), rel=1e-12)
+
+
+def test_chatter_rejects_mismatched_time():
+    with pytest.raises(ValueError, match=r"time has shape \(3,\); expected \(4,\) like u"):
+        metrics.chatter(np.zeros(4), np.zeros(3))
+
+
+def test_rms_error_of_known_sinusoid_in_mm():
+    t = _grid(4.0)
+    ref = 0.05 * np.sin(2 * math.pi * 0.87 * t)
+    actual = ref + 0.002 * np.sin(2 * math.pi * 2.0 * t)  # 2 mm amplitude, whole periods
+    assert metrics.rms_error(actual, ref, 1e3) == pytest.approx(2.0 / math.sqrt(2), rel=1e-9)
+
+
+def test_rms_error_rejects_shape_mismatch():
+    with pytest.raises(ValueError, match="actual has shape"):
+        metrics.rms_error(np.zeros(3), np.zeros(4))
+
+
+def test_saturation_fraction_counts_samples_at_the_limit():
+    u = np.array([0.0, 7.9, 8.0, -8.0, 9.0, -3.0, 12.0, 1.0])
+    assert metrics.saturation_fraction(u, 8.0) == pytest.approx(4 / 8)
+
+
+def test_window_is_four_seconds_or_second_half():
+    assert metrics.window_start(np.linspace(0, 10, 11)) == 4.0
+    assert metrics.window_start(np.linspace(0, 3, 7)) == 1.5
+
+
+def _synthetic_run(duration=10.0):
+    t = _grid(duration)
+    q1r = 0.069 - 0.02 * np.sin(2 * math.pi * 0.87 * t)
+    q2r = math.pi / 2 + 0.3 * np.sin(2 * math.pi * 0.87 * t)
+    early = np.where(t < 4.0, 1.0, 0.0)  # a large error before the window
+    cols = {
+        "gait.q1_ref": q1r, "gait.q2_ref": q2r,
+        "plant.q1": q1r + 0.001 + 0.05 * early,
+        "thigh_drive.x_drive": q2r + math.radians(2.0),
+        "plant.q2": q2r + math.radians(3.0),
+        "plant.q3": np.radians(30 + 30 * np.sin(2 * math.pi * 0.87 * t)),
+        "plant.Fe": np.where(t < 4.0, 5000.0, 900.0 + 100 * np.sin(2 * math.pi * 0.87 * t)),
+        "controller.u1": 9.0 * np.sin(2 * math.pi * 1.0 * t),
+        "controller.u2": 0.5 * np.sin(2 * math.pi * 100 * t),
+    }
+    return cols, t
+
+
+def test_gait_metrics_of_synthetic_run():
+    cols, t = _synthetic_run()
+    m = metrics.gait_metrics(cols, t, {"parameters": {"hip_drive.u_max": 8.0}})
+    assert m["rms_q1_mm"] == pytest.approx(1.0, rel=1e-9)
+    assert m["rms_q2_deg"] == pytest.approx(2.0, rel=1e-9)
+    assert m["rms_q2_link_deg"] == pytest.approx(3.0, rel=1e-9)
+    assert m["peak_Fe_N"] == pytest.approx(1000.0, rel=1e-6)
+    assert m["knee_min_deg"] == pytest.approx(0.0, abs=1e-3)
+    assert m["knee_max_deg"] == pytest.approx(60.0, abs=1e-3)
+    # 9 sin(2 pi t) over 6 whole periods: |u| >= 8 for the share 1 - (2/pi) asin(8/9) of the time
+    assert m["sat_u1"] == pytest.approx(1 - 2 / math.pi * math.asin(8 / 9), abs=2e-3)
+    assert m["sat_u2"] == 0.0
+    assert m["chatter_u2"] == pytest.approx(0.5 / math.sqrt(2), rel=1e-9)
+    assert m["chatter_u1"] < 0.05  # clipped slow sine: only harmonics of 1 Hz
+
+
+def test_gait_metrics_without_plant_is_empty():
+    cols, t = _synthetic_run(2.0)
+    del cols["plant.q1"]
+    assert metrics.gait_metrics(cols, t) == {}
