@@ -1,0 +1,388 @@
+"""The public entry point of the master: :func:`simulate`.
+
+``simulate`` loads an ``.ssp`` archive, an ``.ssd`` file or an unpacked
+folder, extracts archives into a plain temporary folder (always removed, on
+error and Ctrl-C too), validates the system, plans the exchange
+(:mod:`cosim.plan`), runs the FMI 2.0 initialization sequence and the loop
+(:mod:`cosim.stepping`), streams the results (:mod:`cosim.results`) and
+terminates and frees every instance on every path.
+
+Experiment settings, first given wins: the arguments, the SSD
+(``DefaultExperiment`` plus the step size annotation, see :mod:`cosim.ssp`),
+the FMUs' ``DefaultExperiment`` (the smallest step, the largest stop time).
+
+Analysis hook: after a run, every function in :data:`METRIC_PROVIDERS` is
+called as ``f(columns, time, context) -> dict`` with the recorded data (read
+back from the CSV) and a :class:`MetricContext`; the dicts are merged into the
+summary's ``metrics``.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import math
+import shutil
+import signal
+import tempfile
+import threading
+import time as _time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import CosimError, ExperimentError, InterruptedRun, SspError
+from .instances import Instance, load_model_description, read_interface
+from .plan import make_plan, select_columns
+from .results import CsvWriter, package_versions, read_csv, write_summary
+from .ssp import extract_ssp, read_ssd, resolve_source
+from .stepping import Runner
+
+__all__ = ["simulate", "RunResult", "MetricContext", "METRIC_PROVIDERS",
+           "load_system", "TEMP_PREFIX"]
+
+#: Metric functions ``f(columns, time, context) -> dict`` run after each run.
+METRIC_PROVIDERS = []
+#: Prefix of the master's temporary folders.
+TEMP_PREFIX = "cosim-"
+
+
+@dataclass
+class MetricContext:
+    """What a metric provider may need besides the data."""
+
+    ssp: str
+    parameters: dict
+    step_size: float
+    start_time: float
+    stop_time: float
+
+
+@dataclass
+class RunResult:
+    """The outcome of :func:`simulate`.
+
+    ``success`` is False when the run stopped early (``message`` says why);
+    ``time`` and ``data`` (``{instance.variable: array}``) are filled when
+    ``keep_data`` was asked for.
+    """
+
+    success: bool
+    message: str
+    csv_path: Path | None
+    summary_path: Path | None
+    steps: int
+    stop_time_reached: float | None
+    wall_time: float
+    summary: dict = field(default_factory=dict)
+    time: object = None
+    data: dict | None = None
+    plan: object = None
+
+
+@dataclass
+class _System:
+    ssd: object
+    interfaces: dict
+    fmu_dirs: dict
+    models: dict
+
+
+def load_system(path, workdir):
+    """Read a system and its FMUs, extracting into `workdir`.
+
+    Returns
+    -------
+    _System
+    """
+    path = Path(path)
+    if not path.exists():
+        raise SspError([f"{path}: no such file or folder"])
+    if path.is_dir():
+        ssd_file = path / "SystemStructure.ssd"
+    elif path.suffix == ".ssd":
+        ssd_file = path
+    else:
+        root = Path(workdir) / "ssp"
+        root.mkdir()
+        extract_ssp(path, root)
+        ssd_file = root / "SystemStructure.ssd"
+        if not ssd_file.exists():
+            raise SspError([f"{path}: archive has no SystemStructure.ssd at "
+                            "its root"])
+    ssd = read_ssd(ssd_file)
+    problems, interfaces, dirs, models, seen = [], {}, {}, {}, {}
+    for i, comp in enumerate(ssd.components):
+        try:
+            fmu = resolve_source(ssd_file.parent, comp.source,
+                                 what=f"component {comp.name!r} source")
+            if not fmu.is_file():
+                raise SspError([f"component {comp.name!r}: FMU {comp.source!r}"
+                                " not found"])
+            if fmu not in seen:
+                d = Path(workdir) / f"fmu{i}"
+                d.mkdir()
+                extract_ssp(fmu, d)
+                seen[fmu] = (d, load_model_description(
+                    fmu, f"component {comp.name!r}: "))
+            dirs[comp.name], models[comp.name] = seen[fmu]
+            interfaces[comp.name] = read_interface(models[comp.name])
+        except SspError as e:
+            problems.extend(e.problems)
+    if problems:
+        raise SspError(problems)
+    return _System(ssd, interfaces, dirs, models)
+
+
+def simulate(ssp_path, *, start_time=None, stop_time=None, step_size=None,
+             algorithm="gauss-seidel", overrides=None, record=None,
+             output_interval=None, output_dir=None, progress=None,
+             real_time=False, keep_data=False, metrics=True, name=None):
+    """Run a co-simulation of an SSP system.
+
+    Parameters
+    ----------
+    ssp_path : str or Path
+        ``.ssp`` archive, ``.ssd`` file or a folder with
+        ``SystemStructure.ssd``.
+    start_time, stop_time, step_size : float, optional
+        None: from the SSD, else from the FMUs (start 0).
+    algorithm : {"gauss-seidel", "jacobi"}, optional
+    overrides : dict, optional
+        ``"instance.variable"`` -> value or text (applied last).
+    record : list of str, optional
+        Glob patterns of ``instance.variable`` to record; None: all outputs.
+    output_interval : float, optional
+        Integer multiple of the step; None: every step.
+    output_dir : str or Path, optional
+        Where ``<name>.csv`` and ``<name>.json`` go; None: ``./results/<stem>``.
+    progress : callable, optional
+        ``progress(step, n_steps)`` after each step.
+    real_time : bool, optional
+        Pace the run to the wall clock.
+    keep_data : bool, optional
+        Keep the recorded data in memory (``RunResult.time``/``data``).
+    metrics : bool, optional
+        Run :data:`METRIC_PROVIDERS` (default True).
+    name : str, optional
+        Stem of the result files (default: the system's file stem).
+
+    Returns
+    -------
+    RunResult
+        Also when the run fails after it started (``success`` False).
+
+    Raises
+    ------
+    SspError, ExperimentError
+        Invalid input (before any FMU is instantiated).
+    InterruptedRun
+        Never: an interruption is reported in the result.
+    """
+    ssp_path = Path(ssp_path)
+    stem = name or ssp_path.stem
+    out_dir = Path(output_dir) if output_dir else Path("results") / stem
+    workdir = Path(tempfile.mkdtemp(prefix=TEMP_PREFIX))
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            system = load_system(ssp_path, workdir)
+            plan = make_plan(system.ssd, system.interfaces,
+                             algorithm=algorithm, overrides=overrides)
+        for wmsg in caught:
+            warnings.warn_explicit(wmsg.message, wmsg.category, wmsg.filename,
+                                   wmsg.lineno)
+        start, stop, h = _experiment(system, start_time, stop_time, step_size)
+        n_steps = _n_steps(start, stop, h)
+        every = _every(output_interval, h)
+        columns = select_columns(system.interfaces, record)
+        run = _Run(ssp_path, system, plan, columns, out_dir, stem,
+                   (start, stop, h, n_steps, every), keep_data)
+        return run.execute(progress, real_time, metrics)
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+
+
+def _experiment(system, start, stop, h):
+    de = system.ssd.default_experiment
+    fmu_de = [i.default_experiment for i in system.interfaces.values()]
+    if start is None:
+        start = de.start_time if de.start_time is not None else 0.0
+    if stop is None:
+        stop = de.stop_time
+    if stop is None:
+        stops = [d.stop_time for d in fmu_de if d.stop_time is not None]
+        stop = max(stops) if stops else None
+    if h is None:
+        h = de.step_size
+    if h is None:
+        steps = [d.step_size for d in fmu_de if d.step_size is not None]
+        h = min(steps) if steps else None
+    if h is None:
+        raise ExperimentError("no step size: give one, or put it in the SSD "
+                              "or the FMUs' DefaultExperiment")
+    if stop is None:
+        raise ExperimentError("no stop time: give one, or put it in the SSD "
+                              "or the FMUs' DefaultExperiment")
+    start, stop, h = float(start), float(stop), float(h)
+    if not (math.isfinite(h) and h > 0):
+        raise ExperimentError(f"step size must be positive and finite; got "
+                              f"{h!r}")
+    if not (math.isfinite(start) and math.isfinite(stop) and stop > start):
+        raise ExperimentError(f"stop time {stop!r} must be finite and greater"
+                              f" than the start time {start!r}")
+    return start, stop, h
+
+
+def _n_steps(start, stop, h):
+    ratio = (stop - start) / h
+    n = round(ratio)
+    if abs(ratio - n) > 1e-9 * max(1.0, ratio):
+        n = math.floor(ratio)
+        warnings.warn(f"stop time {stop!r} is not start + n * step; the run "
+                      f"ends at {start + n * h!r}", stacklevel=3)
+    if n < 1:
+        raise ExperimentError(f"step size {h!r} is larger than the run "
+                              f"({stop - start!r} s)")
+    return n
+
+
+def _every(interval, h):
+    if interval is None:
+        return 1
+    interval = float(interval)
+    k = round(interval / h)
+    if k < 1 or not math.isfinite(interval) or (
+            abs(interval / h - k) > 1e-9 * k):
+        raise ExperimentError(f"output interval {interval!r} is not an "
+                              f"integer multiple of the step size {h!r}")
+    return k
+
+
+class _Run:
+    """One run: instances, results, summary; cleans up on every path."""
+
+    def __init__(self, ssp_path, system, plan, columns, out_dir, stem,
+                 experiment, keep):
+        self.ssp_path, self.system, self.plan = ssp_path, system, plan
+        self.columns, self.out_dir, self.stem = columns, out_dir, stem
+        self.start, self.stop, self.h, self.n_steps, self.every = experiment
+        self.keep = keep
+        self.instances = {}
+        self.runner = None
+
+    def execute(self, progress, real_time, metrics):
+        csv_path = self.out_dir / f"{self.stem}.csv"
+        writer = CsvWriter(csv_path, self.columns, keep=self.keep)
+        wall0 = _time.perf_counter()
+        success, message, complete = True, "run complete", True
+        old = _install_sigterm()
+        try:
+            self._instantiate()
+            self.runner = Runner(self.plan, self.instances, self.columns)
+            self.runner.initialize(self.start, self.stop)
+            writer.write(self.start, self.runner.record(self.start))
+            pace = _pacer(self.start) if real_time else None
+            self.runner.run(self.start, self.h, self.n_steps, writer.write,
+                            self.every, progress, pace)
+        except CosimError as e:
+            success, complete, message = False, False, str(e)
+        except KeyboardInterrupt as e:
+            sig = getattr(e, "signal_name", "SIGINT")
+            t = self.runner.time if self.runner else self.start
+            success, complete = False, False
+            message = str(InterruptedRun(t if t is not None else self.start,
+                                         sig))
+        finally:
+            _restore_sigterm(old)
+            for inst in self.instances.values():
+                inst.close()
+            writer.close()
+        wall = _time.perf_counter() - wall0
+        return self._finish(writer, csv_path, success, complete, message,
+                            wall, metrics)
+
+    def _instantiate(self):
+        for name in self.plan.instances:
+            inst = Instance(name, self.system.fmu_dirs[name],
+                            self.system.models[name])
+            self.instances[name] = inst
+            inst.instantiate()
+
+    def _finish(self, writer, csv_path, success, complete, message, wall,
+                metrics):
+        steps = self.runner.steps if self.runner else 0
+        reached = self.runner.time if self.runner else None
+        sim = (reached - self.start) if reached is not None else 0.0
+        summary = {
+            "success": success, "complete": complete, "message": message,
+            "ssp": str(self.ssp_path), "csv": csv_path.name,
+            "algorithm": self.plan.algorithm,
+            "experiment": {"start_time": self.start, "stop_time": self.stop,
+                           "step_size": self.h,
+                           "output_every_steps": self.every},
+            "order": self.plan.order, "loops": self.plan.loops,
+            "parameters": {f"{a.instance}.{a.variable}": a.value
+                           for a in self.plan.assignments},
+            "parameter_origins": {f"{a.instance}.{a.variable}": a.origin
+                                  for a in self.plan.assignments},
+            "unconnected_inputs": [f"{i}.{v}" for i, v in
+                                   self.plan.unconnected],
+            "steps": steps, "time_reached": reached, "rows": writer.rows,
+            "wall_time": wall,
+            "real_time_factor": (sim / wall) if wall > 0 else None,
+            "versions": package_versions(), "metrics": {},
+        }
+        time, data = (writer.data() or (None, None))
+        if metrics and METRIC_PROVIDERS and writer.rows:
+            summary["metrics"] = self._metrics(csv_path, time, data)
+        summary_path = self.out_dir / f"{self.stem}.json"
+        write_summary(summary_path, summary)
+        return RunResult(success, message, csv_path, summary_path, steps,
+                         reached, wall, summary, time, data, self.plan)
+
+    def _metrics(self, csv_path, time, data):
+        if data is None:
+            time, data = read_csv(csv_path)
+        ctx = MetricContext(str(self.ssp_path),
+                            {f"{a.instance}.{a.variable}": a.value
+                             for a in self.plan.assignments},
+                            self.h, self.start, self.stop)
+        out = {}
+        for f in METRIC_PROVIDERS:
+            try:
+                out.update(f(data, time, ctx))
+            except Exception as e:  # a broken metric must not lose the run
+                out[f"error:{getattr(f, '__name__', f)}"] = str(e)
+        return out
+
+
+class _Sigterm(KeyboardInterrupt):
+    signal_name = "SIGTERM"
+
+
+def _install_sigterm():
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        raise _Sigterm()
+    return signal.signal(signal.SIGTERM, handler)
+
+
+def _restore_sigterm(old):
+    if old is not None:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _pacer(start):
+    wall0 = _time.perf_counter()
+
+    def pace(t):
+        ahead = (t - start) - (_time.perf_counter() - wall0)
+        if ahead > 0:
+            _time.sleep(ahead)
+    return pace
+
+
+def _matches(name, patterns):
+    return any(fnmatch.fnmatchcase(name, p) for p in patterns)
