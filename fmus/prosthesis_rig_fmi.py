@@ -440,6 +440,9 @@ def _pythonfmu():
     return pythonfmu, enums
 
 
+#: Module namespaces kept alive on purpose (see ``RigSlave.__init_subclass__``).
+_NAMESPACE_REFS: list[dict] = []
+
 _TYPE_CAST: dict[str, Callable[[Any], Any]] = {
     "Real": float, "Integer": int, "Boolean": bool, "String": str,
 }
@@ -457,6 +460,15 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     VARIABLES: ClassVar[tuple[Var, ...]] = ()
     DEFAULT_STEP_SIZE: ClassVar[float] = 5e-4
     DEFAULT_STOP_TIME: ClassVar[float] = 1.0
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        # pythonfmu 0.7.0 re-executes the FMU script in its module's namespace at
+        # every fmi2Instantiate and then releases a reference to that namespace it
+        # never took (findClass in PySlaveInstance.cpp): without one extra reference
+        # per execution, a second instance in the same process frees the module and
+        # crashes.  A class statement runs once per execution, so keep its namespace.
+        _NAMESPACE_REFS.append(sys._getframe(1).f_globals)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
