@@ -1,0 +1,161 @@
+"""RPBC FMU: the robust passivity-based controller of Sec. 3 (``components.rpbc``).
+
+Sampled data. The controller samples its inputs when a sample is due, computes
+Eq. (4), (7)-(11), (16), (17) and holds its outputs until the next sample.
+Timing convention (the master steps gait, drives, plant, controller in
+Gauss-Seidel order): at initialization the outputs are computed from the
+initial inputs (InitialUnknowns depend on all inputs); ``doStep(t, h)`` samples
+the inputs set before the call, which belong to t + h, and a sample is due in
+the step whose end t + h - t0 is a multiple of ``sample_period`` (an integer
+multiple of the communication step, counted with integers). Within a step the
+outputs do not depend on the inputs (no direct feedthrough), so the voltage
+computed from the state at t_k drives the plant over [t_k, t_k+1).
+"""
+
+from prosthesis_rig_fmi import RigSlave, Var
+
+from components.rpbc import (DEFAULT_KNEE_ACCEL_TIME_CONSTANT, RpbcController, RpbcGains,
+                             RpbcOutput, RpbcParameters, SampleClock)
+
+__all__ = ["RpbcFmu"]
+
+_GAINS = RpbcGains()
+_DEFAULTS = RpbcParameters()  # Theta from components.dynamics.theta1/theta2(NOMINAL_PLANT)
+_INPUTS = ("q1_ref", "q1_ref_dot", "q1_ref_ddot", "q2_ref", "q2_ref_dot", "q2_ref_ddot",
+           "q1", "q2", "q3", "q1_dot", "q2_dot", "q3_dot", "Fe")
+_THETA1_UNITS = ("kg", "kg", "kg.m", "kg.m", "N")
+_THETA1_TEXT = ("m0 (vertical drive inertia as a mass)", "m1 + m2 + m3",
+                "A = m2 (l2 + c2) + m3 l2", "B = m3 c3", "f (slide Coulomb friction)")
+_THETA2_UNITS = ("kg.m", "kg.m", "kg.m2", "kg.m2", "kg.m2", "N.m.s/rad")
+_THETA2_TEXT = ("A = m2 (l2 + c2) + m3 l2", "B = m3 c3",
+                "Th3 = I2z + I3z + Jm r^2 + m2 (l2 + c2)^2 + m3 (l2^2 + c3^2)",
+                "Th4 = m3 l2 c3", "Th5 = I3z + m3 c3^2", "b (thigh viscous damping, B_a)")
+
+
+def _output(name, description, unit, display_unit=""):
+    return Var(name, "output", description, unit=unit, display_unit=display_unit, start=0.0,
+               initial_depends_on=_INPUTS)
+
+
+def _theta_parameters():
+    variables = []
+    for prefix, values, units, texts in (("theta10", _DEFAULTS.theta10, _THETA1_UNITS, _THETA1_TEXT),
+                                         ("theta20", _DEFAULTS.theta20, _THETA2_UNITS, _THETA2_TEXT)):
+        for index, (value, unit, text) in enumerate(zip(values, units, texts), start=1):
+            vector = "Theta1" if prefix == "theta10" else "Theta2"
+            variables.append(Var(f"{prefix}_{index}", "parameter",
+                                 f"Nominal {vector}({index}) = {text} (Appendix)",
+                                 unit=unit, start=value))
+    return tuple(variables)
+
+
+class RpbcFmu(RigSlave):
+    """Robust passivity-based controller, sampled, with held outputs."""
+
+    MODEL_NAME = "RPBC"
+    DESCRIPTION = "Robust passivity-based controller of the prosthesis test robot (Sec. 3)"
+    VARIABLES = (
+        Var("q1_ref", "input", "Hip slide position reference (positive down)", unit="m",
+            display_unit="mm", start=0.0),
+        Var("q1_ref_dot", "input", "Hip slide velocity reference", unit="m/s", start=0.0),
+        Var("q1_ref_ddot", "input", "Hip slide acceleration reference", unit="m/s2", start=0.0),
+        Var("q2_ref", "input", "Thigh angle reference from the horizontal", unit="rad",
+            display_unit="deg", start=1.5707963267948966),
+        Var("q2_ref_dot", "input", "Thigh angular velocity reference", unit="rad/s", start=0.0),
+        Var("q2_ref_ddot", "input", "Thigh angular acceleration reference", unit="rad/s2",
+            start=0.0),
+        Var("q1", "input", "Measured hip slide position (drive side, positive down)", unit="m",
+            display_unit="mm", start=0.0),
+        Var("q2", "input", "Measured thigh angle from the horizontal (drive side)", unit="rad",
+            display_unit="deg", start=1.5707963267948966),
+        Var("q3", "input", "Measured knee angle, flexion positive", unit="rad",
+            display_unit="deg", start=0.0),
+        Var("q1_dot", "input", "Measured hip slide velocity", unit="m/s", start=0.0),
+        Var("q2_dot", "input", "Measured thigh angular velocity", unit="rad/s", start=0.0),
+        Var("q3_dot", "input", "Measured knee angular velocity", unit="rad/s", start=0.0),
+        Var("Fe", "input", "Measured vertical ground reaction magnitude (>= 0)", unit="N",
+            start=0.0),
+        _output("u1", "Vertical amplifier voltage, after the +-u1_max limit", "V"),
+        _output("u2", "Thigh amplifier voltage, after the +-u2_max limit", "V"),
+        _output("s1", "Sliding variable s_a(1) = q1_tilde_dot + lambda1 q1_tilde (Eq. (7))",
+                "m/s"),
+        _output("s2", "Sliding variable s_a(2) = q2_tilde_dot + lambda2 q2_tilde (Eq. (7))",
+                "rad/s"),
+        _output("lyapunov", "Lyapunov function V_r of Eq. (9), M11 from the nominal Theta", "J"),
+        _output("error_norm", "||e||, e = (q_tilde, q_tilde_dot), mixed SI (m, rad, m/s, rad/s)",
+                "1"),
+        _output("uub_radius", "Ultimate bound radius r_u of Eq. (19) for ||e||, mixed SI", "1"),
+        Var("lambda1", "parameter", "Lambda(1,1) of s_a (Eq. (7))", unit="1/s",
+            start=_GAINS.lambda1),
+        Var("lambda2", "parameter", "Lambda(2,2) of s_a (Eq. (7))", unit="1/s",
+            start=_GAINS.lambda2),
+        Var("pi1", "parameter", "Pi(1,1), damping on s_1 (Eq. (11))", unit="N.s/m",
+            start=_GAINS.pi1),
+        Var("pi2", "parameter", "Pi(2,2), damping on s_2 (Eq. (11))", unit="N.m.s/rad",
+            start=_GAINS.pi2),
+        Var("rho11", "parameter", "Bound on ||Theta10 - Theta1|| (Eq. (12), (16)), Theta units",
+            unit="1", start=_GAINS.rho11),
+        Var("rho12", "parameter", "Bound on ||Theta20 - Theta2|| (Eq. (13), (16)), Theta units",
+            unit="1", start=_GAINS.rho12),
+        Var("eps11", "parameter", "Boundary layer on ||s1 Y1|| (Eq. (16))", unit="1",
+            start=_GAINS.eps11),
+        Var("eps12", "parameter", "Boundary layer on ||s2 Y2|| (Eq. (16))", unit="1",
+            start=_GAINS.eps12),
+        Var("rho2", "parameter", "Bound on ||M12 a_u_tilde|| (Eq. (14), (17)), N and N*m",
+            unit="1", start=_GAINS.rho2),
+        Var("eps2", "parameter", "Boundary layer on ||s_a|| (Eq. (17)), m/s and rad/s",
+            unit="1", start=_GAINS.eps2),
+        *_theta_parameters(),
+        Var("l2", "parameter", "Hip axis to knee axis (J_e)", unit="m", start=_DEFAULTS.l2),
+        Var("c3", "parameter", "Knee to shank centre of mass (J_e)", unit="m",
+            start=_DEFAULTS.c3),
+        Var("l_cx", "parameter", "Contact point along the shank beyond its CM (J_e)", unit="m",
+            start=_DEFAULTS.l_cx),
+        Var("l_cy", "parameter", "Contact point forward of the shank axis (J_e)", unit="m",
+            start=_DEFAULTS.l_cy),
+        Var("g", "parameter", "Gravitational acceleration in the regressors", unit="m/s2",
+            start=_DEFAULTS.g),
+        Var("ka1", "parameter", "Vertical drive gain K_a(1)", unit="N/V", start=_DEFAULTS.ka1),
+        Var("ka2", "parameter", "Thigh drive gain K_a(2)", unit="N.m/V", start=_DEFAULTS.ka2),
+        Var("u1_max", "parameter", "Vertical voltage limit", unit="V", start=_DEFAULTS.u1_max),
+        Var("u2_max", "parameter", "Thigh voltage limit", unit="V", start=_DEFAULTS.u2_max),
+        Var("sample_period", "parameter", "Controller sample period (integer multiple of the "
+            "communication step)", unit="s", start=5e-4),
+        Var("knee_accel_estimate", "parameter", "Knee acceleration estimate: 0 zero "
+            "(Remark 2), 1 filtered numerical differentiation of q3_dot", type="Integer",
+            start=0),
+        Var("knee_accel_time_constant", "parameter", "Low-pass time constant of the "
+            "differentiated knee acceleration (0: raw difference)", unit="s",
+            start=DEFAULT_KNEE_ACCEL_TIME_CONSTANT),
+    )
+
+    def configure(self) -> None:
+        params = RpbcParameters(
+            gains=self.parameters_as(RpbcGains),
+            theta10=tuple(getattr(self, f"theta10_{i}") for i in range(1, 6)),
+            theta20=tuple(getattr(self, f"theta20_{i}") for i in range(1, 7)),
+            **{name: getattr(self, name) for name in
+               ("l2", "c3", "l_cx", "l_cy", "g", "ka1", "ka2", "u1_max", "u2_max")},
+        )
+        self._clock = SampleClock(self.sample_period)
+        self._controller = RpbcController(params, self.sample_period, self.knee_accel_estimate,
+                                          self.knee_accel_time_constant)
+
+    def start(self) -> None:
+        self._check_inputs_finite(self._start_time)
+        self._clock.reset()
+        self._controller.reset()
+        self.uub_radius = self._controller.uub_radius
+        self._sample()
+
+    def step(self, t: float, h: float) -> None:
+        if self._clock.tick(h):
+            self._sample()
+
+    def _sample(self) -> None:
+        out: RpbcOutput = self._controller.sample(
+            (self.q1_ref, self.q2_ref), (self.q1_ref_dot, self.q2_ref_dot),
+            (self.q1_ref_ddot, self.q2_ref_ddot), (self.q1, self.q2, self.q3),
+            (self.q1_dot, self.q2_dot, self.q3_dot), self.Fe)
+        self.u1, self.u2, self.s1, self.s2 = out.u1, out.u2, out.s1, out.s2
+        self.lyapunov, self.error_norm = out.lyapunov, out.error_norm
