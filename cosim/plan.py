@@ -565,7 +565,7 @@ def _resolve_parameters(ssd, interfaces, overrides, problems):
             problems.append(f"override {full!r}: unknown component {inst!r} "
                             f"(components: {', '.join(comps)})")
             continue
-        _assign(values, inst, name, None, raw, None, f"override {full}",
+        _assign(values, inst, name, None, raw, None, "override",
                 ssd, interfaces[inst], problems)
     return list(values.values())
 

@@ -1,0 +1,261 @@
+"""The ``cosim`` command line.
+
+Each command lives in a module with ``register(subparsers) -> None`` that adds
+its parser and ``set_defaults(handler=callable(args) -> int)``.  The modules
+listed in :data:`COMMAND_MODULES` are imported in order; one that is missing
+(not written yet) is skipped.  ``run`` and ``info`` are defined here.
+
+Exit codes: 0 success, 1 simulation failure (or interruption), 2 invalid
+input.  Errors are one line ``cosim: error: ...`` on stderr, with a
+traceback only under ``--debug``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+import warnings
+from pathlib import Path
+
+from .errors import CosimError, CosimWarning, ExperimentError, SspError
+
+__all__ = ["main", "build_parser", "COMMAND_MODULES"]
+
+#: Command modules: each has ``register(subparsers)``.
+COMMAND_MODULES = ("cosim.cli", "cosim.build", "cosim.identify",
+                   "cosim.report", "cosim.bench", "cosim.env")
+
+_EPILOG = """examples:
+  cosim run ssp/rpbc_nominal.ssp
+  cosim run ssp/rpbc_backlash.ssp --stop-time 5 --record 'plant.q*' \\
+      --record 'controller.u?' --set plant.b=0.2 --plot
+  cosim info ssp/smc_nominal.ssp
+"""
+
+
+def register(subparsers):
+    """Add ``run`` and ``info``."""
+    run = subparsers.add_parser(
+        "run", help="run a co-simulation of an SSP system",
+        description="Run an SSP system (.ssp, .ssd or a folder) with the "
+                    "fixed-step master.", epilog=_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    run.add_argument("ssp", type=Path, help="the .ssp archive, .ssd file or "
+                     "folder")
+    g = run.add_argument_group("experiment")
+    g.add_argument("--start-time", type=float, help="default: the SSD's")
+    stop = g.add_mutually_exclusive_group()
+    stop.add_argument("--stop-time", type=float, help="default: the SSD's")
+    stop.add_argument("--duration", type=float, help="stop = start + this")
+    g.add_argument("--step-size", type=float, help="communication step (s)")
+    g.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"),
+                   default="gauss-seidel")
+    g.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="override instance.variable (repeatable)")
+    g.add_argument("--real-time", action="store_true",
+                   help="pace the run to the wall clock")
+    o = run.add_argument_group("output")
+    o.add_argument("--output-dir", type=Path,
+                   help="default: ./results/<ssp stem>")
+    o.add_argument("--record", action="append", metavar="PATTERN",
+                   help="glob of instance.variable to record (repeatable); "
+                        "default: all outputs")
+    o.add_argument("--output-interval", type=float,
+                   help="integer multiple of the step (default: every step)")
+    o.add_argument("--plot", action="store_true",
+                   help="also write a PNG of the recorded signals")
+    o.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(handler=_run)
+    info = subparsers.add_parser(
+        "info", help="show a system's components, connections and order",
+        description="Print the components, connections, parameters applied "
+                    "and the stepping order of an SSP system.")
+    info.add_argument("ssp", type=Path)
+    info.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"),
+                      default="gauss-seidel")
+    info.set_defaults(handler=_info)
+
+
+def build_parser():
+    """The argparse parser with every available command."""
+    parser = argparse.ArgumentParser(
+        prog="cosim", description="FMI 2.0 co-simulation of SSP systems.",
+        epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--debug", action="store_true",
+                        help="tracebacks and FMU debug messages")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = (sys.modules[__name__] if name == __name__
+                      else importlib.import_module(name))
+        except ImportError as e:
+            if e.name != name:
+                raise
+            continue
+        if hasattr(module, "register"):
+            module.register(sub)
+    return parser
+
+
+def main(argv=None):
+    """Entry point of ``cosim``; returns the exit code."""
+    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    if debug:
+        argv.remove("--debug")
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:
+        return int(e.code or 0) if e.code in (0, None) else 2
+    args.debug = debug
+    logging.basicConfig(level=logging.DEBUG if debug else logging.WARNING,
+                        format="%(name)s: %(message)s")
+    if not getattr(args, "handler", None):
+        parser.print_help()
+        return 2
+    warnings.simplefilter("default", CosimWarning)
+    try:
+        return int(args.handler(args) or 0)
+    except (SspError, ExperimentError) as e:
+        return _error(e, debug, 2)
+    except CosimError as e:
+        return _error(e, debug, 1)
+    except (OSError, ValueError) as e:
+        return _error(e, debug, 2)
+    except KeyboardInterrupt:
+        return _error("interrupted", debug, 1)
+
+
+def _error(e, debug, code):
+    if debug and isinstance(e, BaseException):
+        import traceback
+        traceback.print_exc()
+    text = str(e).replace("\n", " ")
+    print(f"cosim: error: {text}", file=sys.stderr)
+    return code
+
+
+def _overrides(items):
+    from .plan import parse_override
+    return dict(parse_override(s) for s in items)
+
+
+def _ensure_built(path):
+    try:
+        from . import build
+    except ImportError:
+        return path
+    fn = getattr(build, "ensure_built", None)
+    if fn is None:
+        return path
+    return Path(fn(path, report=lambda m: print(m, file=sys.stderr)))
+
+
+def _run(args):
+    from .master import simulate
+    path = _ensure_built(args.ssp)
+    stop = args.stop_time
+    if args.duration is not None:
+        stop = (args.start_time or 0.0) + args.duration
+    progress = None
+    if not args.quiet and sys.stderr.isatty():
+        progress = _Progress()
+    out_dir = args.output_dir or Path("results") / path.stem
+    result = simulate(path, start_time=args.start_time, stop_time=stop,
+                      step_size=args.step_size, algorithm=args.algorithm,
+                      overrides=_overrides(args.set), record=args.record,
+                      output_interval=args.output_interval,
+                      output_dir=out_dir, progress=progress,
+                      real_time=args.real_time)
+    if progress:
+        progress.done()
+    if args.plot and result.csv_path is not None:
+        _plot(result.csv_path)
+    if not result.success:
+        print(f"cosim: error: {result.message} (results so far in "
+              f"{result.csv_path})", file=sys.stderr)
+        return 1
+    if not args.quiet:
+        print(f"wrote {result.csv_path} ({result.summary['rows']} rows) and "
+              f"{result.summary_path}")
+    return 0
+
+
+def _info(args):
+    import tempfile
+    import shutil
+    from .master import load_system
+    from .plan import make_plan
+    work = Path(tempfile.mkdtemp(prefix="cosim-"))
+    try:
+        system = load_system(args.ssp, work)
+        plan = make_plan(system.ssd, system.interfaces,
+                         algorithm=args.algorithm)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    de = system.ssd.default_experiment
+    print(f"system {system.ssd.name!r} (SSP {system.ssd.version})")
+    print(f"experiment: start {de.start_time}, stop {de.stop_time}, "
+          f"step {de.step_size}")
+    print("components:")
+    for c in system.ssd.components:
+        print(f"  {c.name}: {system.interfaces[c.name].model_name} "
+              f"({c.source})")
+    print("connections:")
+    for lk in plan.links:
+        extra = ("" if (lk.factor, lk.offset) == (1.0, 0.0)
+                 else f"  [x {lk.factor!r} + {lk.offset!r}]")
+        print(f"  {lk.label}{extra}")
+    print("parameters:")
+    for a in plan.assignments:
+        print(f"  {a.instance}.{a.variable} = {a.value!r}  ({a.origin})")
+    print(f"stepping order ({plan.algorithm}): {', '.join(plan.order)}")
+    for loop in plan.loops:
+        print(f"  feedback loop: {', '.join(loop)}")
+    for i, v in plan.unconnected:
+        print(f"  unconnected input: {i}.{v}")
+    return 0
+
+
+class _Progress:
+    """A one-line progress bar on stderr."""
+
+    def __init__(self):
+        self.last = -1
+
+    def __call__(self, n, total):
+        pct = 100 * n // total
+        if pct != self.last:
+            self.last = pct
+            bar = "#" * (pct // 4)
+            sys.stderr.write(f"\r[{bar:<25}] {pct:3d}% ")
+            sys.stderr.flush()
+
+    def done(self):
+        sys.stderr.write("\n")
+
+
+def _plot(csv_path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from .results import read_csv
+    time, cols = read_csv(csv_path)
+    fig, axes = plt.subplots(max(len(cols), 1), 1, sharex=True,
+                             figsize=(8, 1.6 * max(len(cols), 1) + 1),
+                             squeeze=False)
+    for ax, (name, values) in zip(axes[:, 0], cols.items()):
+        ax.plot(time, values)
+        ax.set_ylabel(name, fontsize=7)
+    axes[-1, 0].set_xlabel("time [s]")
+    png = Path(csv_path).with_suffix(".png")
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+    print(f"wrote {png}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
