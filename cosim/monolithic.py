@@ -1,0 +1,197 @@
+"""The rig's closed loop run from ``components`` alone: no FMI, no FMUs.
+
+Used by ``cosim bench`` as the "what would plain Python cost" reference
+(``vs_monolithic``) and as a numerical cross-check of the co-simulation.  It
+runs the RPBC topology of ``ssp/rpbc.ssd`` (gait -> controller -> two drives
+-> plant -> controller) with the same Gauss-Seidel timing as the master:
+
+for each communication step ``[t_k, t_k + h]``
+
+1. the gait reference is evaluated at ``t_k + h`` (the gait FMU's output
+   after ``doStep(t_k, h)``);
+2. each drive steps with the controller's held voltage and the plant's load
+   position and velocity at ``t_k``;
+3. the plant steps with the drives' mean efforts;
+4. the drives' outputs are refreshed with the plant's new state (an ideal
+   drive reports its load; a drive with backlash its own state);
+5. the controller samples (when its :class:`~components.rpbc.SampleClock`
+   ticks) the reference, the drive-side positions and velocities, the knee
+   state and ``Fe`` at ``t_k + h``, and holds its voltages.
+
+Parameters come as ``{instance: {variable: value}}`` with the FMU variable
+names of DESIGN.md; :func:`parameters_from_ssp` reads them from an archive
+(FMU start values overridden by the SSD's bindings, resolved by
+:func:`cosim.plan.make_plan`), without instantiating any FMU.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from components.actuator import Actuator, ActuatorParameters
+from components.gait import GaitParameters, GaitReference
+from components.parameters import PlantParameters
+from components.plant import DEFAULT_SUBSTEP, PlantIntegrator, initial_state
+from components.rpbc import (DEFAULT_KNEE_ACCEL_TIME_CONSTANT, RpbcController,
+                             RpbcGains, RpbcParameters, SampleClock)
+
+__all__ = ["MonolithicResult", "parameters_from_ssp", "simulate_monolithic"]
+
+_INSTANCES = ("gait", "hip_drive", "thigh_drive", "plant", "controller")
+
+
+@dataclass
+class MonolithicResult:
+    """Outcome of :func:`simulate_monolithic`.
+
+    Attributes
+    ----------
+    time : ndarray, shape (n + 1,)
+        Communication points ``start + k * h``.
+    q3, fe, u1, u2 : ndarray, shape (n + 1,)
+        Knee angle (rad), vertical ground reaction (N), controller voltages (V).
+    final_state : tuple of 6 float
+        Plant state at the stop time.
+    steps : int
+        Number of communication steps.
+    """
+
+    time: np.ndarray
+    q3: np.ndarray
+    fe: np.ndarray
+    u1: np.ndarray
+    u2: np.ndarray
+    final_state: tuple
+    steps: int
+
+
+def parameters_from_ssp(ssp_path):
+    """Start values and bound parameters of every component of an archive.
+
+    Parameters
+    ----------
+    ssp_path : path
+        An ``.ssp`` archive of the RPBC topology.
+
+    Returns
+    -------
+    dict
+        Instance name -> {variable name: value} (every FMU variable with a
+        start value, bindings applied).
+    """
+    from cosim import instances as _inst
+    from cosim import plan as _plan
+    from cosim import ssp as _ssp
+
+    with tempfile.TemporaryDirectory(prefix="cosim-mono-") as tmp:
+        root = _ssp.extract_ssp(ssp_path, Path(tmp) / "ssp")
+        ssd = _ssp.read_ssd(root / "SystemStructure.ssd")
+        interfaces = {}
+        for comp in ssd.components:
+            fmu = _ssp.resolve_source(root, comp.source)
+            md = _inst.load_model_description(fmu)
+            interfaces[comp.name] = _inst.read_interface(md)
+        plan = _plan.make_plan(ssd, interfaces)
+    values = {name: {v.name: v.start for v in itf.variables.values()
+                     if v.start is not None}
+              for name, itf in interfaces.items()}
+    for a in plan.assignments:
+        values[a.instance][a.variable] = a.value
+    return values
+
+
+def _dataclass_args(cls, values):
+    names = {f.name for f in fields(cls)}
+    return {k: float(v) for k, v in values.items() if k in names}
+
+
+def _controller(values):
+    gains = RpbcGains(**_dataclass_args(RpbcGains, values))
+    theta10 = tuple(float(values[f"theta10_{i}"]) for i in range(1, 6))
+    theta20 = tuple(float(values[f"theta20_{i}"]) for i in range(1, 7))
+    scalars = {k: float(values[k]) for k in ("l2", "c3", "l_cx", "l_cy", "g", "ka1",
+                                             "ka2", "u1_max", "u2_max") if k in values}
+    params = RpbcParameters(gains=gains, theta10=theta10, theta20=theta20, **scalars)
+    period = float(values.get("sample_period", 5e-4))
+    ctrl = RpbcController(params, period, int(values.get("knee_accel_estimate", 0)),
+                          float(values.get("knee_accel_time_constant",
+                                           DEFAULT_KNEE_ACCEL_TIME_CONSTANT)))
+    return ctrl, SampleClock(period)
+
+
+def _build(parameters):
+    missing = [n for n in _INSTANCES if n not in parameters]
+    if missing:
+        raise ValueError(f"parameters lack the instances {missing}; expected {list(_INSTANCES)}")
+    gait = GaitReference(GaitParameters(**_dataclass_args(GaitParameters, parameters["gait"])))
+    hip = Actuator(ActuatorParameters(**_dataclass_args(ActuatorParameters,
+                                                        parameters["hip_drive"])))
+    thigh = Actuator(ActuatorParameters(**_dataclass_args(ActuatorParameters,
+                                                          parameters["thigh_drive"])))
+    plant_values = parameters["plant"]
+    pp = PlantParameters(**_dataclass_args(PlantParameters, plant_values)).validated()
+    plant = PlantIntegrator(pp, float(plant_values.get("substep", DEFAULT_SUBSTEP)))
+    ctrl, clock = _controller(parameters["controller"])
+    return gait, hip, thigh, plant, pp, ctrl, clock
+
+
+def _sample(ctrl, ref, hip_out, thigh_out, x, fe):
+    return ctrl.sample((ref.q1_ref, ref.q2_ref), (ref.q1_ref_dot, ref.q2_ref_dot),
+                       (ref.q1_ref_ddot, ref.q2_ref_ddot),
+                       (hip_out.x_drive, thigh_out.x_drive, x[2]),
+                       (hip_out.v_drive, thigh_out.v_drive, x[5]), fe)
+
+
+def simulate_monolithic(parameters, *, start_time=0.0, stop_time=10.0, step_size=5e-4):
+    """Run the closed loop from components alone.
+
+    Parameters
+    ----------
+    parameters : dict
+        Instance name -> {variable: value}, e.g. from :func:`parameters_from_ssp`.
+    start_time, stop_time, step_size : float
+        Experiment (s); ``round((stop - start) / step)`` steps.
+
+    Returns
+    -------
+    MonolithicResult
+
+    Raises
+    ------
+    ValueError
+        On a bad parameter (from the components) or a non-finite state.
+    """
+    gait, hip, thigh, plant, pp, ctrl, clock = _build(parameters)
+    h = float(step_size)
+    n = int(round((stop_time - start_time) / h))
+    x = initial_state(pp)
+    hip.reset(x[0], x[3])
+    thigh.reset(x[1], x[4])
+    out = plant.outputs(x)
+    ref = gait.evaluate(start_time)
+    held = _sample(ctrl, ref, hip.outputs(0.0, x[0], x[3]), thigh.outputs(0.0, x[1], x[4]),
+                   x, out.Fe)
+    u1, u2 = held.u1, held.u2
+    rec = np.empty((n + 1, 4))
+    rec[0] = (x[2], out.Fe, u1, u2)
+    for k in range(n):
+        t_next = start_time + (k + 1) * h
+        ref = gait.evaluate(t_next)
+        f1 = hip.step(u1, x[0], x[3], h).effort
+        tau2 = thigh.step(u2, x[1], x[4], h).effort
+        x = plant.step(x, (f1, tau2), h)
+        if not all(math.isfinite(v) for v in x):
+            raise ValueError(f"monolithic loop: plant state non-finite at t = {t_next!r} s")
+        out = plant.outputs(x)
+        if clock.tick(h):
+            held = _sample(ctrl, ref, hip.outputs(u1, x[0], x[3]),
+                           thigh.outputs(u2, x[1], x[4]), x, out.Fe)
+            u1, u2 = held.u1, held.u2
+        rec[k + 1] = (x[2], out.Fe, u1, u2)
+    time = start_time + h * np.arange(n + 1)
+    return MonolithicResult(time, rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], tuple(x), n)
