@@ -92,7 +92,7 @@ class StepError(CosimError, RuntimeError):
         msg = (f"{instance}: {function} failed with status {status} "
                f"({label}) at t = {self.time!r} s")
         if detail:
-            msg += f": {detail}"
+            msg += ": " + " ".join(str(detail).split())
         super().__init__(msg)
 
 

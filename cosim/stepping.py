@@ -24,7 +24,6 @@ written so far.
 from __future__ import annotations
 
 import ctypes
-import math
 from ctypes import POINTER, byref, c_double, c_int, c_uint
 
 import numpy as np
@@ -74,8 +73,7 @@ class _Port:
     def set_inputs(self, t):
         """Set the instance's inputs from the buffer."""
         if self.n_in:
-            np.take(self.buf, self.in_idx, out=self.in_val[:self.n_in]
-                    if self.n_in < len(self.in_val) else self.in_val)
+            np.take(self.buf, self.in_idx, out=self.in_val)
             if self.affine:
                 self.in_val *= self.in_f
                 self.in_val += self.in_o
@@ -93,8 +91,9 @@ class _Port:
                 self._fail("fmi2GetReal", t, st)
         if self.other_out:
             for var, vr, typ in self.other_out:
-                self.other_buf[(self.name, var)] = self.inst.get(
-                    typ, [vr], t)[0]
+                v = self.inst.get(typ, [vr], t)[0]
+                self.other_buf[(self.name, var)] = (
+                    v.decode("utf-8") if isinstance(v, bytes) else v)
 
     def do_step(self, t, h):
         """fmi2DoStep, with rollback and halving on discard if possible."""
@@ -322,7 +321,3 @@ class Runner:
                 progress(n + 1, n_steps)
             if pace is not None:
                 pace(self.time)
-
-
-def _isfinite(x):
-    return math.isfinite(x)

@@ -1,0 +1,270 @@
+"""cosim.master end to end with small test FMUs, against analytic answers."""
+
+import math
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ssd_writer as w
+from cosim.errors import ExperimentError, SspError
+from cosim.master import TEMP_PREFIX, simulate
+from cosim.results import read_csv
+
+
+def _archive(tmp_path, fmus, comps, conns, kinds, name="sys", **kw):
+    """comps: list of (instance, model, connectors, bindings)."""
+    files = {f"resources/{m}.fmu": fmus[m] for m in kinds}
+    elems = [w.component(n, f"resources/{m}.fmu", c, b)
+             for n, m, c, b in comps]
+    return w.write_ssp(tmp_path / f"{name}.ssp",
+                       w.ssd(elems, conns, **kw), files)
+
+
+def _timing_system(tmp_path, fmus, **kw):
+    comps = [("src", "CosimTestCounter", [("y", "output")], []),
+             ("plant", "CosimTestIntegrator", [("u", "input"),
+                                               ("x", "output")], []),
+             ("ctl", "CosimTestSampler", [("r", "input"), ("x", "input"),
+                                          ("u", "output")], [])]
+    conns = [w.connection("src.y", "ctl.r"), w.connection("ctl.u", "plant.u"),
+             w.connection("plant.x", "ctl.x")]
+    return _archive(tmp_path, fmus, comps, conns,
+                    ("CosimTestCounter", "CosimTestIntegrator",
+                     "CosimTestSampler"), start=0, stop=2.0, step=0.25, **kw)
+
+
+def _run(path, tmp_path, **kw):
+    kw.setdefault("output_dir", tmp_path / "out")
+    kw.setdefault("keep_data", True)
+    return simulate(path, **kw)
+
+
+def test_timing_gauss_seidel(tmp_path, fmus):
+    r = _run(_timing_system(tmp_path, fmus), tmp_path)
+    assert r.success, r.message
+    d, h = r.data, 0.25
+    assert r.plan.order == ["src", "plant", "ctl"]
+    # the controller samples reference and state at the same instant
+    np.testing.assert_array_equal(d["ctl.r_s"][1:], d["src.y"][1:])
+    np.testing.assert_array_equal(d["ctl.x_s"][1:], d["plant.x"][1:])
+    # the plant integrates over [t_k, t_k+1) the voltage computed at t_k
+    np.testing.assert_array_equal(d["plant.x"][1:],
+                                  d["plant.x"][:-1] + h * d["ctl.u"][:-1])
+    np.testing.assert_array_equal(d["plant.x"][1:],
+                                  d["plant.x"][:-1] + h * d["src.y"][:-1])
+
+
+def test_timing_jacobi_adds_one_step_of_delay(tmp_path, fmus):
+    r = _run(_timing_system(tmp_path, fmus), tmp_path, algorithm="jacobi")
+    assert r.success, r.message
+    d, h = r.data, 0.25
+    np.testing.assert_array_equal(d["ctl.r_s"][1:], d["src.y"][:-1])
+    np.testing.assert_array_equal(d["ctl.x_s"][1:], d["plant.x"][:-1])
+    np.testing.assert_array_equal(d["plant.x"][1:],
+                                  d["plant.x"][:-1] + h * d["ctl.u"][:-1])
+    # so the plant sees the reference of t_k-1 over [t_k, t_k+1)
+    np.testing.assert_array_equal(d["plant.x"][2:],
+                                  d["plant.x"][1:-1] + h * d["src.y"][:-2])
+
+
+def test_time_stamps_exact_and_initial_row(tmp_path, fmus):
+    path = _timing_system(tmp_path, fmus)
+    r = _run(path, tmp_path, step_size=0.1, stop_time=3.0,
+             overrides={"plant.x0": "1.5"})
+    assert r.success, r.message
+    assert r.time.tolist() == [k * 0.1 for k in range(31)], "t == k*h exactly"
+    assert r.data["plant.x"][0] == 1.5, "initial row read after init"
+    assert r.data["src.n"].tolist() == list(range(31)), "stair"
+
+
+def test_output_interval(tmp_path, fmus):
+    path = _timing_system(tmp_path, fmus)
+    r = _run(path, tmp_path, output_interval=0.5)
+    assert r.time.tolist() == [0.0, 0.5, 1.0, 1.5, 2.0]
+    with pytest.raises(ExperimentError, match="output interval 0.3 is not an "
+                       "integer multiple of the step size 0.25"):
+        _run(path, tmp_path, output_interval=0.3)
+
+
+def test_deterministic_csv(tmp_path, fmus):
+    path = _timing_system(tmp_path, fmus)
+    a = _run(path, tmp_path, output_dir=tmp_path / "a")
+    b = _run(path, tmp_path, output_dir=tmp_path / "b")
+    assert a.csv_path.read_bytes() == b.csv_path.read_bytes()
+    head = a.csv_path.read_text().splitlines()[0]
+    assert head.startswith('"time","src.y","src.n","plant.x [1]"')
+
+
+def _dahlquist(tmp_path, fmus, name):
+    comps = [("x", "CosimTestIntegrator", [("u", "input"), ("x", "output")],
+              [w.binding([("x0", "Real", 1.0)])]),
+             ("g", "CosimTestGain", [("u", "input"), ("y", "output")],
+              [w.binding([("k", "Real", -2.0)])])]
+    conns = [w.connection("x.x", "g.u"), w.connection("g.y", "x.u")]
+    return _archive(tmp_path, fmus, comps, conns,
+                    ("CosimTestIntegrator", "CosimTestGain"), name=name,
+                    start=0, stop=1.0)
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+def test_dahlquist_first_order(tmp_path, fmus, algorithm):
+    path = _dahlquist(tmp_path, fmus, algorithm)
+    errs = []
+    for h in (0.01, 0.005):
+        r = _run(path, tmp_path, step_size=h, algorithm=algorithm,
+                 record=["x.x"])
+        assert r.success, r.message
+        errs.append(abs(r.data["x.x"][-1] - math.exp(-2.0)))
+    order = math.log2(errs[0] / errs[1])
+    assert 0.9 < order < 1.1, f"observed order {order}"
+
+
+def test_two_mass_oscillator(tmp_path, fmus):
+    m, k = 1.0, 4.0
+    comps = [("a", "CosimTestMass", [("F", "input"), ("x", "output")],
+              [w.binding([("m", "Real", m), ("x0", "Real", -0.5)])]),
+             ("b", "CosimTestMass", [("F", "input"), ("x", "output")],
+              [w.binding([("m", "Real", m), ("x0", "Real", 0.5)])]),
+             ("s", "CosimTestSpring", [("xa", "input"), ("xb", "input"),
+                                       ("fa", "output"), ("fb", "output")],
+              [w.binding([("k", "Real", k)])])]
+    conns = [w.connection("a.x", "s.xa"), w.connection("b.x", "s.xb"),
+             w.connection("s.fa", "a.F"), w.connection("s.fb", "b.F")]
+    path = _archive(tmp_path, fmus, comps, conns,
+                    ("CosimTestMass", "CosimTestSpring"), start=0, stop=10.0,
+                    step=1e-3)
+    r = _run(path, tmp_path, record=["a.*", "b.*"])
+    assert r.success, r.message
+    d = r.data
+    rel = d["b.x"] - d["a.x"]  # rest length 0: oscillates about 0
+    omega = math.sqrt(2 * k / m)
+    crossings = r.time[1:][np.diff(np.sign(rel)) != 0]
+    period = 2 * np.mean(np.diff(crossings))
+    assert period == pytest.approx(2 * math.pi / omega, rel=2e-3)
+    energy = 0.5 * m * (d["a.v"] ** 2 + d["b.v"] ** 2) + 0.5 * k * rel ** 2
+    # explicit coupling: the energy error is first order in h (2 % here)
+    assert np.max(np.abs(energy / energy[0] - 1)) < 0.03
+
+
+def test_feedthrough_every_type(tmp_path, fmus):
+    comps = [("src", "CosimTestTypes", [(f"{n}_src", "output", t)
+                                        for n, t in _TYPES], []),
+             ("ft", "CosimTestTypes", [(f"{n}_in", "input", t)
+                                       for n, t in _TYPES], [])]
+    conns = [w.connection(f"src.{n}_src", f"ft.{n}_in") for n, _ in _TYPES]
+    path = _archive(tmp_path, fmus, comps, conns, ("CosimTestTypes",),
+                    start=0, stop=1.0, step=0.25)
+    r = _run(path, tmp_path, record=["src.*_src", "ft.*_out"])
+    assert r.success, r.message
+    for n, _ in _TYPES:
+        assert list(r.data[f"ft.{n}_out"]) == list(r.data[f"src.{n}_src"])
+    assert list(r.data["ft.s_out"]) == ["n0", "n1", "n2", "n3", "n4"]
+    assert list(r.data["ft.b_out"]) == [0, 1, 0, 1, 0]
+
+
+_TYPES = (("r", "Real"), ("i", "Integer"), ("b", "Boolean"), ("s", "String"))
+
+
+def test_parameters_inline_ssv_and_set(tmp_path, fmus):
+    ssv = w.ssv_file([("x0", "Real", 3.0), ("gain", "Real", 5.0)])
+    comps = [w.component("plant", "resources/i.fmu", [("u", "input")],
+                         [w.binding([("x0", "Real", 2.0)]),
+                          w.binding(source="resources/p.ssv")])]
+    path = w.write_ssp(tmp_path / "p.ssp", w.ssd(comps, start=0, stop=1,
+                                                 step=0.5),
+                       {"resources/i.fmu": fmus["CosimTestIntegrator"],
+                        "resources/p.ssv": ssv.replace(
+                            '<ssv:Parameter name="gain"><ssv:Real value="5.0"/></ssv:Parameter>', "")})
+    with pytest.warns(UserWarning, match="plant.u is not connected"):
+        r = _run(path, tmp_path)
+    assert r.data["plant.x"][0] == 3.0, ".ssv binding after inline wins"
+    r = _run(path, tmp_path, overrides={"plant.x0": "-1"})
+    assert r.data["plant.x"][0] == -1.0
+    assert r.summary["parameters"] == {"plant.x0": -1.0}
+
+
+def test_unit_conversion_with_offset(tmp_path, fmus):
+    comps = [("src", "CosimTestCounter", [("y", "output", "Real", "degC")],
+              []),
+             ("ctl", "CosimTestSampler", [("r", "input", "Real", "K"),
+                                          ("x", "input")], [])]
+    path = _archive(tmp_path, fmus, comps,
+                    [w.connection("src.y", "ctl.r")],
+                    ("CosimTestCounter", "CosimTestSampler"),
+                    units=("degC", "K"), start=0, stop=1, step=0.5)
+    with pytest.warns(UserWarning):
+        r = _run(path, tmp_path)
+    np.testing.assert_allclose(r.data["ctl.r_s"][1:],
+                               r.data["src.y"][1:] + 273.15, rtol=0,
+                               atol=1e-12)
+
+
+def test_linear_transformation(tmp_path, fmus):
+    comps = [("src", "CosimTestCounter", [("y", "output")], []),
+             ("ctl", "CosimTestSampler", [("r", "input"), ("x", "input")],
+              [])]
+    path = _archive(tmp_path, fmus, comps,
+                    [w.connection("src.y", "ctl.r", w.linear(10.0, -1.0))],
+                    ("CosimTestCounter", "CosimTestSampler"),
+                    start=0, stop=1, step=0.5)
+    with pytest.warns(UserWarning):
+        r = _run(path, tmp_path)
+    assert list(r.data["ctl.r_s"]) == [0.0, 9.0, 19.0]
+
+
+def _failer(tmp_path, fmus, mode):
+    comps = [("f", "CosimTestFailer", [], [w.binding([
+        ("fail_time", "Real", 0.5), ("mode", "Integer", mode)])])]
+    return _archive(tmp_path, fmus, comps, [], ("CosimTestFailer",),
+                    name=f"fail{mode}", start=0, stop=1.0, step=0.125)
+
+
+# pythonfmu 0.7.0 turns an exception raised in do_step into fmi2Fatal
+@pytest.mark.parametrize("mode, status", [(0, 2), (1, 4)],
+                         ids=["discard", "error"])
+def test_failure_keeps_partial_results(tmp_path, fmus, mode, status):
+    r = _run(_failer(tmp_path, fmus, mode), tmp_path)
+    assert not r.success
+    assert r.message.startswith(f"f: fmi2DoStep failed with status {status}")
+    assert "at t = 0.5 s" in r.message
+    time, cols = read_csv(r.csv_path)
+    assert time.tolist() == [0.0, 0.125, 0.25, 0.375, 0.5]
+    assert cols["f.y"].tolist() == [0.0, 1.0, 2.0, 3.0, 4.0]
+    assert r.summary["complete"] is False and r.summary["success"] is False
+
+
+def _temp_dirs():
+    return {p for p in Path(tempfile.gettempdir()).glob(TEMP_PREFIX + "*")}
+
+
+def test_temp_folders_removed(tmp_path, fmus):
+    before = _temp_dirs()
+    _run(_timing_system(tmp_path, fmus), tmp_path)
+    _run(_failer(tmp_path, fmus, 1), tmp_path)
+    with pytest.raises(SspError):
+        _run(_timing_system(tmp_path, fmus), tmp_path,
+             overrides={"plant.nope": "1"})
+    assert _temp_dirs() == before
+
+
+def test_zip_slip_refused(tmp_path, fmus):
+    path = w.write_ssp(tmp_path / "evil.ssp", "x", {"../evil.txt": "boom"})
+    with pytest.raises(SspError, match="zip slip"):
+        _run(path, tmp_path)
+    assert not (tmp_path.parent / "evil.txt").exists()
+
+
+def test_metric_providers(tmp_path, fmus, monkeypatch):
+    from cosim import master
+    seen = {}
+
+    def provider(columns, time, context):
+        seen["t"] = time[-1]
+        return {"x_final": float(columns["plant.x"][-1])}
+    monkeypatch.setattr(master, "METRIC_PROVIDERS", [provider])
+    r = _run(_timing_system(tmp_path, fmus), tmp_path, keep_data=False)
+    assert seen["t"] == 2.0
+    assert r.summary["metrics"] == {"x_final": r.summary["metrics"]["x_final"]}
+    assert r.summary["metrics"]["x_final"] > 0
