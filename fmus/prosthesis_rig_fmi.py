@@ -584,6 +584,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._dirty_init = True
 
     def exit_initialization_mode(self):
+        self._check_inputs_finite(self._start_time)
         self._guarded(self._prepare, "initialization")
         self._mode = "stepping"
         self._dirty_inputs = False

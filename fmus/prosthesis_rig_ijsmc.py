@@ -84,7 +84,6 @@ class IjsmcFmu(RigSlave):
         self._clock = SampleClock(self.sample_period)
 
     def start(self) -> None:
-        self._check_inputs_finite(self._start_time)
         self._clock.reset()
         self._sample()
 

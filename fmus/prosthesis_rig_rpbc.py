@@ -142,7 +142,6 @@ class RpbcFmu(RigSlave):
                                           self.knee_accel_time_constant)
 
     def start(self) -> None:
-        self._check_inputs_finite(self._start_time)
         self._clock.reset()
         self._controller.reset()
         self.uub_radius = self._controller.uub_radius
