@@ -1,0 +1,275 @@
+"""The operator's vertical biasing, automated: ``cosim calibrate``.
+
+On the rig the operator lowers the hip's centre of oscillation until the peak
+vertical ground reaction is 1000 N (Sec. 5.1).  Here the centre is the gait
+reference's ``gait.hip_offset`` (q1 about which the hip oscillates, m, positive
+down) and the peak is measured on short runs:
+
+* one evaluation = a ``duration`` = 6 s run of the system with
+  ``gait.hip_offset`` overridden; the peak is ``max(plant.Fe)`` over
+  ``window`` = 3 s .. 6 s (after the 1 s ramp and two strides);
+* coarse scan upward from ``start`` in ``scan_step`` = 4 mm steps until the
+  peak reaches the target: this gives a bracket ``[lo, hi]`` with
+  ``peak(lo) < target <= peak(hi)`` on the first crossing (with backlash the
+  peak is not monotonic in the offset, so bisection alone can lock onto a
+  wrong branch, ``research/feasibility.md`` section 1);
+* bisection on that bracket, at most ``bisection_steps`` = 10 steps, stopped
+  early once the peak is within ``tolerance`` (1 %) of the target.
+
+The result is the evaluated offset whose peak is closest to the target.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import re
+import sys
+import tempfile
+import time as _time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Calibration", "peak_force", "calibrate", "write_hip_offsets", "register",
+           "DEFAULT_TARGET"]
+
+#: Peak vertical ground reaction the operator biases to, N (Sec. 5.1).
+DEFAULT_TARGET = 1000.0
+
+
+@dataclass
+class Calibration:
+    """Outcome of :func:`calibrate`.
+
+    Attributes
+    ----------
+    hip_offset : float
+        Offset whose peak is closest to the target, m.
+    peak : float
+        Its peak vertical ground reaction, N.
+    target : float
+        Target peak, N.
+    history : list of (float, float)
+        Every evaluation ``(hip_offset m, peak N)`` in order.
+    wall_time : float
+        Seconds spent.
+    """
+
+    hip_offset: float
+    peak: float
+    target: float
+    history: list = field(default_factory=list)
+    wall_time: float = 0.0
+
+    @property
+    def relative_error(self) -> float:
+        """``(peak - target) / target``."""
+        return (self.peak - self.target) / self.target
+
+
+def peak_force(ssp_path, hip_offset: float, *, duration: float = 6.0,
+               window: tuple[float, float] = (3.0, 6.0), overrides: dict | None = None) -> float:
+    """Peak of ``plant.Fe`` over ``window`` in a ``duration`` s run, N.
+
+    Parameters
+    ----------
+    ssp_path : path
+        System archive (or SSD / folder) with a ``gait`` and a ``plant``.
+    hip_offset : float
+        Value of ``gait.hip_offset``, m.
+    duration : float, optional
+        Simulated time, s.
+    window : (float, float), optional
+        Times (s) between which the peak is taken.
+    overrides : dict, optional
+        Further ``"instance.variable" -> value`` overrides (None: none).
+
+    Raises
+    ------
+    CosimError
+        If the run fails.
+    """
+    from cosim.errors import CosimError
+    from cosim.master import simulate
+
+    values = dict(overrides or {})
+    values["gait.hip_offset"] = float(hip_offset)
+    with tempfile.TemporaryDirectory(prefix="cosim-calibrate-") as out:
+        result = simulate(ssp_path, stop_time=duration, overrides=values, record=["plant.Fe"],
+                          output_dir=out, keep_data=True, metrics=False)
+    if not result.success:
+        raise CosimError(f"{Path(ssp_path).name}: run at hip_offset = {hip_offset!r} m "
+                         f"failed: {result.message}")
+    t, fe = np.asarray(result.time), np.asarray(result.data["plant.Fe"])
+    inside = (t >= window[0]) & (t <= window[1])
+    return float(np.max(fe[inside]))
+
+
+def calibrate(ssp_path, *, target: float = DEFAULT_TARGET, start: float = 0.044,
+              scan_step: float = 0.004, scan_max: float = 0.12, bisection_steps: int = 10,
+              tolerance: float = 0.01, evaluate=None, progress=None, **run_options) -> Calibration:
+    """Find ``gait.hip_offset`` giving a peak ground reaction of ``target``.
+
+    Parameters
+    ----------
+    ssp_path : path
+        The system.
+    target : float, optional
+        Target peak, N.
+    start, scan_step, scan_max : float, optional
+        Coarse scan ``start, start + scan_step, ...`` up to ``scan_max``, m.
+    bisection_steps : int, optional
+        Largest number of bisection steps on the bracket.
+    tolerance : float, optional
+        Stop once ``|peak - target| <= tolerance * target``.
+    evaluate : callable, optional
+        ``evaluate(hip_offset) -> peak``; None: :func:`peak_force` on ``ssp_path``
+        with ``run_options`` (duration, window, overrides).
+    progress : callable, optional
+        Called with one line per evaluation.
+
+    Returns
+    -------
+    Calibration
+
+    Raises
+    ------
+    ValueError
+        If the scan reaches ``scan_max`` without reaching the target.
+    """
+    evaluate = evaluate or (lambda h: peak_force(ssp_path, h, **run_options))
+    began = _time.perf_counter()
+    history = []
+
+    def peak(h):
+        value = evaluate(h)
+        history.append((float(h), float(value)))
+        if progress:
+            progress(f"{Path(str(ssp_path)).stem}: hip_offset {h * 1e3:.3f} mm -> peak {value:.1f} N")
+        return value
+
+    lo, hi = _scan(peak, target, start, scan_step, scan_max, tolerance)
+    for _ in range(bisection_steps if hi is not None and lo is not None else 0):
+        if abs(_closest(history, target)[1] - target) <= tolerance * target:
+            break
+        mid = 0.5 * (lo + hi)
+        if peak(mid) < target:
+            lo = mid
+        else:
+            hi = mid
+    h, p = _closest(history, target)
+    return Calibration(h, p, target, history, _time.perf_counter() - began)
+
+
+def _scan(peak, target, start, step, stop, tolerance):
+    """Coarse upward scan; returns the first bracket (lo, hi).
+
+    If ``start`` is already above the target, the scan steps down until below.
+    """
+    value = peak(start)
+    if abs(value - target) <= tolerance * target:
+        return None, None
+    if value > target:
+        hi, h = start, start - step
+        while peak(h) > target:
+            if h < start - 25 * step:
+                raise ValueError(f"peak ground reaction stays above {target:g} N down to "
+                                 f"hip_offset = {h * 1e3:.1f} mm")
+            hi, h = h, h - step
+        return h, hi
+    previous, h = start, start + step
+    while h <= stop + 1e-12:
+        if peak(h) >= target:
+            return previous, h
+        previous, h = h, h + step
+    raise ValueError(f"peak ground reaction stays below {target:g} N up to hip_offset = "
+                     f"{stop * 1e3:.1f} mm")
+
+
+def _closest(history, target):
+    return min(history, key=lambda item: abs(item[1] - target))
+
+
+def write_hip_offsets(values: dict[str, float], path: Path | None = None) -> None:
+    """Set ``gait.hip_offset`` of the named scenarios in ``ssp/scenarios.json``, in place.
+
+    Only those numbers are replaced; the rest of the file keeps its text.
+    """
+    from cosim.systems import ssp_dir
+
+    path = Path(path or ssp_dir() / "scenarios.json")
+    text = path.read_text()
+    for name, value in values.items():
+        block = re.search(rf'"{re.escape(name)}"\s*:\s*\{{', text)
+        if block is None:
+            raise ValueError(f"scenario {name!r} not found in {path}")
+        pattern = re.compile(r'("gait\.hip_offset"\s*:\s*)(-?[0-9.eE+-]+)')
+        found = pattern.search(text, block.end())
+        if found is None:
+            raise ValueError(f"scenario {name!r} has no gait.hip_offset in {path}")
+        text = text[:found.start(2)] + f"{value:.6f}" + text[found.end(2):]
+    json.loads(text)  # still valid
+    path.write_text(text)
+
+
+# ---------------------------------------------------------------------------
+# CLI
+# ---------------------------------------------------------------------------
+
+def register(subparsers) -> None:
+    """Add ``cosim calibrate`` to an argparse subparsers object."""
+    parser = subparsers.add_parser(
+        "calibrate", help="find gait.hip_offset for a target peak ground force",
+        description="Bias the hip (gait.hip_offset) until the peak vertical ground reaction "
+                    "of short runs equals the target: coarse scan in 4 mm steps, then "
+                    "bisection. With no SSP, every scenario of ssp/scenarios.json is "
+                    "calibrated (2 worker processes).",
+        epilog="examples:\n  cosim calibrate ssp/rpbc_nominal.ssp\n"
+               "  cosim calibrate --target 1000 --write",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("ssp", nargs="*", type=Path, help="system archives (default: all six)")
+    parser.add_argument("--target", type=float, default=DEFAULT_TARGET, help="peak force, N")
+    parser.add_argument("--start", type=float, default=0.044, help="scan start, m")
+    parser.add_argument("--duration", type=float, default=6.0, help="run length, s")
+    parser.add_argument("--workers", type=int, default=2, help="worker processes")
+    parser.add_argument("--write", action="store_true",
+                        help="write the values into ssp/scenarios.json")
+    parser.set_defaults(handler=_run)
+
+
+def _job(args):
+    ssp, target, start, duration = args
+    from cosim.build import ensure_built
+
+    ssp = ensure_built(ssp, report=None)
+    window = (duration / 2.0, duration)
+    return ssp.stem, calibrate(ssp, target=target, start=start, duration=duration,
+                               window=window, progress=_stderr)
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def _run(args) -> int:
+    from cosim.systems import load_scenarios, ssp_dir
+
+    paths = args.ssp or [ssp_dir() / f"{name}.ssp" for name in load_scenarios()]
+    jobs = [(Path(p), args.target, args.start, args.duration) for p in paths]
+    if len(jobs) == 1 or args.workers <= 1:
+        results = [_job(j) for j in jobs]
+    else:
+        with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
+            results = pool.map(_job, jobs, chunksize=1)
+    found = {}
+    for name, cal in results:
+        print(f"{name}: gait.hip_offset = {cal.hip_offset:.6f} m  (peak {cal.peak:.1f} N, "
+              f"{len(cal.history)} runs, {cal.wall_time:.0f} s)")
+        found[name] = cal.hip_offset
+    if args.write:
+        known = set(load_scenarios())
+        write_hip_offsets({n: v for n, v in found.items() if n in known})
+    return 0
