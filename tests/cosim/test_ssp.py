@@ -1,0 +1,92 @@
+"""cosim.ssp: schema validation, problems, version tolerance, archives."""
+
+import warnings
+
+import pytest
+
+import ssd_writer as w
+from cosim.errors import CosimWarning, SspError
+from cosim.ssp import extract_ssp, read_ssd, resolve_source, validate_ssd
+
+
+def _write(tmp_path, text):
+    f = tmp_path / "s.ssd"
+    f.write_text(text)
+    return f
+
+
+def _simple(**kw):
+    return w.ssd([w.component("a", "resources/a.fmu", [("y", "output")]),
+                  w.component("b", "resources/b.fmu", [("u", "input")])],
+                 [w.connection("a.y", "b.u")], **kw)
+
+
+def test_valid_ssd_has_no_problems(tmp_path):
+    f = _write(tmp_path, _simple(start=0, stop=2, step=0.5))
+    assert validate_ssd(f) == []
+    s = read_ssd(f)
+    assert (s.default_experiment.start_time, s.default_experiment.stop_time,
+            s.default_experiment.step_size) == (0.0, 2.0, 0.5)
+
+
+def test_schema_violation_is_a_problem(tmp_path):
+    f = _write(tmp_path, _simple().replace('version="1.0"', 'version="x"'))
+    problems = validate_ssd(f)
+    assert problems and all("(line 2)" in p for p in problems)
+    assert any("version" in p for p in problems)
+
+
+def test_version_2_tolerated_with_warning(tmp_path):
+    f = _write(tmp_path, _simple(version="2.0"))
+    with pytest.warns(CosimWarning, match="SSP version '2.0' read as SSP 1.0"):
+        assert read_ssd(f).version == "2.0"
+
+
+def test_second_source_and_unknown_connector(tmp_path):
+    text = w.ssd([w.component("a", "r/a.fmu", [("y", "output")]),
+                  w.component("b", "r/b.fmu", [("u", "input")])],
+                 [w.connection("a.y", "b.u"), w.connection("a.y", "b.u"),
+                  w.connection("a.z", "b.u")])
+    problems = validate_ssd(_write(tmp_path, text))
+    assert any("input b.u has a second source" in p for p in problems)
+    assert any("component 'a' has no connector 'z'" in p for p in problems)
+
+
+def test_osp_step_annotation(tmp_path):
+    text = _simple(start=0, stop=1).replace(
+        "</ssd:DefaultExperiment>",
+        '<ssd:Annotations><ssc:Annotation type="com.opensimulationplatform">'
+        '<osp:FixedStepAlgorithm xmlns:osp="http://opensimulationplatform.com/'
+        'SSP/OSPAnnotations" baseStepSize="0.01"/></ssc:Annotation>'
+        '</ssd:Annotations></ssd:DefaultExperiment>')
+    assert read_ssd(_write(tmp_path, text)).default_experiment.step_size == 0.01
+
+
+def test_ignored_element_warns_once(tmp_path):
+    text = _simple().replace(
+        "<ssd:Elements>",
+        '<ssd:Annotations><ssc:Annotation type="x.y"/><ssc:Annotation '
+        'type="x.y"/></ssd:Annotations><ssd:Elements>', 1)
+    # Annotations must come last in System: move it there
+    text = _simple().replace(
+        "</ssd:System>", '<ssd:Annotations><ssc:Annotation type="x.y"/>'
+        '<ssc:Annotation type="x.y"/></ssd:Annotations></ssd:System>')
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        read_ssd(_write(tmp_path, text))
+    msgs = [str(c.message) for c in caught if "x.y" in str(c.message)]
+    assert msgs == ["s.ssd: annotation 'x.y' is ignored"]
+
+
+@pytest.mark.parametrize("source", ["/etc/passwd", "file:///etc/passwd",
+                                    "../x.fmu", "resources/../../x.fmu"])
+def test_resolve_source_refuses_escapes(tmp_path, source):
+    with pytest.raises(SspError, match="absolute|outside"):
+        resolve_source(tmp_path, source)
+
+
+def test_zip_bomb_cap(tmp_path):
+    p = w.write_ssp(tmp_path / "big.ssp", "x" * 1000)
+    (tmp_path / "out").mkdir()
+    with pytest.raises(SspError, match="exceeds the limit of 100 bytes"):
+        extract_ssp(p, tmp_path / "out", max_size=100)
