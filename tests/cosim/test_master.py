@@ -9,7 +9,7 @@ import pytest
 
 import ssd_writer as w
 from cosim.errors import ExperimentError, SspError
-from cosim.master import TEMP_PREFIX, simulate
+from cosim.master import simulate
 from cosim.results import read_csv
 
 
@@ -236,17 +236,19 @@ def test_failure_keeps_partial_results(tmp_path, fmus, mode, status):
 
 
 def _temp_dirs():
-    return {p for p in Path(tempfile.gettempdir()).glob(TEMP_PREFIX + "*")}
+    return {p for p in Path(tempfile.gettempdir()).glob("cosim-test-tmp-*")}
 
 
-def test_temp_folders_removed(tmp_path, fmus):
+def test_temp_folders_removed(tmp_path, fmus, monkeypatch):
+    from cosim import master
+    monkeypatch.setattr(master, "TEMP_PREFIX", "cosim-test-tmp-")
     before = _temp_dirs()
     _run(_timing_system(tmp_path, fmus), tmp_path)
     _run(_failer(tmp_path, fmus, 1), tmp_path)
     with pytest.raises(SspError):
         _run(_timing_system(tmp_path, fmus), tmp_path,
              overrides={"plant.nope": "1"})
-    assert _temp_dirs() == before
+    assert before == set() and _temp_dirs() == before, "all removed"
 
 
 def test_zip_slip_refused(tmp_path, fmus):

@@ -30,7 +30,7 @@ def test_valid_ssd_has_no_problems(tmp_path):
 
 
 def test_schema_violation_is_a_problem(tmp_path):
-    f = _write(tmp_path, _simple().replace('version="1.0"', 'version="x"'))
+    f = _write(tmp_path, _simple().replace('version="1.0" name=', 'version="x" name='))
     problems = validate_ssd(f)
     assert problems and all("(line 2)" in p for p in problems)
     assert any("version" in p for p in problems)
