@@ -24,7 +24,8 @@ from .errors import CosimError, CosimWarning, ExperimentError, SspError
 __all__ = ["main", "build_parser", "COMMAND_MODULES"]
 
 #: Command modules: each has ``register(subparsers)``.
-COMMAND_MODULES = ("cosim.cli", "cosim.build", "cosim.identify",
+COMMAND_MODULES = ("cosim.cli", "cosim.build", "cosim.calibrate",
+                   "cosim.metrics", "cosim.interop", "cosim.identify",
                    "cosim.report", "cosim.bench", "cosim.env")
 
 _EPILOG = """examples:
