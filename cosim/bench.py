@@ -1,0 +1,561 @@
+"""``cosim bench``: how fast is the master, and where does the time go.
+
+Every figure is the median of ``--repeats`` runs, each kind measured in its
+own fresh subprocess (``python -m cosim.bench _worker KIND ...``), so a
+failing FMU (pythonfmu reports Python exceptions as fmi2Fatal, after which a
+process may not instantiate FMUs again) cannot take the bench down and every
+memory figure starts from a clean interpreter.
+
+Kinds measured (default ``ssp/rpbc_backlash.ssp``, 10 s at 5e-4 s):
+
+``master``
+    :func:`cosim.master.simulate` recording every output (the default of
+    ``cosim run``).  ``wall_s`` is the whole call (extraction, instantiation,
+    initialization, loop, CSV, summary); ``loop_s`` the stepping loop alone
+    (from the progress callback of the first to the last step).
+``floor``
+    The same FMUs, extracted and initialized by the master's own code, then
+    a minimal loop: value references precomputed, one batched
+    ``fmi2SetReal``/``fmi2DoStep``/``fmi2GetReal`` per FMU per step with raw
+    ctypes calls on preallocated arrays, fixed Gauss-Seidel order gait,
+    hip_drive, thigh_drive, plant, controller, nothing recorded.
+    ``floor_refresh`` adds the master's direct-feedthrough refreshes (the same
+    FMI calls as the master, minus its bookkeeping).  An instrumented run
+    times each FMU's ``fmi2DoStep`` with ``time.perf_counter``.
+``fmpy``
+    ``fmpy.ssp.simulate_ssp`` on the same archive, step and duration (it
+    ignores the SSD's parameter bindings, so it runs another system; see
+    ``fmpy_note`` in the output).
+``monolithic``
+    :func:`cosim.monolithic.simulate_monolithic`: the same closed loop from
+    ``components`` alone, no FMI.
+``memory``
+    Peak RSS (``ru_maxrss``) of a master run of 10 s and of 60 s simulated.
+
+Ratios in ``bench.json``: ``vs_fmpy`` = master wall / fmpy wall,
+``vs_floor`` = master loop / floor loop, ``vs_floor_same_calls`` = master loop
+/ floor_refresh loop, ``vs_monolithic`` = master loop / monolithic loop,
+``real_time_factor`` = simulated time / master wall.
+
+``--soak`` adds a 600 s run checking flat memory (RSS sampled during the run)
+and no drift of the knee range and peak ground force over the strides.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from ctypes import POINTER, c_double, c_uint, cast
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["register", "run_bench", "floor_run", "stride_stats", "rss_mb",
+           "peak_rss_mb", "FLOOR_ORDER", "DEFAULT_SSP"]
+
+#: The Gauss-Seidel order of the floor loop.
+FLOOR_ORDER = ("gait", "hip_drive", "thigh_drive", "plant", "controller")
+#: The archive benchmarked by default.
+DEFAULT_SSP = Path(__file__).resolve().parent.parent / "ssp" / "rpbc_backlash.ssp"
+_MARK = "BENCH-JSON:"
+_RAMP_END = 2.0   # s; strides before this are skipped by stride_stats
+
+
+# -- memory ------------------------------------------------------------------
+
+def peak_rss_mb():
+    """Peak resident set size of this process so far (MB, ``ru_maxrss``)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def rss_mb():
+    """Current resident set size of this process (MB, ``/proc/self/statm``)."""
+    with open("/proc/self/statm") as f:
+        pages = int(f.read().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 1024.0 ** 2
+
+
+# -- physics checks over strides -----------------------------------------------
+
+def stride_stats(time_, phase, q3, fe, *, after=_RAMP_END):
+    """Knee range (rad) and peak ground force (N) of every complete stride.
+
+    Strides are cut where the gait ``phase`` wraps from ~1 to ~0; strides
+    starting before ``after`` seconds are skipped (the ramp).
+
+    Returns
+    -------
+    dict
+        ``start`` (s), ``knee_range`` (rad), ``peak_fe`` (N): arrays, one entry
+        per complete stride.
+    """
+    time_, phase = np.asarray(time_), np.asarray(phase)
+    cuts = np.flatnonzero(np.diff(phase) < -0.5) + 1
+    starts, ranges, peaks = [], [], []
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        if time_[a] < after:
+            continue
+        starts.append(time_[a])
+        ranges.append(float(np.ptp(q3[a:b])))
+        peaks.append(float(np.max(fe[a:b])))
+    return {"start": np.array(starts), "knee_range": np.array(ranges),
+            "peak_fe": np.array(peaks)}
+
+
+# -- the floor loop ----------------------------------------------------------------
+
+class _FloorPort:
+    def __init__(self, inst, ex, buf):
+        f = inst.fmu._functions
+        self.name, self.c = inst.name, inst.fmu.component
+        self.set, self.get, self.step = f["fmi2SetReal"], f["fmi2GetReal"], f["fmi2DoStep"]
+        self.n_in, self.n_out = len(ex.in_vrs), len(ex.out_vrs)
+        self.in_vr = (c_uint * max(self.n_in, 1))(*ex.in_vrs)
+        self.in_idx = np.array(ex.in_slots, dtype=np.intp)
+        self.in_val = np.zeros(max(self.n_in, 1))
+        self.in_ptr = self.in_val.ctypes.data_as(POINTER(c_double))
+        self.out_vr = (c_uint * max(self.n_out, 1))(*ex.out_vrs)
+        self.out_ptr = cast(buf.ctypes.data + 8 * ex.out_start, POINTER(c_double))
+        if any(f != 1.0 for f in ex.in_factor) or any(ex.in_offset):
+            raise ValueError(f"{inst.name}: the floor loop has no unit conversion")
+
+
+def _floor_sequence(plan, ports, refresh):
+    seq = []
+    for name in FLOOR_ORDER:
+        pre = [ports[m] for m in plan.refresh.get(name, [])] if refresh else []
+        seq.append((pre, ports[name]))
+    return seq
+
+
+def _floor_loop(seq, buf, start, h, n):
+    take = np.take
+    for k in range(n):
+        t = start + k * h
+        for pre, p in seq:
+            for r in pre:
+                take(buf, r.in_idx, out=r.in_val[:r.n_in])
+                r.set(r.c, r.in_vr, r.n_in, r.in_ptr)
+                r.get(r.c, r.out_vr, r.n_out, r.out_ptr)
+            if p.n_in:
+                take(buf, p.in_idx, out=p.in_val[:p.n_in])
+                if p.set(p.c, p.in_vr, p.n_in, p.in_ptr) > 1:
+                    raise RuntimeError(f"{p.name}: fmi2SetReal failed at t = {t!r} s")
+            if p.step(p.c, t, h, 1) > 1:
+                raise RuntimeError(f"{p.name}: fmi2DoStep failed at t = {t!r} s")
+            if p.get(p.c, p.out_vr, p.n_out, p.out_ptr) > 1:
+                raise RuntimeError(f"{p.name}: fmi2GetReal failed at t = {t!r} s")
+
+
+def _floor_loop_timed(seq, buf, start, h, n):
+    clock = time.perf_counter
+    spent = {p.name: 0.0 for _, p in seq}
+    take = np.take
+    for k in range(n):
+        t = start + k * h
+        for pre, p in seq:
+            for r in pre:
+                take(buf, r.in_idx, out=r.in_val[:r.n_in])
+                r.set(r.c, r.in_vr, r.n_in, r.in_ptr)
+                r.get(r.c, r.out_vr, r.n_out, r.out_ptr)
+            if p.n_in:
+                take(buf, p.in_idx, out=p.in_val[:p.n_in])
+                p.set(p.c, p.in_vr, p.n_in, p.in_ptr)
+            t0 = clock()
+            st = p.step(p.c, t, h, 1)
+            spent[p.name] += clock() - t0
+            if st > 1:
+                raise RuntimeError(f"{p.name}: fmi2DoStep failed at t = {t!r} s")
+            p.get(p.c, p.out_vr, p.n_out, p.out_ptr)
+    return spent
+
+
+def floor_run(ssp_path, duration, step_size, *, refresh=False, timed=False):
+    """Run the minimal loop over the archive's FMUs once.
+
+    Parameters
+    ----------
+    ssp_path : path
+        The archive; its components must be named as in :data:`FLOOR_ORDER`.
+    duration, step_size : float
+        Simulated time and communication step (s).
+    refresh : bool
+        Also do the master's direct-feedthrough refreshes.
+    timed : bool
+        Time each FMU's ``fmi2DoStep`` (slower; for the breakdown).
+
+    Returns
+    -------
+    dict
+        ``loop_s``, ``steps``, ``final`` ({instance.variable: value} of the
+        exchanged outputs) and, if timed, ``do_step_s`` per instance.
+    """
+    import shutil
+
+    from cosim.instances import Instance
+    from cosim.master import TEMP_PREFIX, load_system
+    from cosim.plan import make_plan
+    from cosim.stepping import Runner
+
+    work = Path(tempfile.mkdtemp(prefix=TEMP_PREFIX))
+    instances = {}
+    try:
+        system = load_system(ssp_path, work)
+        plan = make_plan(system.ssd, system.interfaces)
+        for name in plan.instances:
+            instances[name] = Instance(name, system.fmu_dirs[name], system.models[name])
+            instances[name].instantiate()
+        runner = Runner(plan, instances, [])
+        de = system.ssd.default_experiment
+        start = de.start_time or 0.0
+        runner.initialize(start, start + duration)
+        buf = runner.buf
+        ports = {n: _FloorPort(instances[n], plan.exchanges[n], buf) for n in FLOOR_ORDER}
+        seq = _floor_sequence(plan, ports, refresh)
+        n = int(round(duration / step_size))
+        t0 = time.perf_counter()
+        spent = (_floor_loop_timed if timed else _floor_loop)(seq, buf, start, step_size, n)
+        loop = time.perf_counter() - t0
+        final = {f"{i}.{v}": float(buf[k]) for k, (i, v) in enumerate(plan.slots)}
+    finally:
+        for inst in instances.values():
+            inst.close()
+        shutil.rmtree(work, ignore_errors=True)
+    out = {"loop_s": loop, "steps": n, "final": final}
+    if timed:
+        out["do_step_s"] = spent
+    return out
+
+
+# -- workers (each in a fresh subprocess) ------------------------------------------
+
+def _master_once(ssp, duration, step, out_dir):
+    from cosim.master import simulate
+
+    marks = []
+
+    def progress(k, total):
+        if k == 1 or k == total:
+            marks.append(time.perf_counter())
+
+    t0 = time.perf_counter()
+    res = simulate(ssp, stop_time=duration, step_size=step, output_dir=out_dir,
+                   progress=progress, metrics=False)
+    wall = time.perf_counter() - t0
+    if not res.success:
+        raise RuntimeError(f"master run failed: {res.message}")
+    loop = (marks[-1] - marks[0]) * res.steps / max(res.steps - 1, 1)
+    return {"wall_s": wall, "loop_s": loop, "csv": str(res.csv_path)}
+
+
+def _final_values(csv_path):
+    from cosim.results import read_csv
+
+    _, cols = read_csv(csv_path)
+    return {k: float(v[-1]) for k, v in cols.items()}, cols
+
+
+def _worker_master(a):
+    runs = [_master_once(a.ssp, a.duration, a.step, Path(a.out) / f"master{i}")
+            for i in range(a.repeats)]
+    final, _ = _final_values(runs[-1]["csv"])
+    return {"wall_s": [r["wall_s"] for r in runs], "loop_s": [r["loop_s"] for r in runs],
+            "final": final, "peak_rss_mb": peak_rss_mb()}
+
+
+def _worker_floor(a):
+    runs = [floor_run(a.ssp, a.duration, a.step, refresh=a.refresh) for _ in range(a.repeats)]
+    timed = floor_run(a.ssp, a.duration, a.step, refresh=a.refresh, timed=True)
+    return {"loop_s": [r["loop_s"] for r in runs], "final": runs[-1]["final"],
+            "timed_loop_s": timed["loop_s"], "do_step_s": timed["do_step_s"]}
+
+
+def _worker_fmpy(a):
+    from fmpy.ssp.simulation import simulate_ssp
+
+    walls, result, error = [], None, None
+    for _ in range(a.repeats):
+        t0 = time.perf_counter()
+        try:
+            result = simulate_ssp(str(a.ssp), stop_time=a.duration, step_size=a.step)
+        except Exception as e:  # report why fmpy fails, precisely
+            error = f"{type(e).__name__}: {e}"
+            break
+        walls.append(time.perf_counter() - t0)
+    out = {"wall_s": walls, "error": error}
+    if result is not None:
+        out["final"] = {n: float(result[n][-1]) for n in result.dtype.names if n != "time"}
+        out["rows"] = int(len(result))
+    return out
+
+
+def _worker_monolithic(a):
+    from cosim.monolithic import parameters_from_ssp, simulate_monolithic
+
+    params = parameters_from_ssp(a.ssp)
+    walls, res = [], None
+    for _ in range(a.repeats):
+        t0 = time.perf_counter()
+        res = simulate_monolithic(params, stop_time=a.duration, step_size=a.step)
+        walls.append(time.perf_counter() - t0)
+    return {"loop_s": walls, "final": {"plant.q3": res.final_state[2],
+                                       "plant.q1": res.final_state[0]}}
+
+
+def _worker_memory(a):
+    _master_once(a.ssp, a.duration, a.step, Path(a.out) / f"mem{a.duration:g}")
+    return {"peak_rss_mb": peak_rss_mb()}
+
+
+def _worker_soak(a):
+    from cosim.master import simulate
+    from cosim.results import read_csv
+
+    samples = []
+    every = max(1, int(round(10.0 / a.step)))   # RSS every 10 s simulated
+
+    def progress(k, total):
+        if k % every == 0:
+            samples.append(((k * a.step), rss_mb()))
+
+    out_dir = Path(a.out) / "soak"
+    res = simulate(a.ssp, stop_time=a.duration, step_size=a.step, output_dir=out_dir,
+                   record=["gait.phase", "plant.q3", "plant.Fe"], output_interval=2 * a.step,
+                   progress=progress, metrics=False)
+    t, cols = read_csv(res.csv_path)
+    st = stride_stats(t, cols["gait.phase"], cols["plant.q3"], cols["plant.Fe"])
+    return {"success": res.success, "message": res.message, "wall_s": res.wall_time,
+            "rss_samples": samples, "peak_rss_mb": peak_rss_mb(),
+            "finite": bool(np.all(np.isfinite(cols["plant.q3"]))),
+            "stride_start": st["start"].tolist(), "knee_range": st["knee_range"].tolist(),
+            "peak_fe": st["peak_fe"].tolist()}
+
+
+_WORKERS = {"master": _worker_master, "floor": _worker_floor, "fmpy": _worker_fmpy,
+            "monolithic": _worker_monolithic, "memory": _worker_memory, "soak": _worker_soak}
+
+
+def _worker_main(argv):
+    p = argparse.ArgumentParser(prog="cosim.bench _worker")
+    p.add_argument("kind", choices=sorted(_WORKERS))
+    p.add_argument("--ssp", type=Path, required=True)
+    p.add_argument("--duration", type=float, required=True)
+    p.add_argument("--step", type=float, required=True)
+    p.add_argument("--repeats", type=int, default=1)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--refresh", action="store_true")
+    a = p.parse_args(argv)
+    import warnings
+    warnings.simplefilter("ignore")
+    out = _WORKERS[a.kind](a)
+    print(_MARK + json.dumps(out))
+    return 0
+
+
+def _spawn(kind, ssp, duration, step, repeats, out, *extra, timeout=None):
+    cmd = [sys.executable, "-m", "cosim.bench", "_worker", kind, "--ssp", str(ssp),
+           "--duration", repr(duration), "--step", repr(step), "--repeats", str(repeats),
+           "--out", str(out), *extra]
+    root = str(Path(__file__).resolve().parent.parent)
+    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+    for line in proc.stdout.splitlines():
+        if line.startswith(_MARK):
+            return json.loads(line[len(_MARK):])
+    tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+    return {"error": f"worker {kind} exited with {proc.returncode}: {tail}"}
+
+
+# -- the bench ---------------------------------------------------------------------------
+
+def _median(xs):
+    return statistics.median(xs) if xs else None
+
+
+def _ratio(a, b):
+    return a / b if (a is not None and b) else None
+
+
+def _max_diff(a, b):
+    keys = sorted(set(a or {}) & set(b or {}))
+    return max((abs(a[k] - b[k]) for k in keys), default=None), len(keys)
+
+
+def run_bench(ssp=DEFAULT_SSP, *, duration=10.0, step=5e-4, repeats=3, output_dir=None,
+              memory=True, fmpy=True, soak=False, soak_duration=600.0, report=print):
+    """Measure everything and return the bench dict (also written as bench.json).
+
+    Parameters
+    ----------
+    ssp : path
+        The archive to run (default ``ssp/rpbc_backlash.ssp``).
+    duration, step : float
+        Simulated time and communication step (s).
+    repeats : int
+        Runs per kind; each figure is their median.
+    output_dir : path, optional
+        Where ``bench.json`` and the runs' results go; None: ``results/bench``.
+    memory, fmpy, soak : bool
+        Include the 10 s / 60 s memory runs, the FMPy comparison, the soak run.
+    soak_duration : float
+        Simulated time of the soak run (s).
+    report : callable or None
+        Called with one line per finished measurement.
+    """
+    out = Path(output_dir or Path("results") / "bench")
+    out.mkdir(parents=True, exist_ok=True)
+    say = report or (lambda s: None)
+    bench = {"ssp": str(ssp), "duration_s": duration, "step_size_s": step,
+             "repeats": repeats, "steps": int(round(duration / step))}
+    m = _spawn("master", ssp, duration, step, repeats, out)
+    say(f"master: {m}" if "error" in m else f"master wall {_median(m['wall_s']):.3f} s")
+    f = _spawn("floor", ssp, duration, step, repeats, out)
+    fr = _spawn("floor", ssp, duration, step, repeats, out, "--refresh")
+    say("floor done")
+    mono = _spawn("monolithic", ssp, duration, step, repeats, out)
+    say("monolithic done")
+    fp = _spawn("fmpy", ssp, duration, step, repeats, out) if fmpy else {}
+    bench.update(_figures(m, f, fr, mono, fp, duration))
+    if memory:
+        m10 = _spawn("memory", ssp, 10.0, step, 1, out)
+        m60 = _spawn("memory", ssp, 60.0, step, 1, out)
+        bench["peak_rss_mb_10s"] = m10.get("peak_rss_mb")
+        bench["peak_rss_mb_60s"] = m60.get("peak_rss_mb")
+        bench["memory_growth_mb_10s_to_60s"] = _diff(m60.get("peak_rss_mb"),
+                                                     m10.get("peak_rss_mb"))
+        say(f"memory: {bench['peak_rss_mb_10s']} MB (10 s), {bench['peak_rss_mb_60s']} MB (60 s)")
+    if soak:
+        bench["soak"] = _soak_figures(_spawn("soak", ssp, soak_duration, step, 1, out))
+    bench["goals"] = _goals(bench)
+    (out / "bench.json").write_text(json.dumps(bench, indent=2, sort_keys=True) + "\n")
+    return bench
+
+
+def _diff(a, b):
+    return None if a is None or b is None else a - b
+
+
+def _figures(m, f, fr, mono, fp, duration):
+    wall, loop = _median(m.get("wall_s", [])), _median(m.get("loop_s", []))
+    floor, floor_r = _median(f.get("loop_s", [])), _median(fr.get("loop_s", []))
+    mono_loop, fp_wall = _median(mono.get("loop_s", [])), _median(fp.get("wall_s", []))
+    errors = {k: v["error"] for k, v in (("master", m), ("floor", f), ("floor_refresh", fr),
+                                         ("monolithic", mono), ("fmpy", fp)) if v.get("error")}
+    do_step = f.get("do_step_s", {})
+    timed = f.get("timed_loop_s")
+    d_floor, n_floor = _max_diff(m.get("final"), f.get("final"))
+    d_floor_r, _ = _max_diff(m.get("final"), fr.get("final"))
+    d_fmpy, _ = _max_diff(m.get("final"), fp.get("final"))
+    d_mono, _ = _max_diff(m.get("final"), mono.get("final"))
+    return {
+        "errors": errors,
+        "master_wall_s": wall, "master_loop_s": loop,
+        "real_time_factor": _ratio(duration, wall),
+        "real_time_factor_loop": _ratio(duration, loop),
+        "floor_loop_s": floor, "floor_refresh_loop_s": floor_r,
+        "monolithic_loop_s": mono_loop, "fmpy_wall_s": fp_wall,
+        "vs_fmpy": _ratio(wall, fp_wall), "vs_floor": _ratio(loop, floor),
+        "vs_floor_same_calls": _ratio(loop, floor_r), "vs_monolithic": _ratio(loop, mono_loop),
+        "peak_rss_mb": m.get("peak_rss_mb"),
+        "time_split_s": {
+            "do_step_per_fmu": do_step,
+            "do_step_total": sum(do_step.values()) if do_step else None,
+            "fmi_set_get_and_loop": (timed - sum(do_step.values())) if do_step else None,
+            "master_bookkeeping": _diff(loop, floor),
+            "python_components_alone": mono_loop,
+        },
+        "final_state_max_abs_diff_vs_master": {
+            "floor": d_floor, "floor_refresh": d_floor_r, "fmpy": d_fmpy,
+            "monolithic": d_mono, "compared_values": n_floor},
+        "fmpy_note": ("fmpy.ssp.simulate_ssp ignores the SSD's ParameterBindings (.ssv and "
+                      "inline), starts connected inputs at 0.0 and steps Jacobi: it ran the "
+                      "archive with FMU default parameters (no thigh backlash), so its wall "
+                      "time is for a cheaper system and its results differ"),
+    }
+
+
+def _soak_figures(s):
+    if s.get("error"):
+        return s
+    kr, pf = np.array(s["knee_range"]), np.array(s["peak_fe"])
+    rss = [r for _, r in s["rss_samples"]]
+    k = max(1, len(kr) // 5)
+    return {"success": s["success"], "message": s["message"], "wall_s": s["wall_s"],
+            "strides": len(kr), "finite": s["finite"],
+            "rss_first_mb": rss[0] if rss else None, "rss_last_mb": rss[-1] if rss else None,
+            "rss_growth_mb": (rss[-1] - rss[0]) if rss else None,
+            "knee_range_deg_first_fifth": float(np.degrees(kr[:k].mean())) if len(kr) else None,
+            "knee_range_deg_last_fifth": float(np.degrees(kr[-k:].mean())) if len(kr) else None,
+            "peak_fe_first_fifth": float(pf[:k].mean()) if len(pf) else None,
+            "peak_fe_last_fifth": float(pf[-k:].mean()) if len(pf) else None}
+
+
+def _goals(b):
+    def ok(v, test):
+        return None if v is None else bool(test(v))
+    growth = b.get("memory_growth_mb_10s_to_60s")
+    return {"real_time_factor>=10": ok(b.get("real_time_factor"), lambda v: v >= 10),
+            "vs_fmpy<=0.5": ok(b.get("vs_fmpy"), lambda v: v <= 0.5),
+            "vs_floor<=1.2": ok(b.get("vs_floor"), lambda v: v <= 1.2),
+            "flat_memory(<5MB)": ok(growth, lambda v: v < 5.0)}
+
+
+# -- CLI -------------------------------------------------------------------------------
+
+def register(subparsers):
+    """Add ``cosim bench`` to an argparse subparsers object."""
+    p = subparsers.add_parser(
+        "bench", help="measure the master's speed and memory",
+        description="Benchmark the master on an SSP archive against FMPy, a minimal "
+                    "FMI loop (the floor) and the same loop without FMI; write bench.json.",
+        epilog="examples:\n  cosim bench\n  cosim bench --duration 2 --repeats 1 "
+               "--no-memory --output-dir /tmp/bench\n  cosim bench --soak",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("ssp", nargs="?", type=Path, default=DEFAULT_SSP,
+                   help="archive (default: ssp/rpbc_backlash.ssp)")
+    p.add_argument("--output-dir", type=Path, default=None,
+                   help="where bench.json goes (default: results/bench)")
+    p.add_argument("--duration", type=float, default=10.0, help="simulated seconds (10)")
+    p.add_argument("--step-size", type=float, default=5e-4, help="communication step (5e-4)")
+    p.add_argument("--repeats", type=int, default=3, help="runs per figure (3; median)")
+    p.add_argument("--no-memory", action="store_true", help="skip the 10 s / 60 s memory runs")
+    p.add_argument("--no-fmpy", action="store_true", help="skip the FMPy comparison")
+    p.add_argument("--soak", action="store_true", help="add a 600 s soak run")
+    p.set_defaults(handler=_handler)
+
+
+def _handler(args):
+    from cosim.errors import ExperimentError
+
+    for name in ("duration", "step_size"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            raise ExperimentError(f"--{name.replace('_', '-')} must be positive and finite; "
+                                  f"got {v!r}")
+    if args.repeats < 1:
+        raise ExperimentError(f"--repeats must be >= 1; got {args.repeats}")
+    from cosim.build import ensure_built
+    args.ssp = Path(ensure_built(args.ssp, report=lambda m: print(m, file=sys.stderr)))
+    if not Path(args.ssp).is_file():
+        raise ExperimentError(f"{args.ssp}: no such archive (run `cosim build` first)")
+    bench = run_bench(args.ssp, duration=args.duration, step=args.step_size,
+                      repeats=args.repeats, output_dir=args.output_dir,
+                      memory=not args.no_memory, fmpy=not args.no_fmpy, soak=args.soak)
+    print(json.dumps({k: bench.get(k) for k in ("real_time_factor", "vs_fmpy", "vs_floor",
+                                                "vs_monolithic", "peak_rss_mb", "errors")}))
+    return 1 if bench.get("errors", {}).get("master") else 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    if len(sys.argv) > 1 and sys.argv[1] == "_worker":
+        sys.exit(_worker_main(sys.argv[2:]))
+    from cosim.cli import main
+    sys.exit(main(["bench", *sys.argv[1:]]))
