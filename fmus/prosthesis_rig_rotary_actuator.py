@@ -13,12 +13,6 @@ from components.actuator import THIGH_DRIVE
 
 __all__ = ["RotaryActuator"]
 
-# pythonfmu 0.7.0 re-executes this file in the module's namespace at every
-# fmi2Instantiate and then releases a reference to that namespace it never took
-# (findClass in PySlaveInstance.cpp); without one extra reference per execution a
-# second instance in the same process frees the module and crashes.
-globals().setdefault("_PYTHONFMU_NAMESPACE_REFS", []).append(globals())
-
 
 class RotaryActuator(ActuatorSlave):
     """Servo amplifier, worm-gear drive and backlash on the thigh axis."""
