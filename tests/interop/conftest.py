@@ -54,14 +54,19 @@ def built_fmus(tmp_path_factory):
 
 
 def write_plan(path: Path, members, steps: int = STEPS, h: float | None = None) -> list[str]:
-    """Write a host plan for ``members`` [(Fmu, instance name)]; return the column names."""
-    h = h if h is not None else max(m.step for m, _ in members)
+    """Write a host plan; return the output column names.
+
+    ``members`` holds (Fmu, instance name) or (Fmu, instance name, shift):
+    the k-th input gets ``input_signal`` number ``k + shift`` (default 0), so
+    two instances of one FMU can be fed different signals.
+    """
+    h = h if h is not None else max(m[0].step for m in members)
     t = np.arange(steps) * h
     lines, columns = [f"STEPS {steps}", f"H {h!r}"], []
-    for index, (fmu, name) in enumerate(members):
+    for index, (fmu, name, *shift) in enumerate(members):
         lines.append(f"FMU {fmu.directory} {fmu.model} {fmu.guid} {name}")
         for position, (vr, unit, start) in enumerate(fmu.inputs):
-            values = input_signal(unit, start, position, t)
+            values = input_signal(unit, start, position + sum(shift), t)
             lines.append(f"IN {index} {vr} " + " ".join(repr(float(v)) for v in values))
         for vr, kind, variable in fmu.outputs:
             lines.append(f"OUT {index} {kind} {vr}")
