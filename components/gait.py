@@ -18,7 +18,7 @@ from -9.0 to +23.6 deg, range 32.6 deg).
 Robot coordinates (``research/parameters.md`` section 1: z0 points down, so
 q1 is positive DOWN, and q2 is measured from the horizontal)::
 
-    q1 = hip_offset - hip_scale * r(t) * dz(phi)                      [m]
+    q1 = hip_offset - hip_scale * r(t) * (dz(phi) - mean dz)          [m]
     thigh = mean + thigh_scale * r(t) * (thigh(phi) - mean) + thigh_offset
     q2 = pi / 2 - thigh                                               [rad]
     phi = frac(t / stride_period)
