@@ -102,10 +102,16 @@ __all__ = [
     "interval_velocity",
     "read_recording",
     "linearized_check",
+    "identification_plant",
+    "build_fmus",
+    "build_system",
     "simulate_channel",
+    "channel_report",
+    "plot_channel",
     "identify_recording",
     "identify_simulated",
     "register",
+    "run_identify",
 ]
 
 #: Ballscrew lead of the vertical drive, m per motor revolution (paper, Sec. 2).
@@ -574,19 +580,38 @@ _FMU_SCRIPTS = ("prosthesis_rig_linear_actuator.py", "prosthesis_rig_rotary_actu
 _SIGNALS = {"multisine": 0, "chirp": 1, "prbs": 2}
 
 
-def build_system(channel: str, dest: Path | str) -> Path:
-    """Write ``dest/identify_<channel>.ssp`` (SSD + freshly built FMUs) and return it."""
+def build_fmus(dest: Path | str) -> list[Path]:
+    """Build the four FMUs of the identification systems into ``dest``.
+
+    Build them once per process: pythonfmu shares one interpreter between
+    FMUs, and FMUs built from different ``components`` sources refuse to run
+    side by side (``prosthesis_rig_fmi`` source stamp).
+    """
     from cosim.build import build_fmu, project_root
+    return [build_fmu(project_root() / "fmus" / script, dest) for script in _FMU_SCRIPTS]
+
+
+def build_system(channel: str, dest: Path | str, fmus: list[Path] | None = None) -> Path:
+    """Write ``dest/identify_<channel>.ssp`` (the SSD and the FMUs) and return it.
+
+    Parameters
+    ----------
+    channel : {"hip", "thigh"}
+    dest : path
+        Output folder (created).
+    fmus : list of Path, optional
+        From :func:`build_fmus`; None: built now.
+    """
+    from cosim.build import project_root
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
-    root = project_root()
     archive = dest / f"identify_{channel}.ssp"
     with tempfile.TemporaryDirectory(prefix="cosim-identify-") as tmp:
-        fmus = [build_fmu(root / "fmus" / script, tmp) for script in _FMU_SCRIPTS]
+        fmus = fmus or build_fmus(tmp)
         with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
-            zf.write(root / "ssp" / f"identify_{channel}.ssd", "SystemStructure.ssd")
+            zf.write(project_root() / "ssp" / f"identify_{channel}.ssd", "SystemStructure.ssd")
             for fmu in fmus:
-                zf.write(fmu, f"resources/{fmu.name}")
+                zf.write(fmu, f"resources/{Path(fmu).name}")
     return archive
 
 
@@ -631,3 +656,209 @@ def simulate_channel(archive: Path | str, channel: str, signal: str, *,
                      np.asarray(data[spec.position], float) * spec.scale,
                      np.asarray(data[spec.velocity], float) * spec.scale,
                      source=f"simulated {channel} {signal}")
+
+
+# ---------------------------------------------------------------------------
+# Reports, plots, top level
+# ---------------------------------------------------------------------------
+
+def channel_report(est: Estimate, val: Validation, lin: LinearizedCheck | None = None) -> dict:
+    """The JSON entry of one channel: identified, paper and SI values side by side."""
+    spec = CHANNELS[est.channel]
+    si_unit = spec.si_unit
+    effort, damping = ("N/V", "N.s/m") if si_unit == "m" else ("N.m/V", "N.m.s/rad")
+
+    def si(b, k):
+        return {"b_over_J": b, "k_over_J": k / spec.scale, "K_a": k / spec.scale * spec.inertia,
+                "b_viscous": b * spec.inertia}
+
+    entry = {
+        "J": est.J, "b": est.b, "k": est.k, "fit": val.fit_velocity,
+        "fit_position": val.fit_position,
+        "units": {"J": "1 (normalised)", "b": "1/s", "k": f"{spec.theta_unit}/s^2/V",
+                  "fit": "percent, velocity NRMSE on the validation record",
+                  "theta": "ballscrew motor angle, rad = q1 * 2 pi / 0.0127 m"
+                  if spec.name == "hip" else "thigh angle q2, rad"},
+        "paper": {"J": 1.0, "b": spec.paper_b, "k": spec.paper_k},
+        "error_percent": {"b": 100.0 * (est.b / spec.paper_b - 1.0),
+                          "k": 100.0 * (est.k / spec.paper_k - 1.0)},
+        "tau_d": {"offset": est.offset, "gravity_cos": est.gravity, "coulomb": est.coulomb,
+                  "unit": f"{spec.theta_unit}/s^2"},
+        "velocity_gain": est.k / est.b,
+        "si": si(est.b, est.k), "paper_si": si(spec.paper_b, spec.paper_k),
+        "si_units": {"b_over_J": "1/s", "k_over_J": f"{si_unit}/s^2/V", "K_a": effort,
+                     "b_viscous": damping, "inertia": spec.inertia,
+                     "inertia_unit": "kg (M_eq)" if si_unit == "m" else "kg.m2 (J2_eff, q3 = 0)"},
+        "samples": est.samples, "residual_rms": est.residual_rms,
+    }
+    if lin is not None:
+        entry["linearized"] = {"poles": [[p.real, p.imag] for p in lin.poles], "b": lin.b,
+                               "k": lin.k, "stiffness": lin.stiffness,
+                               "velocity_gain": lin.velocity_gain}
+    return entry
+
+
+def plot_channel(est: Estimate, val: Validation, lin: LinearizedCheck | None,
+                 output_dir: Path) -> list[Path]:
+    """Bode plot (identified, paper, linearized) and validation time plot; PNG paths."""
+    import control
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    spec = CHANNELS[est.channel]
+    omega = np.logspace(-1, 3, 400)
+    systems = [(est.transfer_function(), "identified"),
+               (control.tf([spec.paper_k], [1.0, spec.paper_b, 0.0]), "paper Sec. 5.2")]
+    if lin is not None:
+        systems.append((lin.transfer_function, "linearized plant"))
+    fig, (ax_mag, ax_phase) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
+    for sys, label in systems:
+        response = control.frequency_response(sys, omega)
+        ax_mag.loglog(omega, np.abs(response.complex).ravel(), label=label)
+        ax_phase.semilogx(omega, np.degrees(np.unwrap(np.angle(response.complex).ravel())))
+    ax_mag.set_ylabel(f"|theta/u| ({spec.theta_unit}/V)")
+    ax_phase.set_ylabel("phase (deg)")
+    ax_phase.set_xlabel("omega (rad/s)")
+    ax_mag.legend()
+    ax_mag.set_title(f"{spec.name}: u -> theta, Eq. (21)")
+    bode = output_dir / f"identify_{spec.name}_bode.png"
+    fig.savefig(bode, dpi=100)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(val.time, val.velocity, label="recorded")
+    ax.plot(val.time, val.velocity_model, "--", label=f"model (fit {val.fit_velocity:.1f} %)")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(f"theta' ({spec.theta_unit}/s)")
+    ax.set_title(f"{spec.name}: validation record, open-loop simulation (forced_response)")
+    ax.legend()
+    timeplot = output_dir / f"identify_{spec.name}_validation.png"
+    fig.savefig(timeplot, dpi=100)
+    plt.close(fig)
+    return [bode, timeplot]
+
+
+def _split(recording: Recording) -> tuple[Recording, Recording]:
+    half = len(recording.time) // 2
+
+    def part(sl):
+        return Recording(recording.time[sl], recording.voltage[sl], recording.position[sl],
+                         recording.velocity[sl], recording.source)
+    return part(slice(0, half)), part(slice(half, None))
+
+
+def identify_recording(path: Path | str, channel: str, output_dir: Path | str, *,
+                       coulomb: bool = False, plots: bool = True) -> dict:
+    """Identify ``channel`` from a user's CSV (first half: estimation, second: validation).
+
+    Returns the report dict (also written to ``output_dir/identify.json``).
+    """
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    fit_part, check_part = _split(read_recording(path, channel))
+    est = estimate(fit_part, channel, coulomb=coulomb)
+    val = validate(est, check_part)
+    report = {channel: channel_report(est, val),
+              "source": {"data": str(path), "estimation": "first half", "validation": "second half"}}
+    if plots:
+        report[channel]["plots"] = [str(p) for p in plot_channel(est, val, None, output_dir)]
+    _write_json(output_dir / "identify.json", report)
+    return report
+
+
+def identify_simulated(channels: tuple[str, ...], output_dir: Path | str, *,
+                       stop_time: float | None = None, coulomb: bool = False,
+                       plots: bool = True) -> dict:
+    """Identify ``channels`` on the simulated rig (FMUs + master); write identify.json.
+
+    Estimation on a multisine record, validation on a chirp record (both
+    ``stop_time`` long; None: the SSDs' 8 s).
+    """
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    report = {}
+    with tempfile.TemporaryDirectory(prefix="cosim-identify-fmus-") as tmp:
+        fmus = build_fmus(tmp)
+        archives = {channel: build_system(channel, output_dir, fmus) for channel in channels}
+    for channel in channels:
+        archive = archives[channel]
+        est = estimate(simulate_channel(archive, channel, "multisine", stop_time=stop_time),
+                       channel, coulomb=coulomb)
+        val = validate(est, simulate_channel(archive, channel, "chirp", stop_time=stop_time))
+        lin = linearized_check(channel)
+        report[channel] = channel_report(est, val, lin)
+        if plots:
+            report[channel]["plots"] = [str(p) for p in plot_channel(est, val, lin, output_dir)]
+    report["source"] = {"data": "simulated rig", "estimation": "Schroeder multisine",
+                        "validation": "logarithmic chirp", "sample_time": 5e-4,
+                        "setup": f"belt_z = {BELT_CLEAR} m, knee damper {KNEE_LOCK_DAMPING} N.s/m"}
+    _write_json(output_dir / "identify.json", report)
+    return report
+
+
+def _write_json(path: Path, report: dict) -> None:
+    path.write_text(json.dumps(report, indent=2, default=float) + "\n")
+
+
+def _summary_lines(report: dict) -> list[str]:
+    lines = []
+    for channel in ("hip", "thigh"):
+        if channel in report:
+            e = report[channel]
+            lines.append(f"{channel}: b/J = {e['b']:.4g} 1/s (paper {e['paper']['b']:g}, "
+                         f"{e['error_percent']['b']:+.1f} %), k/J = {e['k']:.4g} "
+                         f"{e['units']['k']} (paper {e['paper']['k']:g}, "
+                         f"{e['error_percent']['k']:+.1f} %), fit {e['fit']:.1f} %")
+    return lines
+
+
+# ---------------------------------------------------------------------------
+# CLI
+# ---------------------------------------------------------------------------
+
+def register(subparsers) -> None:
+    """Add ``cosim identify`` to an argparse subparsers object."""
+    parser = subparsers.add_parser(
+        "identify", help="identify the actuator models of Eq. (21) (b/J, k/J) with python-control",
+        description="Excite the simulated rig open loop (multisine for estimation, chirp for "
+                    "validation), estimate J, b, k of Eq. (21) by least squares, validate with "
+                    "python-control and compare with the paper and the linearized plant; or do "
+                    "the same on a recorded CSV (columns time, voltage, position).",
+        epilog="examples:\n  cosim identify --output-dir results/identify\n"
+               "  cosim identify --channel thigh --stop-time 4\n"
+               "  cosim identify --data rig_hip.csv --channel hip",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--output-dir", type=Path, default=Path("results") / "identify",
+                        help="where identify.json and the plots go (default: results/identify)")
+    parser.add_argument("--channel", choices=("hip", "thigh", "both"), default="both",
+                        help="channel to identify (default both; --data needs hip or thigh)")
+    parser.add_argument("--data", type=Path, default=None,
+                        help="CSV record (time s, voltage V, position m or rad) instead of "
+                             "the simulated rig")
+    parser.add_argument("--stop-time", type=float, default=None,
+                        help="length of each simulated record, s (default: the SSD's 8 s)")
+    parser.add_argument("--coulomb", action="store_true",
+                        help="also fit a Coulomb friction term sign(theta')")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    parser.set_defaults(handler=run_identify)
+
+
+def run_identify(args) -> int:
+    """Handler of ``cosim identify``; returns the exit status."""
+    import sys
+    try:
+        if args.data is not None:
+            if args.channel == "both":
+                raise ValueError("--data needs --channel hip or --channel thigh")
+            report = identify_recording(args.data, args.channel, args.output_dir,
+                                        coulomb=args.coulomb, plots=not args.no_plots)
+        else:
+            channels = ("hip", "thigh") if args.channel == "both" else (args.channel,)
+            report = identify_simulated(channels, args.output_dir, stop_time=args.stop_time,
+                                        coulomb=args.coulomb, plots=not args.no_plots)
+    except (ValueError, RuntimeError) as exc:
+        print(f"cosim: error: {exc}", file=sys.stderr)
+        return 1
+    for line in _summary_lines(report):
+        print(line)
+    print(f"wrote {Path(args.output_dir) / 'identify.json'}")
+    return 0
