@@ -242,9 +242,6 @@ def register(subparsers) -> None:
 
 def _job(args):
     ssp, target, start, duration = args
-    from cosim.build import ensure_built
-
-    ssp = ensure_built(ssp, report=None)
     window = (duration / 2.0, duration)
     return ssp.stem, calibrate(ssp, target=target, start=start, duration=duration,
                                window=window, progress=_stderr)
@@ -257,7 +254,11 @@ def _stderr(line: str) -> None:
 def _run(args) -> int:
     from cosim.systems import load_scenarios, ssp_dir
 
+    from cosim.build import ensure_built
+
     paths = args.ssp or [ssp_dir() / f"{name}.ssp" for name in load_scenarios()]
+    # build and package here, once: workers building the same FMUs would race
+    paths = [ensure_built(p, report=_stderr) for p in paths]
     jobs = [(Path(p), args.target, args.start, args.duration) for p in paths]
     if len(jobs) == 1 or args.workers <= 1:
         results = [_job(j) for j in jobs]

@@ -61,3 +61,77 @@ def test_write_hip_offsets_changes_only_those_numbers(tmp_path):
     assert json.loads(new)["b"]["parameters"] == {"gait.hip_offset": 0.065432, "x.y": 1}
     assert json.loads(new)["a"]["parameters"]["gait.hip_offset"] == 0.069
     assert new.replace("0.065432", "0.069") == text
+
+
+# ---------------------------------------------------------------------------
+# cosim.report (pure parts; the end-to-end run is below)
+# ---------------------------------------------------------------------------
+
+from cosim import report  # noqa: E402
+
+
+def _scenario_metrics(changes=None):
+    base = {"rms_q1_mm": 0.6, "rms_q2_deg": 1.5, "rms_q2_link_deg": 1.6, "chatter_u1": 0.3,
+            "chatter_u2": 1.0, "peak_Fe_N": 1000.0, "knee_min_deg": -0.3,
+            "knee_max_deg": 58.0, "sat_u1": 0.0, "sat_u2": 0.01}
+    table = {n: dict(base) for n in ("rpbc_nominal", "rpbc_offnominal", "rpbc_backlash",
+                                     "smc_nominal", "smc_offnominal", "smc_backlash")}
+    table["rpbc_nominal"]["chatter_u2"] = 1.3
+    table["rpbc_backlash"]["chatter_u2"] = 2.1
+    table["smc_nominal"]["chatter_u2"] = 0.58
+    table["smc_backlash"]["chatter_u2"] = 0.60
+    for (name, key), value in (changes or {}).items():
+        table[name][key] = value
+    return table
+
+
+def _targets(table, perturbed=None):
+    return {t["target"]: t["pass"] for t in report.evaluate_targets(table, perturbed)}
+
+
+def test_targets_all_pass_for_feasibility_like_numbers():
+    result = _targets(_scenario_metrics(), {"draws": 20, "stable": 20})
+    assert all(result.values()), [k for k, v in result.items() if not v]
+    assert len(result) == 8 + 4 + 3 + 2 + 1
+
+
+def test_targets_fail_where_they_should():
+    table = _scenario_metrics({("smc_offnominal", "rms_q2_deg"): 1.94,
+                                 ("smc_backlash", "chatter_u2"): 0.75,
+                                 ("rpbc_backlash", "knee_max_deg"): 75.0})
+    result = _targets(table, {"draws": 20, "stable": 19})
+    failed = sorted(k for k, v in result.items() if not v)
+    assert failed == sorted([
+        "IJ-SMC off-nominal 10 %: rms thigh <= Table 1",
+        "backlash: RPBC u2 chatter >= 3 x IJ-SMC's",
+        "backlash changes IJ-SMC u2 chatter < 10 %",
+        "knee within 0..70 deg (-2..72 with the compliant stop)",
+        "plant Theta +-50 %: RPBC stable in every draw"])
+
+
+def test_table1_markdown_shows_paper_numbers_beside_ours():
+    text = report.table1_markdown(_scenario_metrics({("rpbc_nominal", "rms_q1_mm"): 0.5535}))
+    assert "| RPBC nominal | 0.55 / 1.64 | 1.50 / 2.61 | 0.300 / 7.39 | 1.300 / 22.9 |" in text
+    assert "| IJ-SMC off-nominal 10 % | 0.60 / 1.03 | 1.50 / 1.93 |" in text
+
+
+def test_plant_draws_are_seeded_within_50_percent_and_physical():
+    from components.parameters import NOMINAL_PLANT
+
+    a = report.draw_plant_perturbations(5, seed=7)
+    b = report.draw_plant_perturbations(5, seed=7)
+    assert [d["overrides"] for d in a] == [d["overrides"] for d in b]
+    factors = np.array([list(d["factors"].values()) for d in a])
+    assert factors.min() >= 0.5 and factors.max() <= 1.5 and factors.std() > 0.1
+    assert a[0]["overrides"]["plant.m2"] == pytest.approx(NOMINAL_PLANT.m2 * a[0]["factors"]["m2"])
+    assert set(a[0]["overrides"]) == {f"plant.{k}" for k in report.PERTURBED_PARAMETERS}
+
+
+def test_mass_matrix_check_rejects_non_positive_definite_plant():
+    import dataclasses
+
+    from components.parameters import NOMINAL_PLANT
+
+    assert report._mass_matrix_ok(NOMINAL_PLANT)
+    # Th5 = I3z + m3 c3^2 < 0: the knee block loses definiteness
+    assert not report._mass_matrix_ok(dataclasses.replace(NOMINAL_PLANT, I3z=-0.2))

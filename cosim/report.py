@@ -1,0 +1,583 @@
+"""Reproduce the paper's Sec. 5: ``cosim report``.
+
+Runs the six scenarios of ``ssp/scenarios.json`` and the perturbed-plant
+experiment of Fig. 4, two worker processes at a time (each run in a fresh
+process: pythonfmu keeps one interpreter per process), and writes into the
+output folder:
+
+* ``report.json``: ``{"scenarios": {name: metrics}, "perturbed_plant": {...},
+  "targets": [...], "timing": {...}}`` with the metrics of
+  :func:`cosim.metrics.gait_metrics` (mm, deg, V, N, fractions);
+* ``report.md``: Table 1 side by side with the paper, chatter ratios, the
+  targets with pass/fail and the model's limits;
+* ``fig4_perturbed_plant.png``, ``fig6``-``fig11`` (tracking, voltages, knee and
+  ground force) and ``fig12_backlash_u2.png``, ``lyapunov_rpbc.png``.
+
+Perturbed plant (Fig. 4, Sec. 3.1): RPBC with ideal drives and the nominal
+controller; in each seeded draw the plant's masses, inertias, thigh centre of
+mass c2, thigh damping b and slide friction f get independent factors
+uniform in [0.5, 1.5] (every Theta1/Theta2 entry moves; link lengths and the
+contact geometry stay nominal: the paper takes them as measured, and moving
+them would move the foot and need re-biasing).  A draw whose mass matrix is
+not positive definite on a grid of q2 and q3 is rejected and redrawn.  A draw
+is stable if the run completes and the tracking errors in the window stay
+below 20 mm and 20 deg.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import multiprocessing
+import sys
+import tempfile
+import time as _time
+from pathlib import Path
+
+import numpy as np
+
+from cosim import metrics as _metrics
+
+__all__ = ["PAPER_TABLE1", "PERTURBED_PARAMETERS", "draw_plant_perturbations",
+           "evaluate_targets", "table1_markdown", "run_report", "register"]
+
+#: Table 1 of the paper: rms q1 (mm), rms thigh (deg), chatter u1, u2 (paper's units).
+PAPER_TABLE1 = {
+    "rpbc_nominal": (1.64, 2.61, 7.39, 22.9),
+    "smc_nominal": (1.15, 2.08, 1.69, 2.18),
+    "rpbc_offnominal": (1.76, 2.44, 8.67, 21.9),
+    "smc_offnominal": (1.03, 1.93, 1.31, 2.16),
+}
+
+#: Plant parameters drawn in the Fig. 4 experiment (Theta-relevant, no lengths).
+PERTURBED_PARAMETERS = ("m0", "m1", "m2", "m3", "c2", "I2z", "I3z", "Jm", "b", "f")
+
+#: Stability bounds of a perturbed draw: largest error in the window.
+STABLE_Q1_MM, STABLE_Q2_DEG = 20.0, 20.0
+
+_LABELS = {
+    "rpbc_nominal": "RPBC nominal", "smc_nominal": "IJ-SMC nominal",
+    "rpbc_offnominal": "RPBC off-nominal 10 %", "smc_offnominal": "IJ-SMC off-nominal 10 %",
+    "rpbc_backlash": "RPBC backlash", "smc_backlash": "IJ-SMC backlash",
+}
+_SIGNALS = ("gait.q1_ref", "gait.q2_ref", "plant.q1", "plant.q2", "plant.q3", "plant.Fe",
+            "thigh_drive.x_drive", "controller.u1", "controller.u2", "hip_drive.u_applied",
+            "thigh_drive.u_applied", "controller.lyapunov")
+
+
+# ---------------------------------------------------------------------------
+# Perturbed plant
+# ---------------------------------------------------------------------------
+
+def _mass_matrix_ok(params, n_grid: int = 37) -> bool:
+    """True if M(q) of ``params`` is positive definite for q2, q3 on a grid."""
+    from components.dynamics import mass_matrix
+
+    for q2 in np.linspace(0.0, math.pi, n_grid):
+        for q3 in np.linspace(-0.2, 2.0, n_grid):
+            if np.linalg.eigvalsh(mass_matrix((0.0, q2, q3), params))[0] <= 0.0:
+                return False
+    return True
+
+
+def draw_plant_perturbations(n: int, *, seed: int = 2014, spread: float = 0.5,
+                             base=None) -> list[dict]:
+    """``n`` seeded plant perturbations as override dicts ``"plant.<name>" -> value``.
+
+    Parameters
+    ----------
+    n : int
+        Number of accepted draws.
+    seed : int, optional
+        Seed of ``numpy.random.default_rng``.
+    spread : float, optional
+        Factors are uniform in ``[1 - spread, 1 + spread]``.
+    base : PlantParameters, optional
+        Nominal values (None: ``components.parameters.NOMINAL_PLANT``).
+
+    Returns
+    -------
+    list of dict
+        Each with the drawn factors under ``"factors"`` and the overrides under
+        ``"overrides"``; ``"rejected"`` counts the draws rejected before it
+        (mass matrix not positive definite).
+    """
+    from components.parameters import NOMINAL_PLANT
+
+    base = base or NOMINAL_PLANT
+    rng = np.random.default_rng(seed)
+    draws, rejected = [], 0
+    while len(draws) < n:
+        factors = dict(zip(PERTURBED_PARAMETERS,
+                           rng.uniform(1 - spread, 1 + spread, len(PERTURBED_PARAMETERS))))
+        values = {k: getattr(base, k) * f for k, f in factors.items()}
+        if not _mass_matrix_ok(dataclasses.replace(base, **values)):
+            rejected += 1
+            continue
+        draws.append({"factors": factors, "rejected": rejected,
+                      "overrides": {f"plant.{k}": v for k, v in values.items()}})
+        rejected = 0
+    return draws
+
+
+# ---------------------------------------------------------------------------
+# Runs (in worker processes)
+# ---------------------------------------------------------------------------
+
+def _run_one(job: dict) -> dict:
+    """Run one system; return its metrics, the plotted signals and the wall time."""
+    from cosim.build import ensure_built
+    from cosim.master import simulate
+
+    began = _time.perf_counter()
+    ssp = ensure_built(job["ssp"], report=None)
+    with tempfile.TemporaryDirectory(prefix="cosim-report-") as out:
+        result = simulate(ssp, stop_time=job.get("stop_time"), overrides=job.get("overrides"),
+                          record=list(_SIGNALS), output_dir=out, keep_data=True,
+                          metrics=False, name=job["name"])
+    entry = {"name": job["name"], "success": bool(result.success), "message": result.message,
+             "wall_time_s": _time.perf_counter() - began}
+    if result.time is None or len(result.time) < 4:
+        return entry
+    time = np.asarray(result.time)
+    data = {k: np.asarray(v, dtype=float) for k, v in result.data.items()}
+    entry["metrics"] = _metrics.gait_metrics(data, time)
+    mask = _metrics.window_mask(time)
+    entry["max_err_q1_mm"] = float(np.max(np.abs(data["plant.q1"] - data["gait.q1_ref"])[mask]) * 1e3)
+    entry["max_err_q2_deg"] = float(np.degrees(np.max(np.abs(data["plant.q2"]
+                                                             - data["gait.q2_ref"])[mask])))
+    entry["signals"] = {"time": time, **data} if job.get("keep_signals", True) else None
+    return entry
+
+
+def _jobs(stop_time, draws) -> list[dict]:
+    from cosim.systems import load_scenarios, ssp_dir
+
+    jobs = [{"name": n, "ssp": str(ssp_dir() / f"{n}.ssp"), "stop_time": stop_time}
+            for n in load_scenarios()]
+    hip = _scenario_hip_offset("rpbc_nominal")
+    for i, d in enumerate(draws):
+        over = dict(d["overrides"], **({"gait.hip_offset": hip} if hip is not None else {}))
+        jobs.append({"name": f"perturbed_{i:02d}", "ssp": str(ssp_dir() / "rpbc_nominal.ssp"),
+                     "stop_time": stop_time, "overrides": over, "keep_signals": i == 0})
+    return jobs
+
+
+def _scenario_hip_offset(name):
+    from cosim.systems import load_scenarios
+
+    return load_scenarios().get(name, {}).get("parameters", {}).get("gait.hip_offset")
+
+
+def _execute(jobs, workers, progress):
+    """Run the jobs, ``workers`` processes, one fresh process per run."""
+    results, began = {}, _time.perf_counter()
+    with multiprocessing.get_context("spawn").Pool(workers, maxtasksperchild=1) as pool:
+        for k, entry in enumerate(pool.imap_unordered(_run_one, jobs), 1):
+            results[entry["name"]] = entry
+            m = entry.get("metrics", {})
+            progress(f"[{k}/{len(jobs)}] {entry['name']}: {entry['message']} in "
+                     f"{entry['wall_time_s']:.1f} s (q1 {m.get('rms_q1_mm', float('nan')):.2f} mm, "
+                     f"thigh {m.get('rms_q2_deg', float('nan')):.2f} deg, peak "
+                     f"{m.get('peak_Fe_N', float('nan')):.0f} N); "
+                     f"elapsed {_time.perf_counter() - began:.0f} s")
+    return results
+
+
+# ---------------------------------------------------------------------------
+# Targets and tables
+# ---------------------------------------------------------------------------
+
+def _target(name, value, limit, ok, unit=""):
+    return {"target": name, "value": value, "limit": limit, "unit": unit, "pass": bool(ok)}
+
+
+def evaluate_targets(scenarios: dict, perturbed: dict | None) -> list[dict]:
+    """The issue's targets as ``{"target", "value", "limit", "unit", "pass"}`` rows.
+
+    Parameters
+    ----------
+    scenarios : dict
+        Metrics per scenario name (``rms_q1_mm``, ``rms_q2_deg``, ``chatter_u2``,
+        ``peak_Fe_N``, ``knee_min_deg``, ``knee_max_deg``).
+    perturbed : dict or None
+        ``{"draws", "stable"}`` of the Fig. 4 experiment.
+    """
+    rows = []
+    for name, (q1, q2, _, _) in PAPER_TABLE1.items():
+        m = scenarios[name]
+        rows.append(_target(f"{_LABELS[name]}: rms q1 <= Table 1", m["rms_q1_mm"], q1,
+                            m["rms_q1_mm"] <= q1, "mm"))
+        rows.append(_target(f"{_LABELS[name]}: rms thigh <= Table 1", m["rms_q2_deg"], q2,
+                            m["rms_q2_deg"] <= q2, "deg"))
+    for ctrl in ("rpbc", "smc"):
+        m, (q1, q2, _, _) = scenarios[f"{ctrl}_backlash"], PAPER_TABLE1[f"{ctrl}_nominal"]
+        for key, lim, unit in (("rms_q1_mm", 1.5 * q1, "mm"), ("rms_q2_deg", 1.5 * q2, "deg")):
+            rows.append(_target(f"{_LABELS[ctrl + '_backlash']}: {key} <= 1.5 x nominal row",
+                                m[key], lim, m[key] <= lim, unit))
+    rb, sb = scenarios["rpbc_backlash"]["chatter_u2"], scenarios["smc_backlash"]["chatter_u2"]
+    rows.append(_target("backlash: RPBC u2 chatter >= 3 x IJ-SMC's", rb / sb, 3.0, rb / sb >= 3.0))
+    rr = rb / scenarios["rpbc_nominal"]["chatter_u2"]
+    rows.append(_target("backlash raises RPBC u2 chatter >= 1.5x", rr, 1.5, rr >= 1.5))
+    sr = sb / scenarios["smc_nominal"]["chatter_u2"]
+    rows.append(_target("backlash changes IJ-SMC u2 chatter < 10 %", abs(sr - 1), 0.10,
+                        abs(sr - 1) < 0.10))
+    lo = min(m["knee_min_deg"] for m in scenarios.values())
+    hi = max(m["knee_max_deg"] for m in scenarios.values())
+    rows.append(_target("knee within 0..70 deg (-2..72 with the compliant stop)",
+                        [lo, hi], [0.0, 70.0], lo >= -2.0 and hi <= 72.0, "deg"))
+    peaks = [m["peak_Fe_N"] for m in scenarios.values()]
+    rows.append(_target("peak vertical ground reaction 1000 N +- 10 % (all six)",
+                        [min(peaks), max(peaks)], [900.0, 1100.0],
+                        min(peaks) >= 900.0 and max(peaks) <= 1100.0, "N"))
+    if perturbed:
+        rows.append(_target("plant Theta +-50 %: RPBC stable in every draw",
+                            perturbed["stable"], perturbed["draws"],
+                            perturbed["stable"] == perturbed["draws"]))
+    return rows
+
+
+def table1_markdown(scenarios: dict) -> str:
+    """Table 1 side by side: ours / paper for rms errors; chatter (ours V, paper)."""
+    lines = ["| case | rms q1 (mm) ours / paper | rms thigh (deg) ours / paper | "
+             "chatter u1 ours (V) / paper | chatter u2 ours (V) / paper |",
+             "|---|---|---|---|---|"]
+    for name, (q1, q2, c1, c2) in PAPER_TABLE1.items():
+        m = scenarios[name]
+        lines.append(f"| {_LABELS[name]} | {m['rms_q1_mm']:.2f} / {q1:.2f} | "
+                     f"{m['rms_q2_deg']:.2f} / {q2:.2f} | {m['chatter_u1']:.3f} / {c1:g} | "
+                     f"{m['chatter_u2']:.3f} / {c2:g} |")
+    for name in ("rpbc_backlash", "smc_backlash"):
+        m = scenarios[name]
+        lines.append(f"| {_LABELS[name]} (link side thigh {m['rms_q2_link_deg']:.2f}) | "
+                     f"{m['rms_q1_mm']:.2f} / - | {m['rms_q2_deg']:.2f} / - | "
+                     f"{m['chatter_u1']:.3f} / - | {m['chatter_u2']:.3f} / - |")
+    return "\n".join(lines)
+
+
+def _ratio_rows(s: dict) -> list[tuple[str, float, float | None]]:
+    p = PAPER_TABLE1
+    rows = []
+    for cond in ("nominal", "offnominal"):
+        r, c = f"rpbc_{cond}", f"smc_{cond}"
+        for k, i in (("u1", 2), ("u2", 3)):
+            rows.append((f"{cond}: RPBC / IJ-SMC {k} chatter",
+                         s[r][f"chatter_{k}"] / s[c][f"chatter_{k}"], p[r][i] / p[c][i]))
+    for ctrl in ("rpbc", "smc"):
+        n = f"{ctrl}_nominal"
+        rows.append((f"{_LABELS[n]}: u2 / u1 chatter", s[n]["chatter_u2"] / s[n]["chatter_u1"],
+                     p[n][3] / p[n][2]))
+    rows.append(("backlash: RPBC / IJ-SMC u2 chatter",
+                 s["rpbc_backlash"]["chatter_u2"] / s["smc_backlash"]["chatter_u2"], None))
+    for ctrl in ("rpbc", "smc"):
+        rows.append((f"{_LABELS[ctrl + '_nominal'].split()[0]}: u2 chatter backlash / nominal",
+                     s[f"{ctrl}_backlash"]["chatter_u2"] / s[f"{ctrl}_nominal"]["chatter_u2"],
+                     None))
+    return rows
+
+
+def _perturbed_summary(entries: list[dict], draws: list[dict]) -> dict:
+    """Spread of the Fig. 4 draws: min / mean / max of each metric, stability count."""
+    stable = [e.get("success") and e.get("max_err_q1_mm", math.inf) < STABLE_Q1_MM
+              and e.get("max_err_q2_deg", math.inf) < STABLE_Q2_DEG for e in entries]
+    out = {"draws": len(entries), "stable": int(sum(stable)),
+           "rejected_draws": int(sum(d["rejected"] for d in draws)),
+           "parameters": list(PERTURBED_PARAMETERS), "factor_range": [0.5, 1.5],
+           "stability_bounds": {"max_err_q1_mm": STABLE_Q1_MM, "max_err_q2_deg": STABLE_Q2_DEG},
+           "runs": [{"factors": d["factors"], "stable": bool(s), "metrics": e.get("metrics", {}),
+                     "max_err_q1_mm": e.get("max_err_q1_mm"),
+                     "max_err_q2_deg": e.get("max_err_q2_deg"), "message": e["message"]}
+                    for d, e, s in zip(draws, entries, stable)]}
+    keys = sorted({k for e in entries for k in e.get("metrics", {})})
+    for k in keys:
+        vals = np.array([e["metrics"][k] for e in entries if k in e.get("metrics", {})])
+        out[k] = {"min": float(vals.min()), "mean": float(vals.mean()), "max": float(vals.max())}
+    return out
+
+
+_LIMITS_TEXT = """\
+## Model limits
+
+* **Point-foot contact: the stance is short and late.** With a rigid point foot
+  the foot touches the belt only while the leg is nearly vertical (about 28-55 %
+  of the cycle, peak near 45-50 %), not the heel strike at 0 % and the ~60 %
+  stance of Figs. 7 and 10 (`research/feasibility.md`, finding 4). The *peak*
+  of 1000 N and the knee range are reproduced, the *shape and timing* of the
+  ground force are not; that needs a rollover (curved-foot) contact model.
+* **Absolute chatter values are not comparable with Table 1.** Ours is the rms
+  of the 10 Hz - 1 kHz band in V (record-length independent); the paper's
+  22.9 for a +-10 V signal cannot be a band rms in V, so its normalisation
+  differs. Compare ratios only.
+* **Backlash is simulated, the rig's other unmodelled effects are not**: the
+  paper's RPBC u2 chatter without backlash (Table 1) comes from the rig's
+  backlash, so in simulation the RPBC/IJ-SMC u2 ratio of the nominal rows is
+  smaller than the paper's.
+* **Fig. 4 draws perturb masses, inertias, c2, b and f**, not link lengths
+  (measured on the rig; moving them moves the foot and would need re-biasing
+  each draw), and they keep the nominal-plant hip bias.
+"""
+
+
+def _markdown(report: dict) -> str:
+    s, p = report["scenarios"], report.get("perturbed_plant")
+    out = ["# cosim report: Richter & Simon (JDSMC 2014), Sec. 5", "",
+           f"Runs of {report['stop_time_s']:g} s at 5e-4 s; metrics over t >= "
+           f"{_metrics.WINDOW_START:g} s (after the 1 s ramp). Thigh errors are motor side "
+           "(what the controllers and the rig's encoder read); backlash rows also give the "
+           "link side. Chatter = rms of the 10 Hz - 1 kHz band of the applied voltage, V.", "",
+           "## Table 1", "", table1_markdown(s), "",
+           "## Chatter ratios (ours / paper)", "", "| ratio | ours | paper |", "|---|---|---|"]
+    for label, ours, paper in _ratio_rows(s):
+        out.append(f"| {label} | {ours:.2f} | {'-' if paper is None else f'{paper:.2f}'} |")
+    out += ["", "## All scenarios", "",
+            "| case | q1 mm | thigh deg (motor / link) | u1 sat | u2 sat | chatter u1 / u2 V | "
+            "peak Fe N | knee deg | hip_offset mm |", "|---|---|---|---|---|---|---|---|---|"]
+    for name, m in s.items():
+        hip = report["hip_offsets"].get(name)
+        out.append(f"| {_LABELS.get(name, name)} | {m['rms_q1_mm']:.2f} | {m['rms_q2_deg']:.2f} / "
+                   f"{m['rms_q2_link_deg']:.2f} | {100 * m['sat_u1']:.1f} % | "
+                   f"{100 * m['sat_u2']:.1f} % | {m['chatter_u1']:.3f} / {m['chatter_u2']:.3f} | "
+                   f"{m['peak_Fe_N']:.0f} | {m['knee_min_deg']:.1f} .. {m['knee_max_deg']:.1f} | "
+                   f"{'-' if hip is None else f'{hip * 1e3:.2f}'} |")
+    if p:
+        out += ["", f"## Plant Theta +-50 % (Fig. 4): {p['draws']} draws, {p['stable']} stable, "
+                f"{p['rejected_draws']} rejected (M not positive definite)", "",
+                "| metric | min | mean | max |", "|---|---|---|---|"]
+        for k in ("rms_q1_mm", "rms_q2_deg", "chatter_u1", "chatter_u2", "peak_Fe_N",
+                  "knee_max_deg", "sat_u2"):
+            if k in p:
+                out.append(f"| {k} | {p[k]['min']:.3f} | {p[k]['mean']:.3f} | {p[k]['max']:.3f} |")
+    out += ["", "## Targets", "", "| target | value | limit | result |", "|---|---|---|---|"]
+    for t in report["targets"]:
+        out.append(f"| {t['target']} | {_fmt(t['value'])} {t['unit']} | {_fmt(t['limit'])} | "
+                   f"{'PASS' if t['pass'] else 'FAIL'} |")
+    timing = report["timing"]
+    out += ["", f"Wall time: {timing['total_s']:.0f} s for {timing['runs']} runs "
+            f"({timing['workers']} workers; {timing['mean_run_s']:.1f} s per run).", "",
+            _LIMITS_TEXT, "## Figures", ""]
+    out += [f"![{f}]({f})" for f in report["figures"]]
+    return "\n".join(out) + "\n"
+
+
+def _fmt(v):
+    if isinstance(v, (list, tuple)):
+        return " .. ".join(_fmt(x) for x in v)
+    return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+
+# ---------------------------------------------------------------------------
+# Figures
+# ---------------------------------------------------------------------------
+
+def _window(sig):
+    t = sig["time"]
+    return t >= _metrics.window_start(t)
+
+
+def _tracking_figure(sig, title, path, lyapunov=False):
+    import matplotlib.pyplot as plt
+
+    w = _window(sig)
+    t = sig["time"][w]
+    n = 5 if lyapunov else 4
+    fig, ax = plt.subplots(n, 1, figsize=(8, 2.1 * n), sharex=True)
+    ax[0].plot(t, sig["gait.q1_ref"][w] * 1e3, "k--", lw=1, label="reference")
+    ax[0].plot(t, sig["plant.q1"][w] * 1e3, "b", lw=1, label="q1")
+    ax[0].set_ylabel("hip q1 (mm)")
+    ax[1].plot(t, 90 - np.degrees(sig["gait.q2_ref"][w]), "k--", lw=1, label="reference")
+    ax[1].plot(t, 90 - np.degrees(sig["thigh_drive.x_drive"][w]), "b", lw=1, label="q2v")
+    ax[1].set_ylabel("thigh q2v (deg)")
+    for a, key, lim in ((ax[2], "hip_drive.u_applied", 8), (ax[3], "thigh_drive.u_applied", 10)):
+        a.plot(t, sig[key][w], "b", lw=0.6)
+        a.axhline(lim, color="r", ls=":")
+        a.axhline(-lim, color="r", ls=":")
+        a.set_ylabel(f"{'u1' if lim == 8 else 'u2'} (V)")
+    if lyapunov:
+        ax[4].semilogy(sig["time"], np.maximum(sig["controller.lyapunov"], 1e-12), "b", lw=0.8)
+        ax[4].set_ylabel("V_r (J)")
+    ax[0].legend(loc="upper right", fontsize=7)
+    ax[1].legend(loc="upper right", fontsize=7)
+    ax[-1].set_xlabel("time (s)")
+    ax[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _knee_figure(sig, title, path):
+    import matplotlib.pyplot as plt
+
+    w = _window(sig)
+    t = sig["time"][w]
+    fig, ax = plt.subplots(2, 1, figsize=(8, 4.2), sharex=True)
+    ax[0].plot(t, np.degrees(sig["plant.q3"][w]), "b", lw=1)
+    ax[0].axhline(0, color="k", lw=0.5)
+    ax[0].axhline(70, color="r", ls=":")
+    ax[0].set_ylabel("knee q3 (deg)")
+    ax[1].plot(t, sig["plant.Fe"][w], "b", lw=1)
+    ax[1].axhline(1000, color="r", ls=":")
+    ax[1].set_ylabel("vertical GRF (N)")
+    ax[1].set_xlabel("time (s)")
+    ax[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _backlash_figure(sigs, path):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(2, 1, figsize=(8, 4.6), sharex=True)
+    for a, ctrl, label in ((ax[0], "rpbc", "RPBC"), (ax[1], "smc", "IJ-SMC")):
+        for name, style, what in ((f"{ctrl}_nominal", "k", "no backlash"),
+                                  (f"{ctrl}_backlash", "r", "backlash 0.75 deg")):
+            s = sigs[name]
+            w = _window(s)
+            a.plot(s["time"][w], s["thigh_drive.u_applied"][w], style, lw=0.6, label=what)
+        a.set_ylabel(f"{label} u2 (V)")
+        a.legend(loc="upper right", fontsize=7)
+    ax[1].set_xlabel("time (s)")
+    ax[0].set_title("Fig. 12: u2 with and without thigh backlash")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _lyapunov_figure(sig, path):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 2.6))
+    ax.semilogy(sig["time"], np.maximum(sig["controller.lyapunov"], 1e-12), "b", lw=0.8)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("V_r (J)")
+    ax.set_title("RPBC nominal: Lyapunov function of Eq. (9)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _figures(results: dict, out: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    sig = {n: e["signals"] for n, e in results.items() if e.get("signals")}
+    made = []
+    plan = [("fig4_perturbed_plant.png", "perturbed_00",
+             "Fig. 4: RPBC, plant Theta +-50 % (draw 0), ideal drives", True),
+            ("fig6_rpbc_nominal_tracking.png", "rpbc_nominal", "Fig. 6: RPBC nominal", False),
+            ("fig8_rpbc_offnominal_tracking.png", "rpbc_offnominal", "Fig. 8: RPBC off-nominal", False),
+            ("fig9_smc_nominal_tracking.png", "smc_nominal", "Fig. 9: IJ-SMC nominal", False),
+            ("fig11_smc_offnominal_tracking.png", "smc_offnominal", "Fig. 11: IJ-SMC off-nominal", False)]
+    for fname, name, title, lyap in plan:
+        if name in sig:
+            _tracking_figure(sig[name], title, out / fname, lyap and "controller.lyapunov" in sig[name])
+            made.append(fname)
+    for fname, name, title in (("fig7_rpbc_nominal_knee_grf.png", "rpbc_nominal", "Fig. 7: RPBC nominal"),
+                               ("fig10_smc_nominal_knee_grf.png", "smc_nominal", "Fig. 10: IJ-SMC nominal")):
+        if name in sig:
+            _knee_figure(sig[name], title, out / fname)
+            made.append(fname)
+    if all(n in sig for n in ("rpbc_nominal", "rpbc_backlash", "smc_nominal", "smc_backlash")):
+        _backlash_figure(sig, out / "fig12_backlash_u2.png")
+        made.append("fig12_backlash_u2.png")
+    if "rpbc_nominal" in sig and "controller.lyapunov" in sig["rpbc_nominal"]:
+        _lyapunov_figure(sig["rpbc_nominal"], out / "lyapunov_rpbc.png")
+        made.append("lyapunov_rpbc.png")
+    return sorted(made, key=lambda f: int(f[3:].split("_")[0]) if f.startswith("fig") else 99)
+
+
+# ---------------------------------------------------------------------------
+# Orchestration and CLI
+# ---------------------------------------------------------------------------
+
+def run_report(output_dir, *, draws: int = 20, stop_time: float | None = None, seed: int = 2014,
+               workers: int = 2, progress=None) -> dict:
+    """Run everything and write ``report.json``, ``report.md`` and the figures.
+
+    Parameters
+    ----------
+    output_dir : path
+        Folder for the outputs (created).
+    draws : int, optional
+        Accepted draws of the +-50 % plant experiment (0: skip it).
+    stop_time : float, optional
+        Simulated time of every run, s (None: the SSD's, 10 s).
+    seed : int, optional
+        Seed of the plant draws.
+    workers : int, optional
+        Worker processes.
+    progress : callable, optional
+        Called with one line per finished run (default: stderr).
+
+    Returns
+    -------
+    dict
+        The content of ``report.json``.
+    """
+    from cosim.build import ensure_built
+    from cosim.systems import load_scenarios, ssp_dir
+
+    progress = progress or (lambda line: print(line, file=sys.stderr, flush=True))
+    out = Path(output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    began = _time.perf_counter()
+    for name in load_scenarios():  # build once here: workers would race
+        ensure_built(ssp_dir() / f"{name}.ssp", report=progress)
+    plant_draws = draw_plant_perturbations(draws, seed=seed) if draws else []
+    jobs = _jobs(stop_time, plant_draws)
+    progress(f"cosim report: {len(jobs)} runs on {workers} workers")
+    results = _execute(jobs, workers, progress)
+    failed = [n for n in load_scenarios() if "metrics" not in results[n]]
+    if failed:
+        from cosim.errors import CosimError
+        raise CosimError(f"scenario runs failed: " + "; ".join(
+            f"{n}: {results[n]['message']}" for n in failed))
+    scenarios = {n: results[n]["metrics"] for n in load_scenarios()}
+    perturbed = (_perturbed_summary([results[f"perturbed_{i:02d}"] for i in range(draws)],
+                                    plant_draws) if draws else None)
+    walls = [e["wall_time_s"] for e in results.values()]
+    report = {"scenarios": scenarios, "perturbed_plant": perturbed,
+              "hip_offsets": {n: _scenario_hip_offset(n) for n in scenarios},
+              "stop_time_s": float(stop_time or 10.0),
+              "targets": evaluate_targets(scenarios, perturbed),
+              "timing": {"total_s": _time.perf_counter() - began, "runs": len(jobs),
+                         "workers": workers, "mean_run_s": float(np.mean(walls)),
+                         "per_run_s": {n: e["wall_time_s"] for n, e in results.items()}}}
+    report["figures"] = _figures(results, out)
+    report["timing"]["total_s"] = _time.perf_counter() - began
+    (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    (out / "report.md").write_text(_markdown(report))
+    progress(f"cosim report: wrote {out / 'report.md'} in {report['timing']['total_s']:.0f} s")
+    return report
+
+
+def register(subparsers) -> None:
+    """Add ``cosim report`` to an argparse subparsers object."""
+    parser = subparsers.add_parser(
+        "report", help="reproduce the paper's Sec. 5 (Table 1, Figs. 4, 6-12)",
+        description="Run the six scenarios and the +-50 % perturbed-plant experiment "
+                    "(2 worker processes) and write report.json, report.md and the figures.",
+        epilog="examples:\n  cosim report --output-dir results/report\n"
+               "  cosim report --draws 5 --stop-time 6",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--output-dir", type=Path, default=Path("results/report"),
+                        help="output folder (default: results/report)")
+    parser.add_argument("--draws", type=int, default=20, help="perturbed-plant draws (default 20)")
+    parser.add_argument("--seed", type=int, default=2014, help="seed of the draws")
+    parser.add_argument("--stop-time", type=float, default=None,
+                        help="simulated time per run, s (default: the SSD's)")
+    parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    parser.set_defaults(handler=_run)
+
+
+def _run(args) -> int:
+    if args.draws < 0:
+        raise ValueError(f"--draws must be >= 0; got {args.draws}")
+    report = run_report(args.output_dir, draws=args.draws, stop_time=args.stop_time,
+                        seed=args.seed, workers=args.workers)
+    failed = [t["target"] for t in report["targets"] if not t["pass"]]
+    print(f"{args.output_dir / 'report.md'}: {len(report['targets']) - len(failed)} of "
+          f"{len(report['targets'])} targets met")
+    return 0
