@@ -244,3 +244,8 @@ def register_provider() -> bool:
     if gait_metrics not in providers:
         providers.append(gait_metrics)
     return True
+
+
+# ``cosim run`` gets these metrics whenever this module is imported (the CLI
+# imports it through cosim.report).
+register_provider()

@@ -120,3 +120,12 @@ def test_gait_metrics_without_plant_is_empty():
     cols, t = _synthetic_run(2.0)
     del cols["plant.q1"]
     assert metrics.gait_metrics(cols, t) == {}
+
+
+def test_provider_is_registered_with_the_master():
+    from cosim import master
+
+    assert metrics.gait_metrics in master.METRIC_PROVIDERS
+    assert master.METRIC_PROVIDERS.count(metrics.gait_metrics) == 1
+    assert metrics.register_provider()
+    assert master.METRIC_PROVIDERS.count(metrics.gait_metrics) == 1
