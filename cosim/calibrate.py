@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Calibration", "peak_force", "calibrate", "write_hip_offsets", "register",
+__all__ = ["Calibration", "peak_force", "calibrate", "write_hip_offsets", "snapshot", "register",
            "DEFAULT_TARGET"]
 
 #: Peak vertical ground reaction the operator biases to, N (Sec. 5.1).
@@ -210,7 +210,7 @@ def write_hip_offsets(values: dict[str, float], path: Path | None = None) -> Non
         found = pattern.search(text, block.end())
         if found is None:
             raise ValueError(f"scenario {name!r} has no gait.hip_offset in {path}")
-        text = text[:found.start(2)] + f"{value:.6f}" + text[found.end(2):]
+        text = text[:found.start(2)] + repr(round(float(value), 6)) + text[found.end(2):]
     json.loads(text)  # still valid
     path.write_text(text)
 

@@ -128,11 +128,10 @@ def draw_plant_perturbations(n: int, *, seed: int = 2014, spread: float = 0.5,
 
 def _run_one(job: dict) -> dict:
     """Run one system; return its metrics, the plotted signals and the wall time."""
-    from cosim.build import ensure_built
     from cosim.master import simulate
 
     began = _time.perf_counter()
-    ssp = ensure_built(job["ssp"], report=None)
+    ssp = job["ssp"]
     with tempfile.TemporaryDirectory(prefix="cosim-report-") as out:
         result = simulate(ssp, stop_time=job.get("stop_time"), overrides=job.get("overrides"),
                           record=list(_SIGNALS), output_dir=out, keep_data=True,
@@ -152,15 +151,15 @@ def _run_one(job: dict) -> dict:
     return entry
 
 
-def _jobs(stop_time, draws) -> list[dict]:
-    from cosim.systems import load_scenarios, ssp_dir
+def _jobs(stop_time, draws, folder) -> list[dict]:
+    from cosim.systems import load_scenarios
 
-    jobs = [{"name": n, "ssp": str(ssp_dir() / f"{n}.ssp"), "stop_time": stop_time}
+    jobs = [{"name": n, "ssp": str(Path(folder) / f"{n}.ssp"), "stop_time": stop_time}
             for n in load_scenarios()]
     hip = _scenario_hip_offset("rpbc_nominal")
     for i, d in enumerate(draws):
         over = dict(d["overrides"], **({"gait.hip_offset": hip} if hip is not None else {}))
-        jobs.append({"name": f"perturbed_{i:02d}", "ssp": str(ssp_dir() / "rpbc_nominal.ssp"),
+        jobs.append({"name": f"perturbed_{i:02d}", "ssp": str(Path(folder) / "rpbc_nominal.ssp"),
                      "stop_time": stop_time, "overrides": over, "keep_signals": i == 0})
     return jobs
 
@@ -516,19 +515,20 @@ def run_report(output_dir, *, draws: int = 20, stop_time: float | None = None, s
     dict
         The content of ``report.json``.
     """
-    from cosim.build import ensure_built
+    from cosim.calibrate import snapshot
     from cosim.systems import load_scenarios, ssp_dir
 
     progress = progress or (lambda line: print(line, file=sys.stderr, flush=True))
     out = Path(output_dir)
     out.mkdir(parents=True, exist_ok=True)
     began = _time.perf_counter()
-    for name in load_scenarios():  # build once here: workers would race
-        ensure_built(ssp_dir() / f"{name}.ssp", report=progress)
     plant_draws = draw_plant_perturbations(draws, seed=seed) if draws else []
-    jobs = _jobs(stop_time, plant_draws)
-    progress(f"cosim report: {len(jobs)} runs on {workers} workers")
-    results = _execute(jobs, workers, progress)
+    with tempfile.TemporaryDirectory(prefix="cosim-report-") as folder:
+        # build once here (workers would race) and run private copies of the archives
+        snapshot([ssp_dir() / f"{n}.ssp" for n in load_scenarios()], folder)
+        jobs = _jobs(stop_time, plant_draws, folder)
+        progress(f"cosim report: {len(jobs)} runs on {workers} workers")
+        results = _execute(jobs, workers, progress)
     failed = [n for n in load_scenarios() if "metrics" not in results[n]]
     if failed:
         from cosim.errors import CosimError
