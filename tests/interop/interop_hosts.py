@@ -1,4 +1,4 @@
-"""Fixtures of the interop tests: the FMUs built once, plans for the two hosts."""
+"""Helpers of the interop tests: built FMUs described, host plans, host runs."""
 
 import subprocess
 import sys
@@ -6,7 +6,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pytest
 from fmpy import extract, read_model_description
 
 from cosim.build import build_fmu, find_fmu_sources
@@ -41,10 +40,8 @@ def _describe(path: Path, directory: Path) -> Fmu:
     return Fmu(path, directory, md.coSimulation.modelIdentifier, md.guid, step, inputs, outputs)
 
 
-@pytest.fixture(scope="session")
-def built_fmus(tmp_path_factory):
-    """Every FMU of fmus/, built and extracted into a session folder, by model name."""
-    root = tmp_path_factory.mktemp("interop")
+def build_and_describe(root: Path) -> dict:
+    """Build every FMU of fmus/ into ``root``, extract each, by model name."""
     fmus = {}
     for source in find_fmu_sources():
         path = build_fmu(source.script, root / "fmus")

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import run_fmpy_host, run_host, write_plan
+from interop_hosts import run_fmpy_host, run_host, write_plan
 from cosim.build import project_root
 from cosim.interop import host_environment
 

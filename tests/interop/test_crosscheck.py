@@ -8,7 +8,7 @@ import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.util import read_csv
 
-from conftest import run_fmpy_host, write_plan
+from interop_hosts import run_fmpy_host, write_plan
 from cosim import crosscheck
 
 MODELS = ("GaitReference", "LinearActuator", "RotaryActuator", "Plant", "RPBC", "IJSMC")

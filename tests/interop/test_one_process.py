@@ -12,7 +12,7 @@ after every step must be identical.  (The refusal of a mismatched bundled
 
 import numpy as np
 
-from conftest import run_fmpy_host, write_plan
+from interop_hosts import run_fmpy_host, write_plan
 
 SHIFTS = (0, 1)  # the two instances of each FMU get differently phased inputs
 
