@@ -166,6 +166,7 @@ class Instance:
         self.instantiated = False
         self.initialized = False
         self.last_message = None
+        self.first_error = None   # first message logged with status error or fatal
         self._callbacks = self._make_callbacks()
 
     # -- the FMI sequence --------------------------------------------------
@@ -202,6 +203,11 @@ class Instance:
         self._call("fmi2ExitInitializationMode", time,
                    self.fmu.exitInitializationMode)
         self.initialized = True
+        if self.first_error is not None:
+            # An FMU may report a failed initialization only through its log
+            # (our pythonfmu FMUs do: see fmus/prosthesis_rig_fmi.py).
+            raise StepError(self.name, time, 3, "fmi2ExitInitializationMode",
+                            self.first_error)
 
     def get(self, type_, vrs, time=0.0):
         """Get values of one type (slow path, for initialization)."""
@@ -248,6 +254,8 @@ class Instance:
         def logger(env, instance_name, status, category, message):
             text = message.decode("utf-8", "replace") if message else ""
             self.last_message = text
+            if status >= 3 and self.first_error is None:  # fmi2Error, fmi2Fatal
+                self.first_error = text
             _log.log(_LEVELS.get(status, logging.INFO), "%s: %s", self.name,
                      text)
         cb = fmi2CallbackFunctions()

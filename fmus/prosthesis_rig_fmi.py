@@ -31,11 +31,17 @@ Every variable's value lives in the attribute of the same name.  The base class
 guards ``do_step`` the way the Modelica Reference-FMUs do (the communication
 point must continue where the last step ended, the step must be positive),
 checks that every Real output is finite after each step, and turns an
-exception from a hook into a message on the FMU logger followed by an FMI
-failure.  Note: pythonfmu 0.7.0 reports every Python exception as fmi2Fatal
-(status 4), not fmi2Error; and after a fatal failure, instantiating further
-pythonfmu FMUs in the same process can crash it, so tests of failing FMUs run
-the failing simulation in a subprocess.
+exception from a hook into a message on the FMU logger (status fmi2Error).
+
+Failures are never raised into pythonfmu: pythonfmu 0.7.0 turns a Python
+exception into fmi2Fatal and mishandles the reference counts on that path, so
+that a later instantiation or garbage collection in the same process crashes.
+Instead a failed FMU logs the reason with status fmi2Error, stays in a failed
+state, and answers the next ``fmi2DoStep`` with fmi2Discard and the terminated
+flag set (pythonfmu's mapping of ``do_step`` returning False).  A failure during
+initialization is therefore reported by the log message at
+``fmi2ExitInitializationMode`` (our master stops there, naming the message) and,
+for any master, by the discard of the first step.
 
 This module is bundled into every FMU next to its script, together with the
 ``components`` package.  pythonfmu runs all FMUs of a process in one Python
@@ -468,7 +474,14 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         # never took (findClass in PySlaveInstance.cpp): without one extra reference
         # per execution, a second instance in the same process frees the module and
         # crashes.  A class statement runs once per execution, so keep its namespace.
-        _NAMESPACE_REFS.append(sys._getframe(1).f_globals)
+        # (The class is created through ABCMeta.__new__, and pythonfmu may execute
+        # the file in a namespace of its own: keep the globals of the module-level
+        # code that runs the class statement.)
+        frame = sys._getframe(1)
+        while frame is not None and frame.f_code.co_name != "<module>":
+            frame = frame.f_back
+        if frame is not None:
+            _NAMESPACE_REFS.append(frame.f_globals)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -495,6 +508,8 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._dirty_init = True         # something was set since start() ran in init mode
         self._dirty_inputs = False      # an input was set since feedthrough() ran
         self._dirty_tunables = False
+        self.failure = ""                # why the FMU failed, once it has
+        # At instantiation FMI has no other way to refuse than a failing call.
         self._guarded(lambda: _check_stamp(self.resources), "instantiation")
 
     # -- registration -------------------------------------------------------
@@ -524,7 +539,11 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
                 self._guarded(self.feedthrough, "feedthrough")
 
     def _get(self, vrs, wanted: Callable[[Any], Any]) -> list:
-        self._before_get(vrs)
+        if self._mode != "failed":
+            try:
+                self._before_get(vrs)
+            except _FmuFailure:
+                pass  # logged; the next doStep reports it (see module docstring)
         names = self._names
         return [wanted(getattr(self, names[vr])) for vr in vrs]
 
@@ -584,8 +603,13 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._dirty_init = True
 
     def exit_initialization_mode(self):
-        self._check_inputs_finite(self._start_time)
-        self._guarded(self._prepare, "initialization")
+        if self._mode == "failed":
+            return
+        try:
+            self._check_inputs_finite(self._start_time)
+            self._guarded(self._prepare, "initialization")
+        except _FmuFailure:
+            return  # logged with status error; the first doStep returns discard
         self._mode = "stepping"
         self._dirty_inputs = False
 
@@ -595,6 +619,18 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._dirty_init = False
 
     def do_step(self, current_time, step_size):
+        """Advance one communication step; False (fmi2Discard, terminated) on failure."""
+        if self._mode == "failed":
+            self.log(f"{self.MODEL_NAME} instance {self.instance_name!r} failed earlier: "
+                     f"{self.failure}".replace("%", "%%"), _pythonfmu()[1].Fmi2Status.error)
+            return False
+        try:
+            self._advance(current_time, step_size)
+        except _FmuFailure:
+            return False
+        return True
+
+    def _advance(self, current_time: float, step_size: float) -> None:
         if self._mode != "stepping":
             self._fail(f"doStep called in state {self._mode!r}; expected after "
                        f"exitInitializationMode")
@@ -611,7 +647,6 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._time = current_time + step_size
         self._dirty_inputs = False
         self._check_outputs_finite(current_time + step_size)
-        return True
 
     def terminate(self):
         self._mode = "terminated"
@@ -647,6 +682,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         # pythonfmu passes log messages to the host as printf formats: escape '%'.
         text = f"{self.MODEL_NAME} instance {self.instance_name!r}: {message}"
         self.log(text.replace("%", "%%"), enums.Fmi2Status.error)
+        self.failure = text
         raise _FmuFailure(text)
 
 

@@ -221,14 +221,16 @@ def _failer(tmp_path, fmus, mode):
                     name=f"fail{mode}", start=0, stop=1.0, step=0.125)
 
 
-# pythonfmu 0.7.0 turns an exception raised in do_step into fmi2Fatal
-@pytest.mark.parametrize("mode, status", [(0, 2), (1, 4)],
-                         ids=["discard", "error"])
-def test_failure_keeps_partial_results(tmp_path, fmus, mode, status):
+# The adapter base answers a model exception with fmi2Discard + terminated and
+# logs the reason (pythonfmu would make it fmi2Fatal and corrupt the process).
+@pytest.mark.parametrize("mode, reason", [(0, ""), (1, "failing on purpose")],
+                         ids=["discard", "exception"])
+def test_failure_keeps_partial_results(tmp_path, fmus, mode, reason):
     r = _run(_failer(tmp_path, fmus, mode), tmp_path)
     assert not r.success
-    assert r.message.startswith(f"f: fmi2DoStep failed with status {status}")
+    assert r.message.startswith("f: fmi2DoStep failed with status 2")
     assert "at t = 0.5 s" in r.message
+    assert reason in r.message
     time, cols = read_csv(r.csv_path)
     assert time.tolist() == [0.0, 0.125, 0.25, 0.375, 0.5]
     assert cols["f.y"].tolist() == [0.0, 1.0, 2.0, 3.0, 4.0]

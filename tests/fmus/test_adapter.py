@@ -100,12 +100,15 @@ def test_output_with_feedthrough_follows_input_without_a_step(gain_fmu):
 def test_impossible_parameter_fails_initialization_naming_it(gain_fmu, capfd):
     inst = Instance(gain_fmu, k=-1.0)
     inst.fmu.enterInitializationMode()
-    with pytest.raises(FMICallException):
-        inst.fmu.exitInitializationMode()
-    inst.fmu.freeInstance()
+    inst.fmu.exitInitializationMode()  # the reason is logged with status error
     out = capfd.readouterr().out
-    assert "parameter k must be positive; got -1.0" in out
-    assert "AdapterTestGain instance 'g1'" in out
+    assert "[ERROR] AdapterTestGain instance 'g1': initialization: parameter k must be " \
+           "positive; got -1.0" in out
+    with pytest.raises(FMICallException) as failure:
+        inst.fmu.doStep(0.0, 0.5)
+    assert failure.value.status == 2, "a failed FMU must discard its first step"
+    assert inst.fmu.getBooleanStatus(3), "a failed FMU must set fmi2Terminated"
+    inst.fmu.freeInstance()
 
 
 def test_do_step_refuses_a_discontinuous_communication_point(gain_fmu, capfd):
@@ -113,10 +116,28 @@ def test_do_step_refuses_a_discontinuous_communication_point(gain_fmu, capfd):
     inst.fmu.enterInitializationMode()
     inst.fmu.exitInitializationMode()
     inst.fmu.doStep(0.0, 0.25)
-    with pytest.raises(FMICallException):
+    with pytest.raises(FMICallException) as failure:
         inst.fmu.doStep(0.5, 0.25)
+    assert failure.value.status == 2
     inst.fmu.freeInstance()
     assert "expected currentCommunicationPoint = 0.25 but was 0.5" in capfd.readouterr().out
+
+
+def test_failures_leave_the_process_usable(gain_fmu):
+    # pythonfmu 0.7.0 corrupts its process when a Python exception reaches it;
+    # the adapter never lets one through, so failing and healthy instances mix.
+    for i in range(20):
+        bad = Instance(gain_fmu, name=f"bad{i}", k=-1.0)
+        bad.fmu.enterInitializationMode()
+        bad.fmu.exitInitializationMode()
+        bad.fmu.freeInstance()
+        good = Instance(gain_fmu, name=f"good{i}")
+        good.fmu.enterInitializationMode()
+        good.set("u", 1.0)
+        good.fmu.exitInitializationMode()
+        good.fmu.doStep(0.0, 0.5)
+        assert good.real("x") == 0.5
+        good.close()
 
 
 def test_fmu_refuses_to_run_beside_other_components_sources(tmp_path):
@@ -131,6 +152,7 @@ def test_fmu_refuses_to_run_beside_other_components_sources(tmp_path):
     program = f"""
 import components
 from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 md = read_model_description({str(other)!r})
 fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract({str(other)!r}),

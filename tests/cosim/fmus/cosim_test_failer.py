@@ -1,5 +1,5 @@
 """Test FMU: counts steps (``y``) and fails from ``fail_time`` on: doStep
-returns fmi2Discard (``mode = 0``) or fmi2Error (``mode = 1``)."""
+returns fmi2Discard (``mode = 0``) or its step raises (``mode = 1``)."""
 
 from prosthesis_rig_fmi import RigSlave, Var
 
