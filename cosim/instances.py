@@ -39,6 +39,9 @@ from .ssp import DefaultExperiment, Unit
 
 __all__ = ["Instance", "read_interface", "load_model_description"]
 
+
+#: Logger callbacks of every instance ever created (see ``_make_callbacks``).
+_KEPT_CALLBACKS: list = []
 _log = logging.getLogger("cosim.fmu")
 _LEVELS = {0: logging.DEBUG, 1: logging.WARNING, 2: logging.WARNING,
            3: logging.ERROR, 4: logging.CRITICAL, 5: logging.INFO}
@@ -267,5 +270,7 @@ class Instance:
             addLoggerProxy(ctypes.byref(cb))
         except Exception:
             pass
-        self._logger_ref = (logger, cb.logger)
+        # Kept for the life of the process, not of this instance: pythonfmu 0.7.0
+        # may call the logger of an instance after that instance was freed.
+        _KEPT_CALLBACKS.append((cb, logger))
         return cb
