@@ -606,7 +606,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         if self._mode == "failed":
             return
         try:
-            self._check_inputs_finite(self._start_time)
+            self._check_inputs_finite(self._start_time, "initialization: ")
             self._guarded(self._prepare, "initialization")
         except _FmuFailure:
             return  # logged with status error; the first doStep returns discard
@@ -652,11 +652,11 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._mode = "terminated"
 
     # -- guards ---------------------------------------------------------------
-    def _check_inputs_finite(self, t: float) -> None:
+    def _check_inputs_finite(self, t: float, where: str = "") -> None:
         for name in self._input_names:
             value = getattr(self, name)
             if isinstance(value, float) and not math.isfinite(value):
-                self._fail(f"at t = {t!r} s: input {name} is {value!r}")
+                self._fail(f"{where}at t = {t!r} s: input {name} is {value!r}")
 
     def _check_outputs_finite(self, t: float) -> None:
         for name in self._real_outputs:

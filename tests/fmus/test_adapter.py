@@ -1,5 +1,6 @@
 """The FMU adapter base and the build: generated modelDescription, hooks, guards."""
 
+import ctypes
 import shutil
 import subprocess
 import sys
@@ -101,6 +102,7 @@ def test_impossible_parameter_fails_initialization_naming_it(gain_fmu, capfd):
     inst = Instance(gain_fmu, k=-1.0)
     inst.fmu.enterInitializationMode()
     inst.fmu.exitInitializationMode()  # the reason is logged with status error
+    ctypes.CDLL(None).fflush(None)  # fmpy's default logger prints through C stdio
     out = capfd.readouterr().out
     assert "[ERROR] AdapterTestGain instance 'g1': initialization: parameter k must be " \
            "positive; got -1.0" in out
@@ -120,6 +122,7 @@ def test_do_step_refuses_a_discontinuous_communication_point(gain_fmu, capfd):
         inst.fmu.doStep(0.5, 0.25)
     assert failure.value.status == 2
     inst.fmu.freeInstance()
+    ctypes.CDLL(None).fflush(None)
     assert "expected currentCommunicationPoint = 0.25 but was 0.5" in capfd.readouterr().out
 
 

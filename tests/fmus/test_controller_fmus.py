@@ -64,16 +64,25 @@ class _Instance:
 
 
 def _messages_of(path, start_values, stop_time=0.002, step_size=5e-4, input=None):
-    """Run simulate_fmu expecting a failure; return (exception text, log messages)."""
+    """Run simulate_fmu expecting a failure; return (where it failed, error messages).
+
+    A failed FMU logs the reason with status fmi2Error and discards (terminated)
+    its next step: ``where`` is "initialization" if it failed before the first
+    step, else "step"; the run must end before ``stop_time``.
+    """
     messages = []
 
     def logger(component, instance, status, category, message):
-        messages.append(message.decode())
+        if status >= 3:
+            messages.append(message.decode())
 
-    with pytest.raises(Exception) as failure:
-        simulate_fmu(str(path), stop_time=stop_time, step_size=step_size,
-                     output_interval=step_size, start_values=start_values, input=input, logger=logger, debug_logging=True)
-    return str(failure.value), messages
+    result = simulate_fmu(str(path), stop_time=stop_time, step_size=step_size,
+                          output_interval=step_size, start_values=start_values, input=input,
+                          logger=logger, debug_logging=True)
+    assert messages, "the FMU must log why it failed"
+    assert result["time"][-1] < stop_time - step_size / 2, "the failed FMU must stop the run"
+    where = "initialization" if "initialization" in messages[0] else "step"
+    return where, messages
 
 
 @pytest.mark.parametrize("name", ["RPBC", "IJSMC"])
@@ -195,7 +204,7 @@ def test_fmu_runs_in_fmpy_with_constant_inputs(fmus, name):
 def test_sample_period_not_a_multiple_of_the_step_fails_naming_both(fmus):
     text, messages = _messages_of(fmus["IJSMC"], {"sample_period": 5e-4}, stop_time=0.0015,
                                   step_size=3e-4)
-    assert "fmi2DoStep" in text
+    assert text == "step"
     assert any("sample_period = 0.0005 s must be an integer multiple of the communication step "
                "size 0.0003 s" in m for m in messages), messages
 
@@ -214,7 +223,7 @@ def test_sample_period_not_a_multiple_of_the_step_fails_naming_both(fmus):
         "rpbc_mode", "rpbc_nan_initial_input"])
 def test_bad_input_fails_initialization_naming_it(fmus, name, start, expected):
     text, messages = _messages_of(fmus[name], start)
-    assert "fmi2ExitInitializationMode" in text
+    assert text == "initialization"
     assert any(expected in m for m in messages), messages
 
 
@@ -223,5 +232,5 @@ def test_nan_input_during_run_fails_the_step_with_time_and_name(fmus, name):
     signal = np.array([(0.0, 0.0), (0.001, 0.0), (0.0015, math.nan), (0.01, math.nan)],
                       dtype=[("time", float), ("q1_dot", float)])
     text, messages = _messages_of(fmus[name], {}, stop_time=0.005, input=signal)
-    assert "fmi2DoStep" in text
+    assert text == "step"
     assert any("input q1_dot is nan" in m and "at t = 0.0015 s" in m for m in messages), messages

@@ -1,5 +1,6 @@
 """GaitReference FMU: conformance, timing of the outputs, parameters and profiles."""
 
+import ctypes
 import math
 from pathlib import Path
 
@@ -111,16 +112,21 @@ def test_profile_parameter_loads_a_users_cycle(gait_fmu, tmp_path):
         gait.close()
 
 
-def test_bad_profile_fails_initialization_naming_file_and_line(gait_fmu, tmp_path, capfd):
+def test_bad_profile_fails_initialization_naming_file_and_line(gait_fmu, tmp_path):
     path = tmp_path / "broken.csv"
     path.write_text("phase,hip_mm,thigh_deg\n0.0,1.0,2.0\n0.5,oops,3.0\n")
-    gait = Gait(gait_fmu, profile=path)
-    with pytest.raises(FMICallException):
-        gait.fmu.exitInitializationMode()
-    gait.fmu.freeInstance()
-    out = capfd.readouterr().out
-    assert "broken.csv, line 3: hip_mm is not a number: 'oops'" in out
-    assert "GaitReference instance 'gait'" in out
+    errors = []
+
+    def logger(component, instance, status, category, message):
+        if status >= 3:  # fmi2Error
+            errors.append(message.decode())
+
+    result = simulate_fmu(str(gait_fmu), stop_time=0.01, output_interval=5e-4,
+                          start_values={"profile": str(path)}, logger=logger,
+                          debug_logging=True)
+    assert result["time"][-1] == 0.0, "a failed initialization must stop the run"
+    assert any("broken.csv, line 3: hip_mm is not a number: 'oops'" in m
+               and "GaitReference instance" in m for m in errors), errors
 
 
 def test_gait_fmu_runs_in_fmpy(gait_fmu):
