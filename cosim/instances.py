@@ -27,6 +27,7 @@ import ctypes
 from pathlib import Path
 
 from fmpy import calloc, free, read_model_description
+from fmpy import platform as fmpy_platform, sharedLibraryExtension
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions,
                        fmi2CallbackLoggerTYPE,
@@ -146,6 +147,15 @@ def _experiment(de):
     return DefaultExperiment(f(de.startTime), f(de.stopTime), f(de.stepSize))
 
 
+def check_binary(name, unzip_dir, model_description):
+    """Raise SspError unless the extracted FMU has a binary for this platform."""
+    identifier = model_description.coSimulation.modelIdentifier
+    library = Path(unzip_dir) / "binaries" / fmpy_platform / f"{identifier}{sharedLibraryExtension}"
+    if not library.is_file():
+        raise SspError([f"component {name!r}: the FMU has no binary for {fmpy_platform} "
+                        f"(expected binaries/{fmpy_platform}/{library.name})"])
+
+
 class Instance:
     """One FMU instance.
 
@@ -162,6 +172,7 @@ class Instance:
         self.name = name
         self.md = model_description
         self.unzip_dir = Path(unzip_dir)
+        check_binary(name, self.unzip_dir, model_description)
         self.fmu = FMU2Slave(
             guid=model_description.guid, unzipDirectory=str(unzip_dir),
             modelIdentifier=model_description.coSimulation.modelIdentifier,

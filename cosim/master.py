@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import CosimError, ExperimentError, InterruptedRun, SspError
-from .instances import Instance, load_model_description, read_interface
+from .instances import Instance, check_binary, load_model_description, read_interface
 from .plan import make_plan, select_columns
 from .results import CsvWriter, package_versions, read_csv, write_summary
 from .ssp import extract_ssp, read_ssd, resolve_source
@@ -125,6 +125,7 @@ def load_system(path, workdir):
                 seen[fmu] = (d, load_model_description(
                     fmu, f"component {comp.name!r}: "))
             dirs[comp.name], models[comp.name] = seen[fmu]
+            check_binary(comp.name, dirs[comp.name], models[comp.name])
             interfaces[comp.name] = read_interface(models[comp.name])
         except SspError as e:
             problems.extend(e.problems)
@@ -283,7 +284,7 @@ class _Run:
             writer.write(self.start, self.runner.record(self.start))
             pace = _pacer(self.start) if real_time else None
             self.runner.run(self.start, self.h, self.n_steps, writer.write,
-                            self.every, progress, pace)
+                            self.every, _checking_signals(progress), pace)
         except CosimError as e:
             success, complete, message = False, False, str(e)
         except KeyboardInterrupt as e:
@@ -356,22 +357,46 @@ class _Run:
         return out
 
 
-class _Sigterm(KeyboardInterrupt):
-    signal_name = "SIGTERM"
+class _Interrupted(KeyboardInterrupt):
+    """Raised between two steps after SIGINT or SIGTERM arrived."""
+
+    def __init__(self, signal_name):
+        super().__init__(signal_name)
+        self.signal_name = signal_name
+
+
+_PENDING_SIGNAL: list = []
 
 
 def _install_sigterm():
+    """Make SIGINT and SIGTERM only set a flag, checked between steps.
+
+    A handler that raised at once would usually raise inside an FMU's Python
+    code (pythonfmu runs it in this interpreter) and corrupt that FMU.
+    """
     if threading.current_thread() is not threading.main_thread():
         return None
+    _PENDING_SIGNAL.clear()
 
     def handler(signum, frame):
-        raise _Sigterm()
-    return signal.signal(signal.SIGTERM, handler)
+        _PENDING_SIGNAL.append(signal.Signals(signum).name)
+    return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
 
 
 def _restore_sigterm(old):
     if old is not None:
-        signal.signal(signal.SIGTERM, old)
+        for sig, previous in old.items():
+            signal.signal(sig, previous)
+
+
+def _checking_signals(progress):
+    """Wrap a progress callback so that a pending signal ends the run between steps."""
+    def check(n, n_steps):
+        if _PENDING_SIGNAL:
+            raise _Interrupted(_PENDING_SIGNAL[0])
+        if progress is not None:
+            progress(n, n_steps)
+    return check
 
 
 def _pacer(start):

@@ -43,6 +43,7 @@ import posixpath
 import urllib.parse
 import warnings
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -367,7 +368,11 @@ def extract_ssp(archive, dest, *, max_size=MAX_UNCOMPRESSED_SIZE):
         if problems:
             raise SspError(problems)
         for info in infos:
-            zf.extract(info, dest)
+            try:
+                zf.extract(info, dest)
+            except (zipfile.BadZipFile, zlib.error, EOFError) as e:
+                raise SspError([f"{Path(archive).name}: member {info.filename!r} is "
+                                f"corrupt ({e})"]) from None
     return dest
 
 

@@ -196,12 +196,6 @@ def _with(args):
     return lambda tmp_path, fmus: (_good(tmp_path, fmus), *args)
 
 
-_BUG_BINARY = ("master bug: an FMU without binaries/linux64 makes fmpy's FMU2Slave raise a bare "
-               "Exception in Instance.__init__ (cosim/instances.py), uncaught: traceback, exit 1")
-_BUG_CRC = ("master bug: a member that inflates beyond its declared size raises "
-            "zipfile.BadZipFile (Bad CRC-32) inside extract_ssp's extraction loop "
-            "(cosim/ssp.py), uncaught: traceback, exit 1")
-
 #: (id, builder -> path or (path, *extra args), text the one-line message contains)
 CASES = [
     ("not-a-zip", _not_zip, "plain.ssp: not a readable zip archive"),
@@ -217,7 +211,7 @@ CASES = [
     ("fmi-1.0", lambda t, f: _with_gain_variant(t, f, md=_fmi1), "component 'gain': "),
     ("no-platform-binary",
      lambda t, f: _with_gain_variant(t, f, drop_prefix="binaries/linux64"),
-     "component 'gain'", _BUG_BINARY),
+     "component 'gain'"),
     ("absolute-source", lambda t, f: _source(t, f, "/tmp/CosimTestGain.fmu"),
      "component 'gain' source '/tmp/CosimTestGain.fmu' is absolute"),
     ("file-uri-source", lambda t, f: _source(t, f, "file:///tmp/CosimTestGain.fmu"),
@@ -226,7 +220,7 @@ CASES = [
      "component 'gain' source '../../CosimTestGain.fmu' points outside"),
     ("zip-slip", _zip_slip, "member '../../escaped.txt' would be extracted outside"),
     ("zip-bomb", _bomb, "bomb.ssp: uncompressed size 3221225472 bytes exceeds the limit"),
-    ("size-lie", _lying_member, "liar.ssp", _BUG_CRC),
+    ("size-lie", _lying_member, "liar.ssp"),
     ("unknown-element", lambda t, f: _conn(t, f, ("nobody.y", "gain.u")),
      "names unknown component 'nobody'"),
     ("unknown-connector", lambda t, f: _conn(t, f, ("src.zz", "gain.u")),

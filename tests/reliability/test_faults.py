@@ -43,11 +43,6 @@ def _error_line(err):
 # A Python exception in do_step: pythonfmu 0.7.0 reports fmi2Fatal (4); the adapter
 # base may instead turn it into fmi2Discard with the terminated flag (2).  Both must stop.
 _RAISED = r"status (2 \(discard\)|4 \(fatal\))"
-_SIGNAL_BUG = ("master bug: the SIGTERM handler (cosim/master.py _install_sigterm) and Python's "
-               "default SIGINT handler raise asynchronously, so the exception usually lands inside "
-               "the FMU's own Python code (pythonfmu runs it in this interpreter): the FMU reports "
-               "fmi2Fatal ('PyObject_CallMethod _Sigterm()') and the process may segfault (-11)")
-
 
 @pytest.mark.parametrize("mode, status", [(1, _RAISED), (0, r"status 2 \(discard\)")],
                          ids=["raises", "discard"])
@@ -90,8 +85,6 @@ def _wait_rows(csv, rows, timeout=60.0):
     raise AssertionError(f"{csv} did not reach {rows} rows")
 
 
-# not strict: where the asynchronous exception lands (FMU code or ours) is a matter of timing
-@pytest.mark.xfail(strict=False, reason=_SIGNAL_BUG)
 @pytest.mark.parametrize("sig, name", [(signal.SIGINT, "SIGINT"), (signal.SIGTERM, "SIGTERM")],
                          ids=["sigint", "sigterm"])
 def test_signal_stops_cleanly(tmp_path, fmus, cli, sig, name):
