@@ -3,7 +3,6 @@ counts the steps (Integer).  No inputs."""
 
 from prosthesis_rig_fmi import RigSlave, Var
 
-globals().setdefault("_PYTHONFMU_NAMESPACE_REFS", []).append(globals())
 
 
 class CosimTestCounter(RigSlave):

@@ -3,7 +3,6 @@ returns fmi2Discard (``mode = 0``) or its step raises (``mode = 1``)."""
 
 from prosthesis_rig_fmi import RigSlave, Var
 
-globals().setdefault("_PYTHONFMU_NAMESPACE_REFS", []).append(globals())
 
 
 class CosimTestFailer(RigSlave):

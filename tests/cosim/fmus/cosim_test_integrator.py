@@ -3,7 +3,6 @@ input): ``x(t + h) = x(t) + h * u``; ``x(start) = x0``."""
 
 from prosthesis_rig_fmi import RigSlave, Var
 
-globals().setdefault("_PYTHONFMU_NAMESPACE_REFS", []).append(globals())
 
 
 class CosimTestIntegrator(RigSlave):

@@ -3,7 +3,6 @@ step, integrated exactly for a constant force."""
 
 from prosthesis_rig_fmi import RigSlave, Var
 
-globals().setdefault("_PYTHONFMU_NAMESPACE_REFS", []).append(globals())
 
 
 class CosimTestMass(RigSlave):

@@ -3,7 +3,6 @@ and holds ``r_s = r``, ``x_s = x``, ``u = gain * r`` until the next step."""
 
 from prosthesis_rig_fmi import RigSlave, Var
 
-globals().setdefault("_PYTHONFMU_NAMESPACE_REFS", []).append(globals())
 
 
 class CosimTestSampler(RigSlave):

@@ -3,7 +3,6 @@
 
 from prosthesis_rig_fmi import RigSlave, Var
 
-globals().setdefault("_PYTHONFMU_NAMESPACE_REFS", []).append(globals())
 
 
 class CosimTestSpring(RigSlave):

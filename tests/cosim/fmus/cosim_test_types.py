@@ -4,7 +4,6 @@
 
 from prosthesis_rig_fmi import RigSlave, Var
 
-globals().setdefault("_PYTHONFMU_NAMESPACE_REFS", []).append(globals())
 
 _T = (("r", "Real", 0.0), ("i", "Integer", 0), ("b", "Boolean", False),
       ("s", "String", ""))

@@ -6,7 +6,6 @@ import math
 
 from prosthesis_rig_fmi import RigSlave, Var
 
-globals().setdefault("_PYTHONFMU_NAMESPACE_REFS", []).append(globals())
 
 
 class ReliabilityTestNan(RigSlave):
