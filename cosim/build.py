@@ -308,18 +308,27 @@ def register(subparsers) -> None:
         description="Build every FMU in fmus/ into build/fmus/ and package the "
                     "systems of ssp/ into ssp/*.ssp. Only missing or stale "
                     "artefacts are rebuilt unless --force is given.",
-        epilog="examples:\n  cosim build\n  cosim build --force --fmu-dir /tmp/fmus",
+        epilog="examples:\n  cosim build\n  cosim build --force --fmu-dir /tmp/fmus\n"
+               "  cosim build --cross-check /tmp/cross-check",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--fmu-dir", type=Path, default=None,
                         help="output folder for the FMUs (default: build/fmus)")
     parser.add_argument("--force", action="store_true", help="rebuild everything")
     parser.add_argument("--fmus-only", action="store_true",
                         help="build the FMUs but not the SSP archives")
+    parser.add_argument("--cross-check", type=Path, default=None, metavar="DIR",
+                        help="also write the FMUs in the FMI Cross-Check layout under DIR "
+                             "(with reference results, see `cosim crosscheck`)")
     parser.set_defaults(handler=_run_build)
 
 
 def _run_build(args) -> int:
     fmus = build_all(args.fmu_dir, force=args.force)
+    if args.cross_check is not None:
+        from cosim.crosscheck import write_cross_check
+
+        for folder in write_cross_check(args.cross_check, fmus):
+            print(f"cross-check {folder}")
     if not args.fmus_only:
         try:
             from cosim import systems

@@ -26,7 +26,8 @@ __all__ = ["main", "build_parser", "COMMAND_MODULES"]
 #: Command modules: each has ``register(subparsers)``.
 COMMAND_MODULES = ("cosim.cli", "cosim.build", "cosim.calibrate",
                    "cosim.metrics", "cosim.interop", "cosim.identify",
-                   "cosim.report", "cosim.bench", "cosim.env")
+                   "cosim.report", "cosim.bench",
+                   "cosim.crosscheck")
 
 _EPILOG = """examples:
   cosim run ssp/rpbc_nominal.ssp
