@@ -230,6 +230,8 @@ class GaitReference:
                  profile: GaitProfile = NORMAL_WALK) -> None:
         self.params = params if params is not None else GaitParameters()
         self.profile = profile
+        self._scalar_for = (None, None)
+        self._scalar_constants = ()
 
     def evaluate(self, t) -> GaitSample:
         """Reference and its first two time derivatives at ``t``.
@@ -244,6 +246,8 @@ class GaitReference:
         GaitSample
             Floats for a scalar ``t``, arrays shaped like ``t`` otherwise.
         """
+        if isinstance(t, (float, int)) and not isinstance(t, bool):
+            return self._evaluate_scalar(float(t))
         p = self.params
         t_arr = np.asarray(t, dtype=float)
         omega = 2.0 * math.pi / p.stride_period
@@ -261,6 +265,57 @@ class GaitReference:
         if t_arr.ndim == 0:
             values = tuple(float(v) for v in values)
         return GaitSample(*values)
+
+    def _evaluate_scalar(self, t: float) -> GaitSample:
+        """:meth:`evaluate` for one float time, with Python floats only.
+
+        The same equations as the array path: the harmonics cos(k theta),
+        sin(k theta), theta = 2 pi phi, come from one cos/sin pair by the
+        angle-addition recurrence (error growing like k * 1e-16), so the two
+        paths agree to round-off (tests/components/test_gait.py).
+        """
+        p, profile = self.params, self.profile
+        cached_params, cached_profile = self._scalar_for
+        if cached_params is not p or cached_profile is not profile:
+            self._scalar_constants = _scalar_constants(p, profile)
+            self._scalar_for = (p, profile)
+        (period, ramp_time, harmonics, hip_offset, hip_scale, thigh_base,
+         thigh_scale) = self._scalar_constants
+        phase = (t / period) % 1.0
+        theta = 2.0 * math.pi * phase
+        c1, s1 = math.cos(theta), math.sin(theta)
+        ck, sk = c1, s1
+        hip = hip_rate = hip_accel = thigh = thigh_rate = thigh_accel = 0.0
+        for ha, hb, ta, tb, rate_k, accel_k in harmonics:
+            hip_wave = ha * ck + hb * sk
+            thigh_wave = ta * ck + tb * sk
+            hip += hip_wave
+            thigh += thigh_wave
+            hip_rate += rate_k * (hb * ck - ha * sk)
+            thigh_rate += rate_k * (tb * ck - ta * sk)
+            hip_accel -= accel_k * hip_wave
+            thigh_accel -= accel_k * thigh_wave
+            ck, sk = ck * c1 - sk * s1, sk * c1 + ck * s1
+        if ramp_time == 0.0:
+            r, r_dot, r_ddot = 1.0, 0.0, 0.0
+        else:
+            s = min(max(t / ramp_time, 0.0), 1.0)
+            r = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+            if 0.0 < t < ramp_time:
+                r_dot = 30.0 * s * s * (1.0 - s) * (1.0 - s) / ramp_time
+                r_ddot = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / (ramp_time * ramp_time)
+            else:
+                r_dot = r_ddot = 0.0
+        if r != 1.0 or r_dot != 0.0 or r_ddot != 0.0:
+            hip, hip_rate, hip_accel = (r * hip, r_dot * hip + r * hip_rate,
+                                        r_ddot * hip + 2.0 * r_dot * hip_rate + r * hip_accel)
+            thigh, thigh_rate, thigh_accel = (
+                r * thigh, r_dot * thigh + r * thigh_rate,
+                r_ddot * thigh + 2.0 * r_dot * thigh_rate + r * thigh_accel)
+        return GaitSample(hip_offset - hip_scale * hip, -hip_scale * hip_rate,
+                          -hip_scale * hip_accel,
+                          thigh_base - thigh_scale * thigh, -thigh_scale * thigh_rate,
+                          -thigh_scale * thigh_accel, phase)
 
 
 def fourier_fit(phase, values, n_harmonics: int = N_HARMONICS):
@@ -329,6 +384,24 @@ def load_gait_profile(path: str | Path) -> GaitProfile:
     hip_cos, hip_sin = fourier_fit(phase[:-1], hip_mm[:-1] * _MM)
     thigh_cos, thigh_sin = fourier_fit(phase[:-1], thigh_deg[:-1] * _DEG)
     return GaitProfile(hip_cos, hip_sin, thigh_cos, thigh_sin, str(path))
+
+
+def _scalar_constants(p: GaitParameters, profile: GaitProfile) -> tuple:
+    """Constants of the scalar path: per harmonic (a_hip, b_hip, a_thigh, b_thigh, k w, (k w)^2)."""
+    omega = 2.0 * math.pi / p.stride_period
+
+    def coefficient(series, k):
+        return float(series[k]) if k < len(series) else 0.0
+
+    harmonics = tuple(
+        (coefficient(profile.hip_cos, k), coefficient(profile.hip_sin, k),
+         coefficient(profile.thigh_cos, k), coefficient(profile.thigh_sin, k),
+         k * omega, (k * omega) ** 2)
+        for k in range(1, max(len(profile.hip_cos), len(profile.thigh_cos))))
+    # q2 = pi/2 - (mean + thigh_scale * dev + thigh_offset), the deviation's sign folded in
+    thigh_base = 0.5 * math.pi - profile.thigh_mean - p.thigh_offset
+    return (float(p.stride_period), float(p.ramp_time), harmonics, float(p.hip_offset),
+            float(p.hip_scale), thigh_base, float(p.thigh_scale))
 
 
 def _fourier(cos_coef, sin_coef, phase, omega):

@@ -208,3 +208,30 @@ def test_missing_profile_file_is_a_value_error(tmp_path):
 def test_invalid_gait_parameters_are_rejected(overrides, message):
     with pytest.raises(ValueError, match=message):
         GaitParameters(**overrides)
+
+
+@pytest.mark.parametrize("params", [
+    GaitParameters(),
+    GaitParameters(thigh_scale=47 / 32.6, hip_scale=1.3, thigh_offset=0.04, hip_offset=0.07),
+    GaitParameters(ramp_time=0.0, stride_period=0.9),
+], ids=["default", "scaled-offset", "no-ramp"])
+def test_scalar_path_equals_the_array_path_to_round_off(params):
+    """The float fast path (angle-addition harmonics, no numpy) against the array path."""
+    ref = GaitReference(params)
+    times = np.concatenate([np.linspace(-0.2, 12.0, 2441), [0.0, 0.5, 1.0, PERIOD, 7 * PERIOD]])
+    batch = ref.evaluate(times)
+    for name in ("q1_ref", "q1_ref_dot", "q1_ref_ddot", "q2_ref", "q2_ref_dot", "q2_ref_ddot",
+                 "phase"):
+        scalar = np.array([getattr(ref.evaluate(float(t)), name) for t in times])
+        scale = np.abs(getattr(batch, name)).max()
+        np.testing.assert_allclose(scalar, getattr(batch, name), rtol=0, atol=1e-13 * scale,
+                                   err_msg=name)
+    sample = ref.evaluate(2.0)
+    assert all(type(v) is float for v in (sample.q1_ref, sample.q2_ref_ddot, sample.phase))
+
+
+def test_scalar_path_follows_a_replaced_parameter_set():
+    ref = GaitReference(GaitParameters(hip_offset=0.05))
+    first = ref.evaluate(0.3).q1_ref
+    ref.params = GaitParameters(hip_offset=0.08)
+    assert ref.evaluate(0.3).q1_ref == pytest.approx(first + 0.03, abs=1e-12)

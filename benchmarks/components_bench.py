@@ -1,0 +1,123 @@
+"""Per-call cost of the components on the closed loop's own inputs (not a test).
+
+Runs the RPBC topology of an archive (default ``ssp/rpbc_backlash.ssp``) for
+``--duration`` seconds from ``components`` alone, as ``cosim.monolithic`` does,
+records the arguments of every component call, then replays each call stream
+alone and prints the mean cost per call in microseconds:
+
+    /work/main/.venv/bin/python benchmarks/components_bench.py [ssp] [--duration 2]
+
+``--save FILE`` also writes the loop's trajectory (``.npz``: time, plant state,
+drive efforts, voltages) so that two versions of the components can be compared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from cosim.monolithic import _build, _sample, parameters_from_ssp  # noqa: E402
+
+
+def record(parameters, duration, h=5e-4):
+    """Run the loop once; return the call streams and the trajectory."""
+    gait, hip, thigh, plant, pp, ctrl, clock = _build(parameters)
+    from components.plant import initial_state
+    n = int(round(duration / h))
+    x = initial_state(pp)
+    hip.reset(x[0], x[3])
+    thigh.reset(x[1], x[4])
+    fresh = copy.deepcopy((hip, thigh, ctrl))
+    out = plant.outputs(x)
+    ref = gait.evaluate(0.0)
+    held = _sample(ctrl, ref, hip.outputs(0.0, x[0], x[3]), thigh.outputs(0.0, x[1], x[4]),
+                   x, out.Fe)
+    u1, u2 = held.u1, held.u2
+    calls = {"gait": [], "hip": [], "thigh": [], "plant": [], "rpbc": []}
+    traj = np.empty((n + 1, 10))
+    traj[0] = (*x, 0.0, 0.0, u1, u2)
+    for k in range(n):
+        t_next = (k + 1) * h
+        calls["gait"].append(t_next)
+        ref = gait.evaluate(t_next)
+        calls["hip"].append((u1, x[0], x[3], h))
+        f1 = hip.step(u1, x[0], x[3], h).effort
+        calls["thigh"].append((u2, x[1], x[4], h))
+        tau2 = thigh.step(u2, x[1], x[4], h).effort
+        calls["plant"].append((x, (f1, tau2), h))
+        x = plant.step(x, (f1, tau2), h)
+        out = plant.outputs(x)
+        if clock.tick(h):
+            ho, to = hip.outputs(u1, x[0], x[3]), thigh.outputs(u2, x[1], x[4])
+            calls["rpbc"].append(((ref.q1_ref, ref.q2_ref), (ref.q1_ref_dot, ref.q2_ref_dot),
+                                  (ref.q1_ref_ddot, ref.q2_ref_ddot),
+                                  (ho.x_drive, to.x_drive, x[2]),
+                                  (ho.v_drive, to.v_drive, x[5]), out.Fe))
+            held = ctrl.sample(*calls["rpbc"][-1])
+            u1, u2 = held.u1, held.u2
+        traj[k + 1] = (*x, f1, tau2, u1, u2)
+    return (gait, fresh[0], fresh[1], plant, fresh[2]), calls, traj
+
+
+def _time(fn, args, star=True):
+    start = time.perf_counter()
+    if star:
+        for a in args:
+            fn(*a)
+    else:
+        for a in args:
+            fn(a)
+    return (time.perf_counter() - start) / len(args) * 1e6
+
+
+def replay(objects, calls, repeats=3):
+    """Best-of-``repeats`` mean cost per call, us, for each component."""
+    gait, hip, thigh, plant, ctrl = objects
+    costs = {}
+    for _ in range(repeats):
+        h, t, c = copy.deepcopy((hip, thigh, ctrl))
+        c.reset()
+        figures = {
+            "gait.evaluate": _time(gait.evaluate, calls["gait"], star=False),
+            "hip_drive.step": _time(h.step, calls["hip"]),
+            "thigh_drive.step": _time(t.step, calls["thigh"]),
+            "plant.step": _time(plant.step, calls["plant"]),
+            "plant.outputs": _time(plant.outputs, [c[0] for c in calls["plant"]], star=False),
+            "controller.sample": _time(c.sample, calls["rpbc"]),
+        }
+        for name, value in figures.items():
+            costs[name] = min(costs.get(name, math.inf), value)
+    return costs
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("ssp", nargs="?", default=str(ROOT / "ssp" / "rpbc_backlash.ssp"))
+    parser.add_argument("--duration", type=float, default=2.0, help="simulated s (2)")
+    parser.add_argument("--repeats", type=int, default=3, help="replays, best taken (3)")
+    parser.add_argument("--save", default=None, help="write the trajectory to this .npz")
+    args = parser.parse_args(argv)
+    parameters = parameters_from_ssp(args.ssp)
+    start = time.perf_counter()
+    objects, calls, traj = record(parameters, args.duration)
+    loop = time.perf_counter() - start
+    if args.save:
+        np.savez(args.save, traj=traj)
+    steps = len(calls["gait"])
+    print(f"closed loop from components: {loop:.3f} s for {args.duration} s simulated "
+          f"({steps} steps, {loop / steps * 1e6:.1f} us per step incl. recording)")
+    for name, cost in replay(objects, calls, args.repeats).items():
+        print(f"  {name:20s} {cost:8.2f} us per call")
+
+
+if __name__ == "__main__":
+    main()
