@@ -251,20 +251,35 @@ def _stderr(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def _run(args) -> int:
-    from cosim.systems import load_scenarios, ssp_dir
+def snapshot(paths, folder) -> list[Path]:
+    """Build and package ``paths`` (``cosim.build.ensure_built``), copy them into ``folder``.
+
+    Runs then use these copies, so FMUs rebuilt meanwhile from edited sources
+    (other work in the same tree) cannot mix into one process.
+    """
+    import shutil
 
     from cosim.build import ensure_built
 
+    copies = []
+    for path in [ensure_built(Path(p), report=_stderr) for p in paths]:
+        copies.append(Path(folder) / path.name)
+        shutil.copyfile(path, copies[-1])
+    return copies
+
+
+def _run(args) -> int:
+    from cosim.systems import load_scenarios, ssp_dir
+
     paths = args.ssp or [ssp_dir() / f"{name}.ssp" for name in load_scenarios()]
-    # build and package here, once: workers building the same FMUs would race
-    paths = [ensure_built(p, report=_stderr) for p in paths]
-    jobs = [(Path(p), args.target, args.start, args.duration) for p in paths]
-    if len(jobs) == 1 or args.workers <= 1:
-        results = [_job(j) for j in jobs]
-    else:
-        with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
-            results = pool.map(_job, jobs, chunksize=1)
+    with tempfile.TemporaryDirectory(prefix="cosim-calibrate-") as folder:
+        jobs = [(p, args.target, args.start, args.duration) for p in snapshot(paths, folder)]
+        if len(jobs) == 1 or args.workers <= 1:
+            results = [_job(j) for j in jobs]
+        else:
+            with multiprocessing.get_context("spawn").Pool(args.workers,
+                                                           maxtasksperchild=1) as pool:
+                results = pool.map(_job, jobs, chunksize=1)
     found = {}
     for name, cal in results:
         print(f"{name}: gait.hip_offset = {cal.hip_offset:.6f} m  (peak {cal.peak:.1f} N, "

@@ -127,15 +127,26 @@ def draw_plant_perturbations(n: int, *, seed: int = 2014, spread: float = 0.5,
 # ---------------------------------------------------------------------------
 
 def _run_one(job: dict) -> dict:
-    """Run one system; return its metrics, the plotted signals and the wall time."""
+    """Run one system; return its metrics, the plotted signals and the wall time.
+
+    Never raises (an exception would stall the pool): a failure is the message.
+    """
+    began = _time.perf_counter()
+    try:
+        return _run_checked(job, began)
+    except Exception as e:  # reported, not lost
+        return {"name": job["name"], "success": False, "message": f"{type(e).__name__}: {e}",
+                "wall_time_s": _time.perf_counter() - began}
+
+
+def _run_checked(job: dict, began: float) -> dict:
     from cosim.master import simulate
 
-    began = _time.perf_counter()
-    ssp = job["ssp"]
+    record = [s for s in _SIGNALS if job["rpbc"] or s != "controller.lyapunov"]
     with tempfile.TemporaryDirectory(prefix="cosim-report-") as out:
-        result = simulate(ssp, stop_time=job.get("stop_time"), overrides=job.get("overrides"),
-                          record=list(_SIGNALS), output_dir=out, keep_data=True,
-                          metrics=False, name=job["name"])
+        result = simulate(job["ssp"], stop_time=job.get("stop_time"),
+                          overrides=job.get("overrides"), record=record, output_dir=out,
+                          keep_data=True, metrics=False, name=job["name"])
     entry = {"name": job["name"], "success": bool(result.success), "message": result.message,
              "wall_time_s": _time.perf_counter() - began}
     if result.time is None or len(result.time) < 4:
@@ -154,13 +165,14 @@ def _run_one(job: dict) -> dict:
 def _jobs(stop_time, draws, folder) -> list[dict]:
     from cosim.systems import load_scenarios
 
-    jobs = [{"name": n, "ssp": str(Path(folder) / f"{n}.ssp"), "stop_time": stop_time}
-            for n in load_scenarios()]
+    jobs = [{"name": n, "ssp": str(Path(folder) / f"{n}.ssp"), "stop_time": stop_time,
+             "rpbc": n.startswith("rpbc")} for n in load_scenarios()]
     hip = _scenario_hip_offset("rpbc_nominal")
     for i, d in enumerate(draws):
         over = dict(d["overrides"], **({"gait.hip_offset": hip} if hip is not None else {}))
         jobs.append({"name": f"perturbed_{i:02d}", "ssp": str(Path(folder) / "rpbc_nominal.ssp"),
-                     "stop_time": stop_time, "overrides": over, "keep_signals": i == 0})
+                     "stop_time": stop_time, "overrides": over, "keep_signals": i == 0,
+                     "rpbc": True})
     return jobs
 
 
