@@ -43,8 +43,8 @@ def record(parameters, duration, h=5e-4):
                    x, out.Fe)
     u1, u2 = held.u1, held.u2
     calls = {"gait": [], "hip": [], "thigh": [], "plant": [], "rpbc": []}
-    traj = np.empty((n + 1, 10))
-    traj[0] = (*x, 0.0, 0.0, u1, u2)
+    traj = np.empty((n + 1, 14))
+    traj[0] = (*x, 0.0, 0.0, u1, u2, ref.q1_ref, ref.q2_ref, ref.phase, out.Fe)
     for k in range(n):
         t_next = (k + 1) * h
         calls["gait"].append(t_next)
@@ -64,8 +64,28 @@ def record(parameters, duration, h=5e-4):
                                   (ho.v_drive, to.v_drive, x[5]), out.Fe))
             held = ctrl.sample(*calls["rpbc"][-1])
             u1, u2 = held.u1, held.u2
-        traj[k + 1] = (*x, f1, tau2, u1, u2)
+        traj[k + 1] = (*x, f1, tau2, u1, u2, ref.q1_ref, ref.q2_ref, ref.phase, out.Fe)
     return (gait, fresh[0], fresh[1], plant, fresh[2]), calls, traj
+
+
+def summary(traj, h=5e-4, after=2.0):
+    """Stride figures of a trajectory: a pointwise comparison is meaningless in this
+    loop (the backlash limit cycle amplifies round-off), its statistics are not."""
+    time_ = h * np.arange(len(traj))
+    phase, q3, fe = traj[:, 12], traj[:, 2], traj[:, 13]
+    cuts = np.flatnonzero(np.diff(phase) < -0.5) + 1
+    ranges, peaks = [], []
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        if time_[a] >= after:
+            ranges.append(np.ptp(q3[a:b]))
+            peaks.append(fe[a:b].max())
+    late = time_ >= after
+    return {"knee_range_deg": float(np.degrees(np.mean(ranges))),
+            "peak_fe_N": float(np.mean(peaks)),
+            "rms_q1_error_mm": float(1e3 * np.sqrt(np.mean((traj[late, 0] - traj[late, 10]) ** 2))),
+            "rms_q2_error_deg": float(np.degrees(np.sqrt(np.mean((traj[late, 1] - traj[late, 11]) ** 2)))),
+            "rms_tau2_Nm": float(np.sqrt(np.mean(traj[late, 7] ** 2))),
+            "strides": len(ranges)}
 
 
 def _time(fn, args, star=True):
@@ -115,6 +135,7 @@ def main(argv=None):
     steps = len(calls["gait"])
     print(f"closed loop from components: {loop:.3f} s for {args.duration} s simulated "
           f"({steps} steps, {loop / steps * 1e6:.1f} us per step incl. recording)")
+    print("  stride figures: " + ", ".join(f"{k} {v:.4g}" for k, v in summary(traj).items()))
     for name, cost in replay(objects, calls, args.repeats).items():
         print(f"  {name:20s} {cost:8.2f} us per call")
 

@@ -278,6 +278,8 @@ class Actuator:
         self._x_load = 0.0
         self._effort = 0.0
         self._u_applied = 0.0
+        self._substeps_for = None
+        self._substeps_n = 1
 
     @property
     def ideal(self) -> bool:
@@ -338,13 +340,17 @@ class Actuator:
             return self.outputs(u, x_load, v_load)
         self._u_applied = saturate(float(u), self.params.u_max)
         effort_cmd = self.params.gain * self._u_applied
+        x_load, v_load = float(x_load), float(v_load)
         n_sub = self._substeps(h)
-        dt = h / n_sub
-        state = (self._x_drive, self._v_drive, 0.0)
-        for i in range(n_sub):
-            state = self._rk4(state, i * dt, dt, effort_cmd, float(x_load), float(v_load))
+        if self.params.backdrive_friction:
+            dt = h / n_sub
+            state = (self._x_drive, self._v_drive, 0.0)
+            for i in range(n_sub):
+                state = self._rk4(state, i * dt, dt, effort_cmd, x_load, v_load)
+        else:
+            state = self._rk4_frictionless(n_sub, h, effort_cmd, x_load, v_load)
         self._x_drive, self._v_drive = state[0], state[1]
-        self._x_load = float(x_load) + float(v_load) * h
+        self._x_load = x_load + v_load * h
         self._effort = float(state[2]) / h
         return ActuatorOutput(self._effort, self._u_applied, self._x_drive,
                               self._v_drive, self._engaged(self._x_load))
@@ -366,10 +372,88 @@ class Actuator:
 
     def _substeps(self, h: float) -> int:
         p = self.params
-        rate = max(math.sqrt(p.mesh_stiffness / p.drive_inertia),
-                   (p.mesh_damping + p.drive_damping) / p.drive_inertia)
-        max_dt = min(MAX_SUBSTEP, SUBSTEP_PER_TIME_SCALE / rate)
-        return max(1, math.ceil(h / max_dt - 1e-9))
+        key = (p, h)
+        if self._substeps_for != key:
+            rate = max(math.sqrt(p.mesh_stiffness / p.drive_inertia),
+                       (p.mesh_damping + p.drive_damping) / p.drive_inertia)
+            max_dt = min(MAX_SUBSTEP, SUBSTEP_PER_TIME_SCALE / rate)
+            self._substeps_n = max(1, math.ceil(h / max_dt - 1e-9))
+            self._substeps_for = key
+        return self._substeps_n
+
+    def _rk4_frictionless(self, n_sub: int, h: float, effort_cmd: float, x_load: float,
+                          v_load: float) -> tuple[float, float, float]:
+        """The RK4 substeps of :meth:`_rk4` without back-drive friction, inlined.
+
+        The same arithmetic as ``_rk4``/``_rhs`` (the load at x_load + v_load tau,
+        the one-sided mesh force of :func:`mesh_force`), written with local
+        floats: the hot path of a drive with backlash.
+        """
+        p = self.params
+        dt = h / n_sub
+        half, sixth = 0.5 * dt, dt / 6.0
+        half_gap = 0.5 * p.backlash
+        k_mesh, c_mesh, c_drive = p.mesh_stiffness, p.mesh_damping, p.drive_damping
+        inertia = p.drive_inertia
+        rel_v = -v_load
+        x, v, impulse = self._x_drive, self._v_drive, 0.0
+        for i in range(n_sub):
+            tau = i * dt
+            # stage 1 at (x, v, tau)
+            delta = x - (x_load + v_load * tau)
+            f1 = 0.0
+            if delta > half_gap:
+                f1 = k_mesh * (delta - half_gap) + c_mesh * (v + rel_v)
+                if f1 < 0.0:
+                    f1 = 0.0
+            elif delta < -half_gap:
+                f1 = k_mesh * (delta + half_gap) + c_mesh * (v + rel_v)
+                if f1 > 0.0:
+                    f1 = 0.0
+            a1 = (effort_cmd - c_drive * v - f1) / inertia
+            # stage 2 at the midpoint with the stage-1 slopes
+            x2, v2 = x + half * v, v + half * a1
+            delta = x2 - (x_load + v_load * (tau + half))
+            f2 = 0.0
+            if delta > half_gap:
+                f2 = k_mesh * (delta - half_gap) + c_mesh * (v2 + rel_v)
+                if f2 < 0.0:
+                    f2 = 0.0
+            elif delta < -half_gap:
+                f2 = k_mesh * (delta + half_gap) + c_mesh * (v2 + rel_v)
+                if f2 > 0.0:
+                    f2 = 0.0
+            a2 = (effort_cmd - c_drive * v2 - f2) / inertia
+            # stage 3 at the midpoint with the stage-2 slopes
+            x3, v3 = x + half * v2, v + half * a2
+            f3 = 0.0
+            delta = x3 - (x_load + v_load * (tau + half))
+            if delta > half_gap:
+                f3 = k_mesh * (delta - half_gap) + c_mesh * (v3 + rel_v)
+                if f3 < 0.0:
+                    f3 = 0.0
+            elif delta < -half_gap:
+                f3 = k_mesh * (delta + half_gap) + c_mesh * (v3 + rel_v)
+                if f3 > 0.0:
+                    f3 = 0.0
+            a3 = (effort_cmd - c_drive * v3 - f3) / inertia
+            # stage 4 at the end with the stage-3 slopes
+            x4, v4 = x + dt * v3, v + dt * a3
+            f4 = 0.0
+            delta = x4 - (x_load + v_load * (tau + dt))
+            if delta > half_gap:
+                f4 = k_mesh * (delta - half_gap) + c_mesh * (v4 + rel_v)
+                if f4 < 0.0:
+                    f4 = 0.0
+            elif delta < -half_gap:
+                f4 = k_mesh * (delta + half_gap) + c_mesh * (v4 + rel_v)
+                if f4 > 0.0:
+                    f4 = 0.0
+            a4 = (effort_cmd - c_drive * v4 - f4) / inertia
+            x = x + sixth * (v + 2.0 * v2 + 2.0 * v3 + v4)
+            v = v + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            impulse = impulse + sixth * (f1 + 2.0 * f2 + 2.0 * f3 + f4)
+        return x, v, impulse
 
     def _rhs(self, state: tuple[float, float, float], tau: float, effort_cmd: float,
              x_load: float, v_load: float) -> tuple[float, float, float]:

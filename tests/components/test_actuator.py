@@ -188,3 +188,29 @@ def test_nominal_sets_match_the_research_notes():
     assert (THIGH_DRIVE.gain, THIGH_DRIVE.u_max, THIGH_DRIVE.ideal) == (18.85, 10.0, True)
     assert THIGH_DRIVE_BACKLASH.backlash == pytest.approx(math.radians(0.75))
     assert THIGH_DRIVE_BACKLASH.drive_inertia == pytest.approx(1e-4 * 80 ** 2)
+
+
+def test_inlined_substeps_equal_the_reference_rk4_step_by_step():
+    # the hot path (inlined floats) against _rk4/_rhs, from the same state each step,
+    # over a drive rattling in its gap against an oscillating load
+    params = THIGH_DRIVE_BACKLASH
+    drive = Actuator(params)
+    drive.reset(0.0, 0.0)
+    x_load, engaged, free = 0.0, 0, 0
+    for k in range(2000):
+        t = k * H
+        u = 3.0 * math.sin(2 * math.pi * 3.0 * t)
+        v_load = 0.02 * 2 * math.pi * 5.0 * math.cos(2 * math.pi * 5.0 * t)
+        x0, v0 = drive.outputs(u, x_load, v_load).x_drive, drive.outputs(u, x_load, v_load).v_drive
+        out = drive.step(u, x_load, v_load, H)
+        n = drive._substeps(H)
+        state = (x0, v0, 0.0)
+        for i in range(n):
+            state = drive._rk4(state, i * H / n, H / n, params.gain * saturate(u, 10.0),
+                               x_load, v_load)
+        assert out.x_drive == pytest.approx(state[0], rel=1e-13, abs=1e-15)
+        assert out.v_drive == pytest.approx(state[1], rel=1e-12, abs=1e-12)
+        assert out.effort == pytest.approx(state[2] / H, rel=1e-11, abs=1e-9)
+        engaged, free = engaged + out.engaged, free + (not out.engaged)
+        x_load += v_load * H
+    assert engaged > 100 and free > 100, "the drive must both push and fly"
