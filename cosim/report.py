@@ -294,6 +294,7 @@ def _perturbed_summary(entries: list[dict], draws: list[dict]) -> dict:
     stable = [e.get("success") and e.get("max_err_q1_mm", math.inf) < STABLE_Q1_MM
               and e.get("max_err_q2_deg", math.inf) < STABLE_Q2_DEG for e in entries]
     out = {"draws": len(entries), "stable": int(sum(stable)),
+           "failed_runs": {e["name"]: e["message"] for e in entries if "metrics" not in e},
            "rejected_draws": int(sum(d["rejected"] for d in draws)),
            "parameters": list(PERTURBED_PARAMETERS), "factor_range": [0.5, 1.5],
            "stability_bounds": {"max_err_q1_mm": STABLE_Q1_MM, "max_err_q2_deg": STABLE_Q2_DEG},
@@ -335,7 +336,7 @@ def _markdown(report: dict) -> str:
     s, p = report["scenarios"], report.get("perturbed_plant")
     out = ["# cosim report: Richter & Simon (JDSMC 2014), Sec. 5", "",
            f"Runs of {report['stop_time_s']:g} s at 5e-4 s; metrics over t >= "
-           f"{_metrics.WINDOW_START:g} s (after the 1 s ramp). Thigh errors are motor side "
+           f"{min(_metrics.WINDOW_START, report['stop_time_s'] / 2):g} s (after the 1 s ramp). Thigh errors are motor side "
            "(what the controllers and the rig's encoder read); backlash rows also give the "
            "link side. Chatter = rms of the 10 Hz - 1 kHz band of the applied voltage, V.", "",
            "## Table 1", "", table1_markdown(s), "",
@@ -375,7 +376,7 @@ def _markdown(report: dict) -> str:
 def _fmt(v):
     if isinstance(v, (list, tuple)):
         return " .. ".join(_fmt(x) for x in v)
-    return f"{v:.3g}" if isinstance(v, float) else str(v)
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
 # ---------------------------------------------------------------------------
@@ -390,7 +391,7 @@ def _window(sig):
 def _tracking_figure(sig, title, path, lyapunov=False):
     import matplotlib.pyplot as plt
 
-    w = _window(sig)
+    w = np.ones_like(sig["time"], bool) if lyapunov else _window(sig)  # Fig. 4: whole run
     t = sig["time"][w]
     n = 5 if lyapunov else 4
     fig, ax = plt.subplots(n, 1, figsize=(8, 2.1 * n), sharex=True)
