@@ -125,8 +125,14 @@ def main(argv=None):
     parser.add_argument("--duration", type=float, default=2.0, help="simulated s (2)")
     parser.add_argument("--repeats", type=int, default=3, help="replays, best taken (3)")
     parser.add_argument("--save", default=None, help="write the trajectory to this .npz")
+    parser.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
+                        help="override a parameter, e.g. plant.substep=1.25e-4")
     args = parser.parse_args(argv)
     parameters = parameters_from_ssp(args.ssp)
+    for item in args.set:
+        name, value = item.split("=")
+        instance, variable = name.split(".")
+        parameters[instance][variable] = float(value)
     start = time.perf_counter()
     objects, calls, traj = record(parameters, args.duration)
     loop = time.perf_counter() - start

@@ -109,6 +109,7 @@ class PlantConstants:
         self.belt_z, self.k_belt, self.c_belt = p.belt_z, p.belt_stiffness, p.belt_damping
         self.belt_speed, self.mu = p.belt_speed, p.belt_friction
         self.accelerations = _make_accelerations(self)
+        self.friction_flow = _make_friction_flow(self)
 
 
 def _solve_symmetric(m11, m12, m13, m22, m23, m33, r1, r2, r3):
@@ -239,6 +240,61 @@ def _belt_friction_flow(k: PlantConstants, x, duration: float):
     decay = k.mu * fe * mobility * duration / k.v_belt_reg
     impulse = (_exact_slip(slip, decay, k.v_belt_reg) - slip) / mobility
     return (q1, q2, q3, qd1 + y1 * impulse, qd2 + y2 * impulse, qd3 + y3 * impulse)
+
+
+def _make_friction_flow(k: PlantConstants):
+    """Return friction_flow(x, duration): :func:`_belt_friction_flow` with bound constants.
+
+    The same arithmetic as ``_normal_force`` and ``_belt_friction_flow``; what
+    depends on q alone (penetration, lever arms, M^-1 J_x^T) is kept for the
+    last q seen, since the flow does not move q: the second half step of one
+    substep and the first of the next (and of the next communication step)
+    share it.
+    """
+    mu = k.mu
+    if mu <= 0.0:
+        return lambda x, duration: x
+    m11, a, bm, th3, th4, th5 = k.m11, k.a, k.b_m3c3, k.th3, k.th4, k.th5
+    l2, reach, l_cy, belt_z = k.l2, k.reach, k.l_cy, k.belt_z
+    k_belt, c_belt, belt_speed, v_reg = k.k_belt, k.c_belt, k.belt_speed, k.v_belt_reg
+    sin, cos = math.sin, math.cos
+    cache = [None, None]  # [q, geometry of q]
+
+    def geometry(q1, q2, q3):
+        s2, sp, cp = sin(q2), sin(q2 + q3), cos(q2 + q3)
+        shank_x = reach * cp + l_cy * sp
+        shank_z = reach * sp - l_cy * cp
+        penetration = q1 + l2 * s2 + shank_z - belt_z
+        if penetration <= 0.0:
+            return (penetration,)
+        jx2, jx3 = -l2 * s2 - shank_z, -shank_z
+        jz2 = l2 * cos(q2) + shank_x
+        c3 = cos(q3)
+        m12 = a * cos(q2) + bm * cp
+        y1, y2, y3 = _solve_symmetric(m11, m12, bm * cp, th3 + 2.0 * th4 * c3,
+                                      th5 + th4 * c3, th5, 0.0, jx2, jx3)
+        return penetration, jz2, shank_x, jx2, jx3, y1, y2, y3, jx2 * y2 + jx3 * y3
+
+    def friction_flow(x, duration):
+        q1, q2, q3, qd1, qd2, qd3 = x
+        q = (q1, q2, q3)
+        if cache[0] == q:
+            g = cache[1]
+        else:
+            g = geometry(q1, q2, q3)
+            cache[0], cache[1] = q, g
+        if len(g) == 1:
+            return x
+        penetration, jz2, shank_x, jx2, jx3, y1, y2, y3, mobility = g
+        fe = k_belt * penetration + c_belt * (qd1 + jz2 * qd2 + shank_x * qd3)
+        if fe <= 0.0 or mobility <= 0.0:
+            return x
+        slip = jx2 * qd2 + jx3 * qd3 + belt_speed
+        decay = mu * fe * mobility * duration / v_reg
+        impulse = (_exact_slip(slip, decay, v_reg) - slip) / mobility
+        return (q1, q2, q3, qd1 + y1 * impulse, qd2 + y2 * impulse, qd3 + y3 * impulse)
+
+    return friction_flow
 
 
 def _rk4_step(k: PlantConstants, x, f1, tau2, h):
@@ -398,10 +454,11 @@ class PlantIntegrator:
         hi = h / n
         half = 0.5 * hi
         state = tuple(float(v) for v in x)
+        flow = k.friction_flow
         for _ in range(n):
-            state = _belt_friction_flow(k, state, half)
+            state = flow(state, half)
             state = _rk4_step(k, state, f1, tau2, hi)
-            state = _belt_friction_flow(k, state, half)
+            state = flow(state, half)
         return state
 
     def outputs(self, x) -> PlantOutputs:

@@ -20,9 +20,11 @@ Y_i Delta Theta_i is evaluated as -rho_1i s_i ||Y_i||^2 / max(|s_i| ||Y_i||, eps
 which is the same number without forming the vector.
 
 The regressors Y1, Y2 and the vectors Theta1, Theta2 are those of
-``components.dynamics`` (one implementation for the plant and the controller,
-with the Appendix misprints corrected there: Y1(5) = sign(q1_dot), the sign of
-the last term of Y2(4), Y2(6) = v2). B_a = diag(0, b) of Eq. (10) is inside the
+``components.dynamics`` (with the Appendix misprints corrected there: Y1(5) =
+sign(q1_dot), the sign of the last term of Y2(4), Y2(6) = v2); the law writes
+the two rows and J_e's z row out with floats (the hot path of the controller),
+and tests/components/test_rpbc.py checks them against
+``dynamics.regressor_y1``/``regressor_y2`` and ``kinematics.contact_jacobian``. B_a = diag(0, b) of Eq. (10) is inside the
 regressor through Y2(6) = v2, with b = Theta20(6).
 
 Measured disturbance (Eq. (1), (4)). J_e^T F_e stands on the LEFT of Eq. (1),
@@ -71,8 +73,7 @@ import operator
 from dataclasses import dataclass, field, fields
 from typing import NamedTuple, Sequence
 
-from components.dynamics import regressor_y1, regressor_y2, theta1, theta2
-from components.kinematics import contact_jacobian
+from components.dynamics import theta1, theta2
 from components.parameters import NOMINAL_PLANT
 
 __all__ = [
@@ -260,9 +261,17 @@ class RpbcOutput(NamedTuple):
 
 
 def _dot(y, theta: tuple[float, ...]) -> tuple[float, float]:
-    """Return (Y . Theta, ||Y||^2) of a regressor row with plain floats."""
-    row = y.tolist()
-    return sum(map(operator.mul, row, theta)), sum(map(operator.mul, row, row))
+    """Return (Y . Theta, ||Y||^2) of a regressor row (sequence of floats)."""
+    return sum(map(operator.mul, y, theta)), sum(map(operator.mul, y, y))
+
+
+def _sign(x: float) -> float:
+    """numpy.sign of a float: -1.0, 0.0 or 1.0 (nan for nan)."""
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return x if x != x else 0.0
 
 
 def _robust_term(s: float, y_theta_norm2: float, rho: float, eps: float) -> float:
@@ -354,17 +363,37 @@ def rpbc_control(
          knee_accel)
     s1, s2 = q_dot[0] - v[0], q_dot[1] - v[1]
 
-    y1_theta, y1_norm2 = _dot(regressor_y1(q, q_dot, v, a, g=params.g), params.theta10)
-    y2_theta, y2_norm2 = _dot(regressor_y2(q, q_dot, v, a, g=params.g), params.theta20)
+    # Y1, Y2 (components.dynamics.regressor_y1/_y2) and the z row of J_e
+    # (components.kinematics.contact_jacobian), written out with floats: the
+    # same products in the same order, one cos/sin per angle.
+    q2, q3 = float(q[1]), float(q[2])
+    phi = q2 + q3
+    qd1, qd2, qd3 = float(q_dot[0]), float(q_dot[1]), float(q_dot[2])
+    v2, v3 = float(v[1]), float(v[2])
+    a1, a2, a3 = float(a[0]), float(a[1]), float(a[2])
+    cos_q2, sin_q2 = math.cos(q2), math.sin(q2)
+    cos_phi, sin_phi = math.cos(phi), math.sin(phi)
+    cos_q3 = math.cos(q3)
+    lifted = a1 - params.g
+    y1 = (a1, lifted, a2 * cos_q2 - qd2 * v2 * sin_q2,
+          (a2 + a3) * cos_phi - (qd2 + qd3) * (v2 + v3) * sin_phi, _sign(qd1))
+    y2 = (lifted * cos_q2, lifted * cos_phi, a2,
+          (2.0 * a2 + a3) * cos_q3 - (v3 * (qd2 + qd3) + v2 * qd3) * math.sin(q3), a3, v2)
+    y1_theta, y1_norm2 = _dot(y1, params.theta10)
+    y2_theta, y2_norm2 = _dot(y2, params.theta20)
     w2_scale = -k.rho2 / max(math.hypot(s1, s2), k.eps2)
     w1 = y1_theta + _robust_term(s1, y1_norm2, k.rho11, k.eps11) - k.pi1 * s1 + w2_scale * s1
     w2 = y2_theta + _robust_term(s2, y2_norm2, k.rho12, k.eps12) - k.pi2 * s2 + w2_scale * s2
 
-    jacobian_z = contact_jacobian(q, params)[2].tolist()
-    u1_command = (w1 + fe * jacobian_z[0]) / params.ka1
-    u2_command = (w2 + fe * jacobian_z[1]) / params.ka2
+    reach = params.c3 + params.l_cx
+    jacobian_z2 = params.l2 * cos_q2 + (reach * cos_phi + params.l_cy * sin_phi)
+    u1_command = (w1 + fe) / params.ka1  # J_e(3, 1) = 1
+    u2_command = (w2 + fe * jacobian_z2) / params.ka2
 
-    (m11, m12), (_, m22) = actuated_mass_matrix(q, params.theta10, params.theta20)
+    theta10, theta20 = params.theta10, params.theta20
+    m11 = theta10[0] + theta10[1]
+    m12 = theta10[2] * cos_q2 + theta10[3] * cos_phi
+    m22 = theta20[2] + 2.0 * theta20[3] * cos_q3
     kinetic = 0.5 * (m11 * s1 * s1 + 2.0 * m12 * s1 * s2 + m22 * s2 * s2)
     potential = (k.lambda1 * k.pi1 * q_err[0] ** 2
                  + k.lambda2 * (params.b + k.pi2) * q_err[1] ** 2)

@@ -323,3 +323,42 @@ def test_estimator_differentiates_a_ramp():
 def test_bad_parameters_raise_naming_them(build, message):
     with pytest.raises(ValueError, match=f"^{message}$"):
         build()
+
+
+def _reference_law(params, q_ref, qd_ref, qdd_ref, q, qd, fe, a3):
+    """The law with components.dynamics' regressors and kinematics' J_e (numpy)."""
+    from components.kinematics import contact_jacobian
+    k = params.gains
+    lam = (k.lambda1, k.lambda2)
+    err = [q[i] - q_ref[i] for i in range(2)]
+    err_dot = [qd[i] - qd_ref[i] for i in range(2)]
+    v = (qd_ref[0] - lam[0] * err[0], qd_ref[1] - lam[1] * err[1], qd[2])
+    a = (qdd_ref[0] - lam[0] * err_dot[0], qdd_ref[1] - lam[1] * err_dot[1], a3)
+    s = np.array([qd[0] - v[0], qd[1] - v[1]])
+    ys = (regressor_y1(q, qd, v, a, g=params.g), regressor_y2(q, qd, v, a, g=params.g))
+    thetas = (np.array(params.theta10), np.array(params.theta20))
+    w = np.empty(2)
+    for i, (y, theta, rho, eps) in enumerate(zip(ys, thetas, (k.rho11, k.rho12),
+                                                 (k.eps11, k.eps12))):
+        delta = -rho * s[i] * y / max(np.linalg.norm(s[i] * y), eps)
+        w[i] = y @ (theta + delta)
+    w += -np.array([k.pi1, k.pi2]) * s - k.rho2 * s / max(np.linalg.norm(s), k.eps2)
+    u = (w + fe * contact_jacobian(q, params)[2, :2]) / np.array([params.ka1, params.ka2])
+    return u, s
+
+
+@pytest.mark.parametrize("qd1", [0.3, -0.2, 0.0], ids=["rising", "falling", "at-rest"])
+def test_written_out_regressors_equal_the_dynamics_implementation(qd1):
+    params = RpbcParameters(theta10=tuple(1.07 * v for v in theta1(NOMINAL_PLANT)), **NO_LIMITS)
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        q = (0.06 + 0.02 * rng.standard_normal(), 1.5 + 0.3 * rng.standard_normal(),
+             0.6 * rng.random())
+        qd = (qd1, 2.0 * rng.standard_normal(), 5.0 * rng.standard_normal())
+        q_ref = (q[0] + 0.003 * rng.standard_normal(), q[1] + 0.05 * rng.standard_normal())
+        qd_ref, qdd_ref = tuple(rng.standard_normal(2)), tuple(20.0 * rng.standard_normal(2))
+        fe, a3 = 800.0 * rng.random(), 50.0 * rng.standard_normal()
+        out = rpbc_control(params, q_ref, qd_ref, qdd_ref, q, qd, fe, a3)
+        u, s = _reference_law(params, q_ref, qd_ref, qdd_ref, q, qd, fe, a3)
+        np.testing.assert_allclose((out.u1_command, out.u2_command), u, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose((out.s1, out.s2), s, rtol=1e-12, atol=1e-15)
