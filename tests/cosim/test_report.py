@@ -135,3 +135,32 @@ def test_mass_matrix_check_rejects_non_positive_definite_plant():
     assert report._mass_matrix_ok(NOMINAL_PLANT)
     # Th5 = I3z + m3 c3^2 < 0: the knee block loses definiteness
     assert not report._mass_matrix_ok(dataclasses.replace(NOMINAL_PLANT, I3z=-0.2))
+
+
+def test_report_end_to_end_short_runs(tmp_path):
+    """Six 2 s scenario runs and one +-50 % draw: files, keys, consistent tables."""
+    out = tmp_path / "report"
+    lines = []
+    result = report.run_report(out, draws=1, stop_time=2.0, progress=lines.append)
+    saved = json.loads((out / "report.json").read_text())
+    assert set(saved["scenarios"]) == {"rpbc_nominal", "rpbc_offnominal", "rpbc_backlash",
+                                       "smc_nominal", "smc_offnominal", "smc_backlash"}
+    needed = {"rms_q1_mm", "rms_q2_deg", "chatter_u1", "chatter_u2", "peak_Fe_N",
+              "knee_min_deg", "knee_max_deg", "sat_u1", "sat_u2", "rms_q2_link_deg"}
+    for name, m in saved["scenarios"].items():
+        assert needed <= set(m), name
+        assert 0.0 < m["rms_q1_mm"] < 20.0 and 0.0 < m["rms_q2_deg"] < 20.0, name
+    # ideal drives: the controller's thigh angle is the link angle
+    nominal = saved["scenarios"]["rpbc_nominal"]
+    assert nominal["rms_q2_deg"] == pytest.approx(nominal["rms_q2_link_deg"], rel=1e-9)
+    backlash = saved["scenarios"]["rpbc_backlash"]
+    assert backlash["rms_q2_deg"] != pytest.approx(backlash["rms_q2_link_deg"], rel=1e-6)
+    assert saved["perturbed_plant"]["draws"] == 1
+    md = (out / "report.md").read_text()
+    assert f"| RPBC nominal | {nominal['rms_q1_mm']:.2f} / 1.64 |" in md
+    assert "point foot" in md.lower()
+    for fig in ("fig4_perturbed_plant.png", "fig6_rpbc_nominal_tracking.png",
+                "fig7_rpbc_nominal_knee_grf.png", "fig12_backlash_u2.png"):
+        assert (out / fig).stat().st_size > 10_000, fig
+    assert sum(line.startswith("[") for line in lines) == 7
+    assert result["timing"]["runs"] == 7
