@@ -164,3 +164,16 @@ def test_report_end_to_end_short_runs(tmp_path):
         assert (out / fig).stat().st_size > 10_000, fig
     assert sum(line.startswith("[") for line in lines) == 7
     assert result["timing"]["runs"] == 7
+
+
+def test_calibrate_real_system_hits_target_on_short_runs(tmp_path):
+    """RPBC nominal, 3 s runs (peak over 1.5-3 s): scan + bisection lands within 2 %."""
+    from cosim.systems import ssp_dir
+
+    (ssp,) = calibrate.snapshot([ssp_dir() / "rpbc_nominal.ssp"], tmp_path)
+    cal = calibrate.calibrate(ssp, start=0.064, tolerance=0.02, duration=3.0,
+                              window=(1.5, 3.0))
+    peaks = [p for _, p in sorted(cal.history)]
+    assert peaks == sorted(peaks), "ideal drives: peak force rises with the hip offset"
+    assert abs(cal.relative_error) <= 0.02
+    assert 0.064 < cal.hip_offset < 0.076
