@@ -174,3 +174,13 @@ def test_zero_drive_inertias_speed_up_a_free_fall():
 def test_integrator_rejects_bad_substep(substep):
     with pytest.raises(ValueError, match="parameter substep must be > 0"):
         PlantIntegrator(NOMINAL_PLANT, substep)
+
+
+def test_one_substep_per_communication_step_meets_the_halving_tolerance():
+    """plant.substep = 5e-4 (one substep, ~18 us per doStep instead of ~26 us) is an option:
+    against 2.5e-4 it stays within the tolerance of the halving test (5e-5 m, 2e-3 rad);
+    measured 2.2e-5 m and 8.5e-4 rad, about twice the error of the default."""
+    one, two = _drop(5e-4), _drop(2.5e-4)
+    difference = np.abs(one - two).max(axis=0)
+    assert difference[0] < 5e-5
+    assert difference[1:3].max() < 2e-3
