@@ -339,6 +339,8 @@ def _markdown(report: dict) -> str:
            f"{min(_metrics.WINDOW_START, report['stop_time_s'] / 2):g} s (after the 1 s ramp). Thigh errors are motor side "
            "(what the controllers and the rig's encoder read); backlash rows also give the "
            "link side. Chatter = rms of the 10 Hz - 1 kHz band of the applied voltage, V.", "",
+           "Reproduce: `cosim calibrate --write` (gait.hip_offset for 1000 N), then "
+           f"`cosim report --output-dir DIR --draws {(report.get('perturbed_plant') or {}).get('draws', 0)}`.", "",
            "## Table 1", "", table1_markdown(s), "",
            "## Chatter ratios (ours / paper)", "", "| ratio | ours | paper |", "|---|---|---|"]
     for label, ours, paper in _ratio_rows(s):
