@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -259,5 +260,21 @@ def _plot(csv_path):
     print(f"wrote {png}")
 
 
+def entry_point() -> None:  # pragma: no cover - process exit
+    """The ``cosim`` console script: ``main()``, then exit without interpreter teardown.
+
+    pythonfmu 0.7.0's native layer corrupts the heap while a process that has
+    loaded its FMUs shuts down (the exit then aborts with "corrupted
+    double-linked list" and a nonzero status, after all results were written).
+    So the command flushes its output and leaves with ``os._exit``: every FMU
+    instance is already freed and every temporary folder removed by then.
+    """
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    logging.shutdown()
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry_point()

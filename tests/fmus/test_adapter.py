@@ -8,9 +8,11 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from fmpy import extract, read_model_description
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.logging import addLoggerProxy
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.validation import validate_fmu
 
 from cosim.build import build_fmu
@@ -24,8 +26,25 @@ def gain_fmu(tmp_path_factory):
     return build_fmu(SCRIPT, tmp_path_factory.mktemp("adapter"))
 
 
+def _collecting_callbacks(messages):
+    """FMI callbacks whose logger appends (status, message) to ``messages``."""
+    def logger(environment, instance_name, status, category, message):
+        messages.append((status, message.decode()))
+
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    addLoggerProxy(ctypes.byref(callbacks))  # fmpy's C shim formats the printf message
+    _KEEP.append((callbacks, logger))        # pythonfmu may call it after the instance is freed
+    return callbacks
+
+
+_KEEP = []
+
+
 class Instance:
-    """A started FMU2Slave with name -> value reference lookup."""
+    """A started FMU2Slave with name -> value reference lookup and its log."""
 
     def __init__(self, path, name="g1", **parameters):
         self.md = read_model_description(path)
@@ -33,10 +52,14 @@ class Instance:
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=extract(path),
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=name)
-        self.fmu.instantiate(loggingOn=True)
+        self.messages = []
+        self.fmu.instantiate(callbacks=_collecting_callbacks(self.messages), loggingOn=True)
         self.fmu.setupExperiment(startTime=0.0)
         for key, value in parameters.items():
             self.fmu.setReal([self.vr[key]], [value])
+
+    def errors(self):
+        return [text for status, text in self.messages if status >= 3]
 
     def real(self, name):
         return self.fmu.getReal([self.vr[name]])[0]
@@ -98,14 +121,12 @@ def test_output_with_feedthrough_follows_input_without_a_step(gain_fmu):
         inst.close()
 
 
-def test_impossible_parameter_fails_initialization_naming_it(gain_fmu, capfd):
+def test_impossible_parameter_fails_initialization_naming_it(gain_fmu):
     inst = Instance(gain_fmu, k=-1.0)
     inst.fmu.enterInitializationMode()
     inst.fmu.exitInitializationMode()  # the reason is logged with status error
-    ctypes.CDLL(None).fflush(None)  # fmpy's default logger prints through C stdio
-    out = capfd.readouterr().out
-    assert "[ERROR] AdapterTestGain instance 'g1': initialization: parameter k must be " \
-           "positive; got -1.0" in out
+    assert inst.errors() == ["AdapterTestGain instance 'g1': initialization: parameter k must "
+                             "be positive; got -1.0"]
     with pytest.raises(FMICallException) as failure:
         inst.fmu.doStep(0.0, 0.5)
     assert failure.value.status == 2, "a failed FMU must discard its first step"
@@ -113,7 +134,7 @@ def test_impossible_parameter_fails_initialization_naming_it(gain_fmu, capfd):
     inst.fmu.freeInstance()
 
 
-def test_do_step_refuses_a_discontinuous_communication_point(gain_fmu, capfd):
+def test_do_step_refuses_a_discontinuous_communication_point(gain_fmu):
     inst = Instance(gain_fmu)
     inst.fmu.enterInitializationMode()
     inst.fmu.exitInitializationMode()
@@ -121,9 +142,9 @@ def test_do_step_refuses_a_discontinuous_communication_point(gain_fmu, capfd):
     with pytest.raises(FMICallException) as failure:
         inst.fmu.doStep(0.5, 0.25)
     assert failure.value.status == 2
+    assert any("expected currentCommunicationPoint = 0.25 but was 0.5" in m
+               for m in inst.errors()), inst.messages
     inst.fmu.freeInstance()
-    ctypes.CDLL(None).fflush(None)
-    assert "expected currentCommunicationPoint = 0.25 but was 0.5" in capfd.readouterr().out
 
 
 def test_failures_leave_the_process_usable(gain_fmu):
@@ -154,9 +175,11 @@ def test_fmu_refuses_to_run_beside_other_components_sources(tmp_path):
     other = build_fmu(SCRIPT, tmp_path / "fmu", components_dir=changed)
     program = f"""
 import components
-from fmpy import extract, read_model_description
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.logging import addLoggerProxy
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 md = read_model_description({str(other)!r})
 fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract({str(other)!r}),
                 modelIdentifier=md.coSimulation.modelIdentifier, instanceName="other")
