@@ -22,3 +22,28 @@ def _instantiate_keeping_callbacks(self, *args, **kwargs):
 
 
 fmpy.fmi2.FMU2Slave.instantiate = _instantiate_keeping_callbacks
+
+
+_EXIT_STATUS = []
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _EXIT_STATUS.append(int(exitstatus))
+
+
+def pytest_unconfigure(config):
+    """Leave without interpreter teardown once the summary is printed.
+
+    pythonfmu 0.7.0 corrupts the heap while a process that loaded its FMUs shuts
+    down, so a passing session could otherwise end in SIGABRT (see
+    ``cosim.cli.entry_point``).  Runs last: results and the summary are out.
+    """
+    if _EXIT_STATUS:
+        import logging
+        import os
+        import sys
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        logging.shutdown()
+        os._exit(_EXIT_STATUS[-1])
