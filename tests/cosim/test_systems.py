@@ -1,0 +1,111 @@
+"""Our six scenario archives: packaging, and one end-to-end run of each."""
+
+import json
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import numpy as np
+import pytest
+from lxml import etree
+
+import fmpy.ssp
+from cosim import systems
+from cosim.build import build_all, project_root
+from cosim.results import read_csv
+
+SCENARIOS = sorted(systems.load_scenarios())
+SSD_NS = "{http://ssp-standard.org/SSP1/SystemStructureDescription}"
+
+
+@pytest.fixture(scope="module")
+def archives(tmp_path_factory):
+    fmus = build_all(report=None)
+    return {name: systems.package(systems.ssp_dir() / f"{name}.ssp", fmus, report=None)
+            for name in SCENARIOS}, fmus
+
+
+def _schema(name):
+    folder = Path(fmpy.ssp.__file__).parent / "schema"
+    return etree.XMLSchema(etree.parse(str(folder / name)))
+
+
+def test_the_six_scenarios_of_the_paper_exist():
+    assert SCENARIOS == ["rpbc_backlash", "rpbc_nominal", "rpbc_offnominal",
+                         "smc_backlash", "smc_nominal", "smc_offnominal"]
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_archive_is_schema_valid_ssp_with_its_bindings(archives, name):
+    path = archives[0][name]
+    entry = systems.load_scenarios()[name]
+    with zipfile.ZipFile(path) as archive:
+        names = archive.namelist()
+        ssd = archive.read("SystemStructure.ssd")
+        ssd_schema = _schema("SystemStructureDescription.xsd")
+        assert ssd_schema.validate(etree.fromstring(ssd)), ssd_schema.error_log
+        ssv_schema = _schema("SystemStructureParameterValues.xsd")
+        for member in names:
+            if member.endswith(".ssv"):
+                doc = etree.fromstring(archive.read(member))
+                assert ssv_schema.validate(doc), (member, ssv_schema.error_log)
+    bindings = [b.get("source") for b in ET.fromstring(ssd).iter(f"{SSD_NS}ParameterBinding")]
+    expected = [f"resources/{s}" for s in entry["parameter_sets"]] + ["resources/scenario.ssv"]
+    assert bindings == expected, "the scenario's parameter sets, in order, then its own values"
+    sources = {c.get("source") for c in ET.fromstring(ssd).iter(f"{SSD_NS}Component")}
+    assert sources <= set(names), "every FMU is inside the archive"
+
+
+def test_offnominal_controller_values_are_the_defaults_times_the_seeded_factors(archives):
+    entry = systems.load_scenarios()["smc_offnominal"]
+    values = systems.scenario_parameters(entry, {"controller": Path(archives[1][0]).parent
+                                                 / "IJSMC.fmu"})
+    factors = entry["perturb"]["factors"]
+    assert set(factors) == {"J1", "b1", "k1", "J2", "b2", "k2"}
+    assert all(0.9 <= f <= 1.1 for f in factors.values()), "Sec. 5: up to 10 %"
+    assert values["controller.b2"] == pytest.approx(6.5 * factors["b2"], rel=1e-12)
+    assert values["controller.k2"] == pytest.approx(10.0 * factors["k2"], rel=1e-12)
+
+
+def test_packaging_is_byte_reproducible(archives, tmp_path):
+    path = archives[0]["rpbc_backlash"]
+    before = path.read_bytes()
+    again = systems.package(path, archives[1], force=True, report=None)
+    assert again.read_bytes() == before
+
+
+def _run(name, out, duration):
+    env = dict(os.environ, PYTHONPATH=str(project_root()))
+    return subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "run", f"ssp/{name}.ssp", "--duration", str(duration),
+         "--output-dir", str(out), "--quiet"],
+        cwd=project_root(), env=env, capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_scenario_runs_end_to_end_and_tracks(archives, tmp_path, name):
+    run = _run(name, tmp_path, 3.0)
+    assert run.returncode == 0, run.stderr
+    summary = json.loads((tmp_path / f"{name}.json").read_text())
+    assert summary["success"] and summary["complete"] and summary["steps"] == 6000
+    assert summary["order"] == ["gait", "hip_drive", "thigh_drive", "plant", "controller"]
+    time, columns = read_csv(tmp_path / f"{name}.csv")
+
+    def col(key):
+        return np.asarray(columns[key], dtype=float)
+
+    after_ramp = time >= 1.5
+    q1_error_mm = 1e3 * (col("plant.q1") - col("gait.q1_ref"))[after_ramp]
+    q2_error_deg = np.degrees(col("thigh_drive.x_drive") - col("gait.q2_ref"))[after_ramp]
+    # bounds well inside the paper's Table 1 worst rows (2.3 mm, 2.6 deg rms)
+    assert np.sqrt(np.mean(q1_error_mm ** 2)) < 2.0
+    assert np.sqrt(np.mean(q2_error_deg ** 2)) < 3.0
+    assert np.all(np.abs(col("controller.u1")) <= 8.0 + 1e-12)
+    assert np.all(np.abs(col("controller.u2")) <= 10.0 + 1e-12)
+    knee = np.degrees(col("plant.q3"))
+    assert knee.min() > -2.0 and knee.max() < 75.0, "the knee stays in its 0-70 deg range"
+    assert col("plant.Fe").max() > 500.0, "the foot strikes the belt within 3 s"
+    assert col("plant.Fe").min() >= 0.0, "the belt never pulls"
