@@ -40,6 +40,7 @@ __all__ = [
     "build_all",
     "is_stale",
     "ensure_built",
+    "write_deterministic_zip",
     "register",
 ]
 
@@ -180,7 +181,8 @@ def _hash_members(members: dict[str, bytes]) -> str:
     return digest.hexdigest()
 
 
-def _write_zip(path: Path, members: dict[str, bytes]) -> None:
+def write_deterministic_zip(path: Path, members: dict[str, bytes]) -> None:
+    """Write ``members`` (name -> bytes) as a zip: sorted, fixed dates, atomic replace."""
     tmp = path.with_suffix(path.suffix + ".tmp")
     with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
         for name in sorted(members):
@@ -257,7 +259,7 @@ def build_fmu(script: Path | str, dest_dir: Path | str | None = None,
     dest.mkdir(parents=True, exist_ok=True)
     members = _members_for(source, Path(components_dir or _COMPONENTS_DIR))
     path = dest / f"{source.model_name}.fmu"
-    _write_zip(path, members)
+    write_deterministic_zip(path, members)
     return path
 
 

@@ -24,7 +24,7 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from cosim.build import project_root
+from cosim.build import project_root, write_deterministic_zip
 
 __all__ = ["ssp_dir", "load_scenarios", "is_project_system", "package", "package_all",
            "scenario_parameters"]
@@ -38,7 +38,6 @@ _NS = {
 for _prefix, _uri in _NS.items():
     ET.register_namespace(_prefix, _uri)
 
-_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 _HASH_MEMBER = "extra/org.prosthesis-rig/source_hash.txt"
 
 
@@ -157,17 +156,6 @@ def _stored_hash(path: Path) -> bytes | None:
         return None
 
 
-def _write(path: Path, members: dict[str, bytes]) -> None:
-    tmp = path.with_suffix(".ssp.tmp")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-        for key in sorted(members):
-            info = zipfile.ZipInfo(key, date_time=_ZIP_DATE)
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
-            archive.writestr(info, members[key])
-    tmp.replace(path)
-
-
 def package(ssp_path: Path | str, fmu_paths: list[Path], *, force: bool = False,
             report=print) -> Path:
     """Write the scenario archive ``ssp_path`` if it is missing or stale.
@@ -192,7 +180,7 @@ def package(ssp_path: Path | str, fmu_paths: list[Path], *, force: bool = False,
     digest = _hash(members)
     if force or _stored_hash(ssp_path) != digest:
         members[_HASH_MEMBER] = digest
-        _write(ssp_path, members)
+        write_deterministic_zip(ssp_path, members)
         if report:
             report(f"packaged {ssp_path}")
     return ssp_path

@@ -1,28 +1,21 @@
 """RPBC FMU: the robust passivity-based controller of Sec. 3 (``components.rpbc``).
 
-Sampled data. The controller samples its inputs when a sample is due, computes
-Eq. (4), (7)-(11), (16), (17) and holds its outputs until the next sample.
-Timing convention (the master steps gait, drives, plant, controller in
-Gauss-Seidel order): at initialization the outputs are computed from the
-initial inputs (InitialUnknowns depend on all inputs); ``doStep(t, h)`` samples
-the inputs set before the call, which belong to t + h, and a sample is due in
-the step whose end t + h - t0 is a multiple of ``sample_period`` (an integer
-multiple of the communication step, counted with integers). Within a step the
-outputs do not depend on the inputs (no direct feedthrough), so the voltage
-computed from the state at t_k drives the plant over [t_k, t_k+1).
+Sampled data and timing: see ``prosthesis_rig_controller``; the voltage computed
+from the state sampled at t_k drives the plant over [t_k, t_k+1).
 """
 
-from prosthesis_rig_fmi import RigSlave, Var
+from prosthesis_rig_controller import (SampledController, held_output, measured_inputs,
+                                       reference_inputs, sample_period_parameter)
+from prosthesis_rig_fmi import Var
 
 from components.rpbc import (DEFAULT_KNEE_ACCEL_TIME_CONSTANT, RpbcController, RpbcGains,
-                             RpbcOutput, RpbcParameters, SampleClock)
+                             RpbcOutput, RpbcParameters)
 
 __all__ = ["RpbcFmu"]
 
 _GAINS = RpbcGains()
 _DEFAULTS = RpbcParameters()  # Theta from components.dynamics.theta1/theta2(NOMINAL_PLANT)
-_INPUTS = ("q1_ref", "q1_ref_dot", "q1_ref_ddot", "q2_ref", "q2_ref_dot", "q2_ref_ddot",
-           "q1", "q2", "q3", "q1_dot", "q2_dot", "q3_dot", "Fe")
+_INPUTS = reference_inputs() + measured_inputs(with_knee_and_force=True)
 _THETA1_UNITS = ("kg", "kg", "kg.m", "kg.m", "N")
 _THETA1_TEXT = ("m0 (vertical drive inertia as a mass)", "m1 + m2 + m3",
                 "A = m2 (l2 + c2) + m3 l2", "B = m3 c3", "f (slide Coulomb friction)")
@@ -32,9 +25,8 @@ _THETA2_TEXT = ("A = m2 (l2 + c2) + m3 l2", "B = m3 c3",
                 "Th4 = m3 l2 c3", "Th5 = I3z + m3 c3^2", "b (thigh viscous damping, B_a)")
 
 
-def _output(name, description, unit, display_unit=""):
-    return Var(name, "output", description, unit=unit, display_unit=display_unit, start=0.0,
-               initial_depends_on=_INPUTS)
+def _output(name, description, unit):
+    return held_output(name, description, unit, _INPUTS)
 
 
 def _theta_parameters():
@@ -49,32 +41,13 @@ def _theta_parameters():
     return tuple(variables)
 
 
-class RpbcFmu(RigSlave):
+class RpbcFmu(SampledController):
     """Robust passivity-based controller, sampled, with held outputs."""
 
     MODEL_NAME = "RPBC"
     DESCRIPTION = "Robust passivity-based controller of the prosthesis test robot (Sec. 3)"
     VARIABLES = (
-        Var("q1_ref", "input", "Hip slide position reference (positive down)", unit="m",
-            display_unit="mm", start=0.0),
-        Var("q1_ref_dot", "input", "Hip slide velocity reference", unit="m/s", start=0.0),
-        Var("q1_ref_ddot", "input", "Hip slide acceleration reference", unit="m/s2", start=0.0),
-        Var("q2_ref", "input", "Thigh angle reference from the horizontal", unit="rad",
-            display_unit="deg", start=1.5707963267948966),
-        Var("q2_ref_dot", "input", "Thigh angular velocity reference", unit="rad/s", start=0.0),
-        Var("q2_ref_ddot", "input", "Thigh angular acceleration reference", unit="rad/s2",
-            start=0.0),
-        Var("q1", "input", "Measured hip slide position (drive side, positive down)", unit="m",
-            display_unit="mm", start=0.0),
-        Var("q2", "input", "Measured thigh angle from the horizontal (drive side)", unit="rad",
-            display_unit="deg", start=1.5707963267948966),
-        Var("q3", "input", "Measured knee angle, flexion positive", unit="rad",
-            display_unit="deg", start=0.0),
-        Var("q1_dot", "input", "Measured hip slide velocity", unit="m/s", start=0.0),
-        Var("q2_dot", "input", "Measured thigh angular velocity", unit="rad/s", start=0.0),
-        Var("q3_dot", "input", "Measured knee angular velocity", unit="rad/s", start=0.0),
-        Var("Fe", "input", "Measured vertical ground reaction magnitude (>= 0)", unit="N",
-            start=0.0),
+        *_INPUTS,
         _output("u1", "Vertical amplifier voltage, after the +-u1_max limit", "V"),
         _output("u2", "Thigh amplifier voltage, after the +-u2_max limit", "V"),
         _output("s1", "Sliding variable s_a(1) = q1_tilde_dot + lambda1 q1_tilde (Eq. (7))",
@@ -119,8 +92,7 @@ class RpbcFmu(RigSlave):
         Var("ka2", "parameter", "Thigh drive gain K_a(2)", unit="N.m/V", start=_DEFAULTS.ka2),
         Var("u1_max", "parameter", "Vertical voltage limit", unit="V", start=_DEFAULTS.u1_max),
         Var("u2_max", "parameter", "Thigh voltage limit", unit="V", start=_DEFAULTS.u2_max),
-        Var("sample_period", "parameter", "Controller sample period (integer multiple of the "
-            "communication step)", unit="s", start=5e-4),
+        sample_period_parameter(),
         Var("knee_accel_estimate", "parameter", "Knee acceleration estimate: 0 zero "
             "(Remark 2), 1 filtered numerical differentiation of q3_dot", type="Integer",
             start=0),
@@ -129,7 +101,7 @@ class RpbcFmu(RigSlave):
             start=DEFAULT_KNEE_ACCEL_TIME_CONSTANT),
     )
 
-    def configure(self) -> None:
+    def configure_law(self) -> None:
         params = RpbcParameters(
             gains=self.parameters_as(RpbcGains),
             theta10=tuple(getattr(self, f"theta10_{i}") for i in range(1, 6)),
@@ -137,21 +109,14 @@ class RpbcFmu(RigSlave):
             **{name: getattr(self, name) for name in
                ("l2", "c3", "l_cx", "l_cy", "g", "ka1", "ka2", "u1_max", "u2_max")},
         )
-        self._clock = SampleClock(self.sample_period)
         self._controller = RpbcController(params, self.sample_period, self.knee_accel_estimate,
                                           self.knee_accel_time_constant)
 
-    def start(self) -> None:
-        self._clock.reset()
+    def reset_law(self) -> None:
         self._controller.reset()
         self.uub_radius = self._controller.uub_radius
-        self._sample()
 
-    def step(self, t: float, h: float) -> None:
-        if self._clock.tick(h):
-            self._sample()
-
-    def _sample(self) -> None:
+    def sample(self) -> None:
         out: RpbcOutput = self._controller.sample(
             (self.q1_ref, self.q2_ref), (self.q1_ref_dot, self.q2_ref_dot),
             (self.q1_ref_ddot, self.q2_ref_ddot), (self.q1, self.q2, self.q3),
