@@ -181,6 +181,7 @@ class Instance:
         self.initialized = False
         self.last_message = None
         self.first_error = None   # first message logged with status error or fatal
+        self.errors_logged = 0    # messages logged with status error or fatal
         self._callbacks = self._make_callbacks()
 
     # -- the FMI sequence --------------------------------------------------
@@ -268,8 +269,10 @@ class Instance:
         def logger(env, instance_name, status, category, message):
             text = message.decode("utf-8", "replace") if message else ""
             self.last_message = text
-            if status >= 3 and self.first_error is None:  # fmi2Error, fmi2Fatal
-                self.first_error = text
+            if status >= 3:  # fmi2Error, fmi2Fatal
+                self.errors_logged += 1
+                if self.first_error is None:
+                    self.first_error = text
             _log.log(_LEVELS.get(status, logging.INFO), "%s: %s", self.name,
                      text)
         cb = fmi2CallbackFunctions()

@@ -281,9 +281,8 @@ class _Run:
             self._instantiate()
             self.runner = Runner(self.plan, self.instances, self.columns)
             self.runner.initialize(self.start, self.stop)
-            writer.write(self.start, self.runner.record(self.start))
             pace = _pacer(self.start) if real_time else None
-            self.runner.run(self.start, self.h, self.n_steps, writer.write,
+            self.runner.run(self.start, self.h, self.n_steps, writer,
                             self.every, _checking_signals(progress), pace)
         except CosimError as e:
             success, complete, message = False, False, str(e)
@@ -295,6 +294,8 @@ class _Run:
                                          sig))
         finally:
             _restore_sigterm(old)
+            if self.runner is not None:
+                self.runner.close()
             for inst in self.instances.values():
                 inst.close()
             writer.close()

@@ -5,8 +5,10 @@ then one column per recorded variable named ``"instance.variable [unit]"``
 (quoted; ``[unit]`` only when the variable has one), Booleans as 0/1, Reals
 written with ``repr`` (shortest round-trip form), so identical runs give
 byte-identical files; no time stamps inside.  Rows are written as they come,
-so memory stays flat; :class:`CsvWriter` can also keep them in memory when
-asked (``keep=True``).
+in blocks (:meth:`CsvWriter.write_block`, formatted column by column with C
+loops: ``map(repr, ...)`` over each column, then one join), so memory stays
+flat; :class:`CsvWriter` can also keep them in memory when asked
+(``keep=True``).
 
 The JSON summary (``<stem>.json``) holds ``success``, ``complete``,
 ``message``, the system, the experiment, the parameters applied, package
@@ -69,11 +71,33 @@ class CsvWriter:
 
     def write(self, time, values):
         """Write one row; `values` in column order (Python scalars)."""
-        self._file.write(repr(time) + "," + ",".join(map(format_value, values))
-                         + "\n" if values else repr(time) + "\n")
-        self.rows += 1
+        self.write_block([time], [[v] for v in values])
+
+    def write_block(self, times, columns):
+        """Write rows at `times`; ``columns[i]`` holds column i's values.
+
+        Parameters
+        ----------
+        times : sequence of float
+        columns : list of sequences
+            One per recorded column, each as long as `times` (numpy arrays
+            or lists; Reals as floats, Integers as ints, Booleans as
+            anything true or false, Strings as str).
+        """
+        n = len(times)
+        if not n:
+            return
+        text = [list(map(repr, _floats(times)))]
+        for col, values in zip(self.columns, columns):
+            text.append(_format_column(col.type, values))
+        self._file.write("\n".join(map(",".join, zip(*text))) + "\n")
+        self.rows += n
         if self._keep:
-            self._kept.append((time, tuple(values)))
+            self._kept.append((np.array(times, dtype=float),
+                               [np.array(v, dtype=object)
+                                if c.type == "String" else
+                                np.array(v, dtype=float)
+                                for c, v in zip(self.columns, columns)]))
 
     def flush(self):
         """Flush the file."""
@@ -88,13 +112,33 @@ class CsvWriter:
         """The kept rows: ``(time, {name: array})``; None if not kept."""
         if not self._keep:
             return None
-        time = np.array([r[0] for r in self._kept], dtype=float)
+        time = (np.concatenate([t for t, _ in self._kept]) if self._kept
+                else np.zeros(0))
         cols = {}
         for i, c in enumerate(self.columns):
-            vals = [r[1][i] for r in self._kept]
-            cols[c.name] = (np.array(vals, dtype=object) if c.type == "String"
-                            else np.array(vals, dtype=float))
+            parts = [block[i] for _, block in self._kept]
+            kind = object if c.type == "String" else float
+            cols[c.name] = (np.concatenate(parts).astype(kind) if parts
+                            else np.zeros(0, dtype=kind))
         return time, cols
+
+
+def _floats(values):
+    return values.tolist() if isinstance(values, np.ndarray) else [
+        float(v) for v in values]
+
+
+def _format_column(type_, values):
+    """The CSV text of one column's values (see :func:`format_value`)."""
+    if isinstance(values, np.ndarray):
+        values = values.tolist()
+    if type_ == "Real":
+        return list(map(repr, map(float, values)))
+    if type_ == "Boolean":
+        return ["1" if v else "0" for v in values]
+    if type_ in ("Integer", "Enumeration"):
+        return list(map(str, map(int, values)))
+    return [format_value(v) for v in values]
 
 
 def read_csv(path):

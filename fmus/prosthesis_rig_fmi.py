@@ -27,6 +27,16 @@ and implements up to four hooks, with no FMI in them:
     (``Var.depends_on``) from the current inputs.  Called lazily when such an
     output is read after an input was set.
 
+Optional FMU state (``fmi2GetFMUstate``/``fmi2SetFMUstate``, used by a master
+to roll a discarded step back): a subclass that sets
+``CAN_GET_AND_SET_STATE = True`` is declared with
+``canGetAndSetFMUstate="true"``.  Its saved state holds the value of every
+variable, the base's own bookkeeping (mode, time, dirty flags, failure) and
+whatever the hook ``get_state()`` returns for the model's internal state that
+lives outside the variables (a copy, not a reference to mutable objects);
+``set_state(state)`` gets that value back.  The defaults save nothing.
+Without the flag a state call logs an error and fails the FMU.
+
 Every variable's value lives in the attribute of the same name.  The base class
 guards ``do_step`` the way the Modelica Reference-FMUs do (the communication
 point must continue where the last step ended, the step must be positive),
@@ -339,7 +349,8 @@ def model_description_xml(slave_class: type, guid: str, generation_tool: str) ->
         "canInterpolateInputs": "false",
         "canBeInstantiatedOnlyOncePerProcess": "false",
         "canNotUseMemoryManagementFunctions": "true",
-        "canGetAndSetFMUstate": "false",
+        "canGetAndSetFMUstate": "true" if getattr(slave_class, "CAN_GET_AND_SET_STATE", False)
+        else "false",
         "canSerializeFMUstate": "false",
     })
     _unit_definitions(root, variables)
@@ -466,6 +477,8 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     VARIABLES: ClassVar[tuple[Var, ...]] = ()
     DEFAULT_STEP_SIZE: ClassVar[float] = 5e-4
     DEFAULT_STOP_TIME: ClassVar[float] = 1.0
+    #: Declare and implement fmi2GetFMUstate/fmi2SetFMUstate (see the module docstring).
+    CAN_GET_AND_SET_STATE: ClassVar[bool] = False
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -592,6 +605,47 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
 
     def feedthrough(self) -> None:
         """Recompute direct-feedthrough outputs from the current inputs."""
+
+    def get_state(self) -> Any:
+        """A copy of the internal state kept outside the variables (FMU state)."""
+        return None
+
+    def set_state(self, state: Any) -> None:
+        """Restore what :meth:`get_state` returned."""
+
+    # -- FMU state (pythonfmu calls these for fmi2GetFMUstate/fmi2SetFMUstate) ---
+    def _get_fmu_state(self):
+        try:
+            self._check_state_support("fmi2GetFMUstate")
+            state = {}
+
+            def save():
+                state["model"] = self.get_state()
+            self._guarded(save, "fmi2GetFMUstate")
+            state["variables"] = {name: getattr(self, name) for name in self._names}
+            state["base"] = (self._mode, self._time, self._start_time, self._dirty_init,
+                             self._dirty_inputs, self._dirty_tunables, self.failure)
+            return state
+        except _FmuFailure:
+            return None  # logged; the next doStep reports it
+
+    def _set_fmu_state(self, state) -> None:
+        try:
+            self._check_state_support("fmi2SetFMUstate")
+            if not (isinstance(state, dict) and {"model", "variables", "base"} <= set(state)):
+                self._fail(f"fmi2SetFMUstate: not a state of this FMU ({type(state).__name__})")
+            for name, value in state["variables"].items():
+                setattr(self, name, value)
+            (self._mode, self._time, self._start_time, self._dirty_init,
+             self._dirty_inputs, self._dirty_tunables, self.failure) = state["base"]
+            self._guarded(lambda: self.set_state(state["model"]), "fmi2SetFMUstate")
+        except _FmuFailure:
+            pass  # logged; the next doStep reports it
+
+    def _check_state_support(self, function: str) -> None:
+        if not self.CAN_GET_AND_SET_STATE:
+            self._fail(f"{function}: this FMU does not support FMU states "
+                       f"(canGetAndSetFMUstate is false)")
 
     # -- FMI life cycle -----------------------------------------------------
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):

@@ -272,3 +272,32 @@ def test_metric_providers(tmp_path, fmus, monkeypatch):
     assert seen["t"] == 2.0
     assert r.summary["metrics"] == {"x_final": r.summary["metrics"]["x_final"]}
     assert r.summary["metrics"]["x_final"] > 0
+
+
+def _discarder(tmp_path, fmus, max_step, name="discard"):
+    comps = [("d", "CosimTestDiscarder", [], [w.binding([
+        ("max_step", "Real", max_step), ("rate", "Real", 2.0)])])]
+    return _archive(tmp_path, fmus, comps, [], ("CosimTestDiscarder",),
+                    name=name, start=0, stop=1.0, step=0.25)
+
+
+def test_discard_rolled_back_and_retried_with_halved_steps(tmp_path, fmus):
+    # 0.25 and 0.125 are refused, 0.0625 accepted: 4 sub-steps per step
+    r = _run(_discarder(tmp_path, fmus, 0.1), tmp_path)
+    assert r.success, r.message
+    assert r.time.tolist() == [0.0, 0.25, 0.5, 0.75, 1.0]
+    # exact: the spoilt accumulator and time were restored by the rollback
+    assert r.data["d.x"].tolist() == [0.0, 0.5, 1.0, 1.5, 2.0]
+    assert r.data["d.steps"].tolist() == [0, 4, 8, 12, 16]
+    assert r.data["d.discards"].tolist() == [0, 3, 6, 9, 12]
+
+
+def test_discard_beyond_max_halvings_stops_cleanly(tmp_path, fmus):
+    from cosim.stepping import MAX_HALVINGS
+    # accepted only after MAX_HALVINGS + 1 halvings: the master gives up
+    r = _run(_discarder(tmp_path, fmus, 0.25 / 2 ** (MAX_HALVINGS + 1),
+                        name="toofine"), tmp_path)
+    assert not r.success
+    assert r.message.startswith("d: fmi2DoStep failed with status 2")
+    assert "at t = 0.0 s" in r.message
+    assert r.csv_path.read_text().splitlines()[1:] == ["0.0,0.0,0,0"]
