@@ -109,3 +109,14 @@ def test_scenario_runs_end_to_end_and_tracks(archives, tmp_path, name):
     assert knee.min() > -2.0 and knee.max() < 75.0, "the knee stays in its 0-70 deg range"
     assert col("plant.Fe").max() > 500.0, "the foot strikes the belt within 3 s"
     assert col("plant.Fe").min() >= 0.0, "the belt never pulls"
+
+
+def test_archives_also_run_in_fmpys_own_ssp_simulator(archives):
+    # FMPy's simulate_ssp is an independent SSP consumer (it ignores parameter
+    # bindings); our archives must stay within what it can read.
+    from fmpy.ssp.simulation import simulate_ssp
+
+    result = simulate_ssp(str(archives[0]["rpbc_nominal"]), stop_time=0.05, step_size=5e-4)
+    assert len(result) == 100
+    assert {"plant.q1", "controller.u1", "gait.q2_ref"} <= set(result.dtype.names)
+    assert np.all(np.isfinite(result["plant.q2"]))
