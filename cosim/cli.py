@@ -7,7 +7,8 @@ listed in :data:`COMMAND_MODULES` are imported in order; one that is missing
 
 Exit codes: 0 success, 1 simulation failure (or interruption), 2 invalid
 input.  Errors are one line ``cosim: error: ...`` on stderr, with a
-traceback only under ``--debug``.
+traceback only under ``--debug``; warnings are one line
+``cosim: warning: ...`` each.
 """
 
 from __future__ import annotations
@@ -119,7 +120,19 @@ def main(argv=None):
     if not getattr(args, "handler", None):
         parser.print_help()
         return 2
-    warnings.simplefilter("default", CosimWarning)
+    with warnings.catch_warnings():
+        warnings.simplefilter("default", CosimWarning)
+        warnings.showwarning = _show_warning
+        return _handle(args, debug)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """Print a warning as one line ``cosim: warning: ...`` on stderr."""
+    text = str(message).replace("\n", " ")
+    print(f"cosim: warning: {text}", file=sys.stderr if file is None else file)
+
+
+def _handle(args, debug):
     try:
         return int(args.handler(args) or 0)
     except (SspError, ExperimentError) as e:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import fnmatch
 import math
+import os
 import shutil
 import signal
 import tempfile
@@ -90,11 +91,48 @@ class _System:
 def load_system(path, workdir):
     """Read a system and its FMUs, extracting into `workdir`.
 
+    Problems and warnings about a file extracted from an archive name the
+    archive and the member (``sys.ssp!/resources/p.ssv``), not the temporary
+    folder.
+
     Returns
     -------
     _System
     """
     path = Path(path)
+    root = Path(workdir) / "ssp"
+    rename = _Renamer(root, path)
+    system = error = None
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            system = _load_system(path, workdir, root)
+        except SspError as e:
+            error = SspError([rename(m) for m in e.problems])
+    for w in caught:
+        warnings.warn_explicit(w.category(rename(str(w.message))),
+                               w.category, w.filename, w.lineno)
+    if error is not None:
+        raise error
+    return system
+
+
+class _Renamer:
+    """Rewrites paths under the extraction folder as ``archive!/member``."""
+
+    def __init__(self, root, archive):
+        self.prefix = str(root)
+        self.archive = str(archive)
+
+    def __call__(self, text):
+        if self.prefix not in text:
+            return text
+        for sep in {"/", os.sep}:
+            text = text.replace(self.prefix + sep, self.archive + "!/")
+        return text.replace(self.prefix, self.archive)
+
+
+def _load_system(path, workdir, root):
     if not path.exists():
         raise SspError([f"{path}: no such file or folder"])
     if path.is_dir():
@@ -102,7 +140,6 @@ def load_system(path, workdir):
     elif path.suffix == ".ssd":
         ssd_file = path
     else:
-        root = Path(workdir) / "ssp"
         root.mkdir()
         extract_ssp(path, root)
         ssd_file = root / "SystemStructure.ssd"
