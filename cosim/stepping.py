@@ -20,11 +20,12 @@ costs one ``numpy.take`` and a bytes comparison unless something changed.
 
 Recording: rows go into a preallocated block of :data:`CHUNK_ROWS` rows
 (Reals in one float64 array, Integers, Enumerations and Booleans in one
-int32 array, Strings in lists).  Recorded outputs that are also exchanged
-are copied from the exchange buffer, which holds what the master last read
-from the FMU; the others are read with one raw ``fmi2GetReal`` /
-``fmi2GetInteger`` / ``fmi2GetBoolean`` per instance straight into the block
-row.  A full block (and the partial one when the run ends, on every path) is
+int32 array, Strings in lists).  Recorded Real outputs are read in the
+exchange's own ``fmi2GetReal`` of their instance (after each ``doStep`` and
+refresh) and copied from that buffer, which holds what the master last read
+from the FMU; other recorded variables are read with one raw
+``fmi2GetReal`` / ``fmi2GetInteger`` / ``fmi2GetBoolean`` per instance
+straight into the block row.  A full block (and the partial one when the run ends, on every path) is
 handed to the writer's ``write_block``, so memory stays flat.
 
 Failures: a status above warning raises :class:`~cosim.errors.StepError`
@@ -56,6 +57,7 @@ MAX_HALVINGS = 4
 #: Fixed-point iterations of an initialization loop.
 MAX_INIT_ITERATIONS = 100
 _INIT_TOL = 1e-12
+_memmove = ctypes.memmove
 #: Rows of the recording block handed to the writer at once.
 CHUNK_ROWS = 1024
 
@@ -63,7 +65,7 @@ CHUNK_ROWS = 1024
 class _Port:
     """The exchange of one instance, precomputed."""
 
-    def __init__(self, inst, ex, buf, other_buf, save_state):
+    def __init__(self, inst, ex, buf, other_buf, save_state, extra=None):
         f = inst.fmu._functions
         self.name = inst.name
         self.inst = inst
@@ -84,9 +86,26 @@ class _Port:
         self.scratch = np.zeros(max(n_in, 1))
         # True while the buffer holds outputs read after the last set or step
         self.synced = False
-        self.out_vr = (c_uint * max(n_out, 1))(*ex.out_vrs)
-        self.out_ptr = ctypes.cast(buf.ctypes.data + 8 * ex.out_start,
-                                   POINTER(c_double))
+        # extra = (xbuf, start, vrs): recorded Real outputs that are not
+        # exchanged, read in the same fmi2GetReal into xbuf[start:]
+        self.copies = ()
+        if extra is not None and extra[2]:
+            xbuf, x_start, x_vrs = extra
+            self.out_local = np.zeros(n_out + len(x_vrs))
+            local = self.out_local.ctypes.data
+            self.copies = ((buf.ctypes.data + 8 * ex.out_start, local,
+                            8 * n_out),
+                           (xbuf.ctypes.data + 8 * x_start, local + 8 * n_out,
+                            8 * len(x_vrs)))
+            self.copies = tuple(c for c in self.copies if c[2])
+            self.out_vr = (c_uint * (n_out + len(x_vrs)))(*ex.out_vrs, *x_vrs)
+            self.out_ptr = self.out_local.ctypes.data_as(POINTER(c_double))
+            n_out += len(x_vrs)
+            self.n_out = n_out
+        else:
+            self.out_vr = (c_uint * max(n_out, 1))(*ex.out_vrs)
+            self.out_ptr = ctypes.cast(buf.ctypes.data + 8 * ex.out_start,
+                                       POINTER(c_double))
         self.other_in = ex.other_in
         self.other_out = ex.other_out
         self.other_buf = other_buf
@@ -131,6 +150,8 @@ class _Port:
             st = self._get_real(self.c, self.out_vr, self.n_out, self.out_ptr)
             if st > 1:
                 self._fail("fmi2GetReal", t, st)
+            for dst, src, n in self.copies:
+                _memmove(dst, src, n)
         self.synced = True
         if self.other_out:
             for var, vr, typ in self.other_out:
@@ -220,6 +241,13 @@ class _Value:
 
     def __init__(self, vr, type_, value):
         self.valueReference, self.type, self.value = vr, type_, value
+
+
+def _is_output(inst, variable):
+    for v in inst.md.modelVariables:
+        if v.name == variable:
+            return v.causality == "output"
+    return False
 
 
 class _Recorder:
@@ -368,11 +396,29 @@ class Runner:
     def __init__(self, plan, instances, columns):
         self.plan = plan
         self.instances = instances
-        self.buf = np.zeros(max(len(plan.slots), 1))
+        n_slots = max(len(plan.slots), 1)
+        slots = {key: k for k, key in enumerate(plan.slots)}
+        # recorded Real outputs that are not exchanged: read with the
+        # exchange's fmi2GetReal into the tail of one buffer
+        extra, k = {}, n_slots
+        for col in columns:
+            key = (col.instance, col.variable)
+            if (col.type == "Real" and key not in slots
+                    and col.instance in plan.exchanges
+                    and _is_output(instances[col.instance], col.variable)):
+                extra.setdefault(col.instance, []).append(col.valueReference)
+                slots[key] = k
+                k += 1
+        self._xbuf = np.zeros(k)
+        self.buf = self._xbuf[:n_slots]
+        self._extra = {}
+        k = n_slots
+        for name, vrs in extra.items():
+            self._extra[name] = (self._xbuf, k, vrs)
+            k += len(vrs)
         self.other = {}
         self.ports = {}
-        slots = {key: k for k, key in enumerate(plan.slots)}
-        self.recorder = _Recorder(instances, columns, slots, self.buf)
+        self.recorder = _Recorder(instances, columns, slots, self._xbuf)
         self.time = None
         self.steps = 0
 
@@ -403,7 +449,8 @@ class Runner:
             inst = self.instances[name]
             itf_state = bool(inst.md.coSimulation.canGetAndSetFMUstate)
             self.ports[name] = _Port(inst, self.plan.exchanges[name],
-                                     self.buf, self.other, itf_state)
+                                     self.buf, self.other, itf_state,
+                                     self._extra.get(name))
         self._order = [self.ports[n] for n in self.plan.order]
         self._refresh = {n: [self.ports[m] for m in self.plan.refresh[n]]
                          for n in self.plan.instances}
