@@ -66,6 +66,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import operator
 import os
 import sys
 from dataclasses import dataclass
@@ -457,6 +458,14 @@ def _pythonfmu():
     return pythonfmu, enums
 
 
+def _tuple_getter(names: list[str]) -> Callable[[Any], tuple]:
+    """A fast reader of several attributes as a tuple (one name gives a 1-tuple)."""
+    if not names:
+        return lambda obj: ()
+    getter = operator.attrgetter(*names)
+    return getter if len(names) > 1 else (lambda obj: (getter(obj),))
+
+
 #: Module namespaces kept alive on purpose (see ``RigSlave.__init_subclass__``).
 _NAMESPACE_REFS: list[dict] = []
 
@@ -511,7 +520,9 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
             i for i, v in enumerate(table)
             if v.causality == "parameter" and v.effective_variability == "tunable")
         self._real_outputs = [v.name for v in table if v.causality == "output" and v.type == "Real"]
-        self._input_names = [v.name for v in table if v.causality == "input"]
+        self._real_inputs = [v.name for v in table if v.causality == "input" and v.type == "Real"]
+        self._read_real_outputs = _tuple_getter(self._real_outputs)
+        self._read_real_inputs = _tuple_getter(self._real_inputs)
         for var in table:
             setattr(self, var.name, var.start)
         self._register_table()
@@ -697,7 +708,16 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
             self._dirty_tunables = False
             self._guarded(self.configure, f"t = {current_time!r} s (tunable parameter change)")
         self._check_inputs_finite(current_time)
-        self._guarded(lambda: self.step(current_time, step_size), f"t = {current_time!r} s")
+        try:
+            self.step(current_time, step_size)
+        except _FmuFailure:
+            raise
+        except Exception as exc:  # noqa: BLE001 - any model error, reported below
+            message = f"t = {current_time!r} s: {exc}"
+        else:
+            message = None
+        if message is not None:
+            self._fail(message)  # outside the handler: no chained exception (see _guarded)
         self._time = current_time + step_size
         self._dirty_inputs = False
         self._check_outputs_finite(current_time + step_size)
@@ -707,16 +727,20 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
 
     # -- guards ---------------------------------------------------------------
     def _check_inputs_finite(self, t: float, where: str = "") -> None:
-        for name in self._input_names:
-            value = getattr(self, name)
-            if isinstance(value, float) and not math.isfinite(value):
-                self._fail(f"{where}at t = {t!r} s: input {name} is {value!r}")
+        # A sum of floats is finite only if every term is (NaN and inf propagate);
+        # the per-variable search runs only when it is not.
+        if self._real_inputs and not math.isfinite(sum(self._read_real_inputs(self))):
+            for name in self._real_inputs:
+                value = getattr(self, name)
+                if not math.isfinite(value):
+                    self._fail(f"{where}at t = {t!r} s: input {name} is {value!r}")
 
     def _check_outputs_finite(self, t: float) -> None:
-        for name in self._real_outputs:
-            value = getattr(self, name)
-            if not math.isfinite(value):
-                self._fail(f"at t = {t!r} s: output {name} is {value!r}")
+        if self._real_outputs and not math.isfinite(sum(self._read_real_outputs(self))):
+            for name in self._real_outputs:
+                value = getattr(self, name)
+                if not math.isfinite(value):
+                    self._fail(f"at t = {t!r} s: output {name} is {value!r}")
 
     def _guarded(self, action: Callable[[], None], where: str) -> None:
         try:
