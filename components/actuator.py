@@ -341,14 +341,7 @@ class Actuator:
         self._u_applied = saturate(float(u), self.params.u_max)
         effort_cmd = self.params.gain * self._u_applied
         x_load, v_load = float(x_load), float(v_load)
-        n_sub = self._substeps(h)
-        if self.params.backdrive_friction:
-            dt = h / n_sub
-            state = (self._x_drive, self._v_drive, 0.0)
-            for i in range(n_sub):
-                state = self._rk4(state, i * dt, dt, effort_cmd, x_load, v_load)
-        else:
-            state = self._rk4_frictionless(n_sub, h, effort_cmd, x_load, v_load)
+        state = self._integrate(self._substeps(h), h, effort_cmd, x_load, v_load)
         self._x_drive, self._v_drive = state[0], state[1]
         self._x_load = x_load + v_load * h
         self._effort = float(state[2]) / h
@@ -381,105 +374,58 @@ class Actuator:
             self._substeps_for = key
         return self._substeps_n
 
-    def _rk4_frictionless(self, n_sub: int, h: float, effort_cmd: float, x_load: float,
-                          v_load: float) -> tuple[float, float, float]:
-        """The RK4 substeps of :meth:`_rk4` without back-drive friction, inlined.
+    def _integrate(self, n_sub: int, h: float, effort_cmd: float, x_load: float,
+                   v_load: float) -> tuple[float, float, float]:
+        """Classical RK4 over ``n_sub`` substeps of the drive and the transmitted impulse.
 
-        The same arithmetic as ``_rk4``/``_rhs`` (the load at x_load + v_load tau,
-        the one-sided mesh force of :func:`mesh_force`), written with local
-        floats: the hot path of a drive with backlash.
+        State (x_drive, v_drive, impulse) with the load extrapolated as
+        x_load + v_load tau; the drive obeys
+        ``drive_inertia v_dot = effort_cmd - drive_damping v - F_mesh - F_backdrive``
+        with the one-sided mesh force of :func:`mesh_force` and the back-drive
+        friction ``backdrive_friction |F_mesh| tanh(v / BACKDRIVE_SLIP_VELOCITY)``.
+        Written with local floats: this is the hot path of a drive with backlash.
+
+        Returns
+        -------
+        tuple of float
+            x_drive and v_drive at the end of the step, and the impulse passed to
+            the load over it (its mean force times h).
         """
         p = self.params
         dt = h / n_sub
         half, sixth = 0.5 * dt, dt / 6.0
         half_gap = 0.5 * p.backlash
         k_mesh, c_mesh, c_drive = p.mesh_stiffness, p.mesh_damping, p.drive_damping
-        inertia = p.drive_inertia
-        rel_v = -v_load
+        inverse_inertia, backdrive = 1.0 / p.drive_inertia, p.backdrive_friction
+
+        def slopes(x: float, v: float, tau: float) -> tuple[float, float]:
+            """(v_dot, F_mesh) of the drive at position x, velocity v, time tau."""
+            delta = x - (x_load + v_load * tau)
+            force = 0.0
+            if delta > half_gap:  # mesh_force, inlined: pushes, never pulls
+                force = k_mesh * (delta - half_gap) + c_mesh * (v - v_load)
+                if force < 0.0:
+                    force = 0.0
+            elif delta < -half_gap:
+                force = k_mesh * (delta + half_gap) + c_mesh * (v - v_load)
+                if force > 0.0:
+                    force = 0.0
+            resist = c_drive * v + force
+            if backdrive:
+                resist += backdrive * abs(force) * math.tanh(v / BACKDRIVE_SLIP_VELOCITY)
+            return (effort_cmd - resist) * inverse_inertia, force
+
         x, v, impulse = self._x_drive, self._v_drive, 0.0
         for i in range(n_sub):
             tau = i * dt
-            # stage 1 at (x, v, tau)
-            delta = x - (x_load + v_load * tau)
-            f1 = 0.0
-            if delta > half_gap:
-                f1 = k_mesh * (delta - half_gap) + c_mesh * (v + rel_v)
-                if f1 < 0.0:
-                    f1 = 0.0
-            elif delta < -half_gap:
-                f1 = k_mesh * (delta + half_gap) + c_mesh * (v + rel_v)
-                if f1 > 0.0:
-                    f1 = 0.0
-            a1 = (effort_cmd - c_drive * v - f1) / inertia
-            # stage 2 at the midpoint with the stage-1 slopes
-            x2, v2 = x + half * v, v + half * a1
-            delta = x2 - (x_load + v_load * (tau + half))
-            f2 = 0.0
-            if delta > half_gap:
-                f2 = k_mesh * (delta - half_gap) + c_mesh * (v2 + rel_v)
-                if f2 < 0.0:
-                    f2 = 0.0
-            elif delta < -half_gap:
-                f2 = k_mesh * (delta + half_gap) + c_mesh * (v2 + rel_v)
-                if f2 > 0.0:
-                    f2 = 0.0
-            a2 = (effort_cmd - c_drive * v2 - f2) / inertia
-            # stage 3 at the midpoint with the stage-2 slopes
-            x3, v3 = x + half * v2, v + half * a2
-            f3 = 0.0
-            delta = x3 - (x_load + v_load * (tau + half))
-            if delta > half_gap:
-                f3 = k_mesh * (delta - half_gap) + c_mesh * (v3 + rel_v)
-                if f3 < 0.0:
-                    f3 = 0.0
-            elif delta < -half_gap:
-                f3 = k_mesh * (delta + half_gap) + c_mesh * (v3 + rel_v)
-                if f3 > 0.0:
-                    f3 = 0.0
-            a3 = (effort_cmd - c_drive * v3 - f3) / inertia
-            # stage 4 at the end with the stage-3 slopes
-            x4, v4 = x + dt * v3, v + dt * a3
-            f4 = 0.0
-            delta = x4 - (x_load + v_load * (tau + dt))
-            if delta > half_gap:
-                f4 = k_mesh * (delta - half_gap) + c_mesh * (v4 + rel_v)
-                if f4 < 0.0:
-                    f4 = 0.0
-            elif delta < -half_gap:
-                f4 = k_mesh * (delta + half_gap) + c_mesh * (v4 + rel_v)
-                if f4 > 0.0:
-                    f4 = 0.0
-            a4 = (effort_cmd - c_drive * v4 - f4) / inertia
-            x = x + sixth * (v + 2.0 * v2 + 2.0 * v3 + v4)
-            v = v + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            impulse = impulse + sixth * (f1 + 2.0 * f2 + 2.0 * f3 + f4)
+            a1, f1 = slopes(x, v, tau)
+            v2 = v + half * a1
+            a2, f2 = slopes(x + half * v, v2, tau + half)
+            v3 = v + half * a2
+            a3, f3 = slopes(x + half * v2, v3, tau + half)
+            v4 = v + dt * a3
+            a4, f4 = slopes(x + dt * v3, v4, tau + dt)
+            x += sixth * (v + 2.0 * v2 + 2.0 * v3 + v4)
+            v += sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            impulse += sixth * (f1 + 2.0 * f2 + 2.0 * f3 + f4)
         return x, v, impulse
-
-    def _rhs(self, state: tuple[float, float, float], tau: float, effort_cmd: float,
-             x_load: float, v_load: float) -> tuple[float, float, float]:
-        """Derivative of (x_drive, v_drive, impulse) at time tau into the step."""
-        p = self.params
-        x_drive, v_drive = state[0], state[1]
-        delta = x_drive - (x_load + v_load * tau)
-        force = mesh_force(delta, v_drive - v_load, p)
-        friction = 0.0
-        if p.backdrive_friction:
-            friction = p.backdrive_friction * abs(force) * math.tanh(
-                v_drive / BACKDRIVE_SLIP_VELOCITY)
-        accel = (effort_cmd - p.drive_damping * v_drive - force - friction) / p.drive_inertia
-        return v_drive, accel, force
-
-    def _rk4(self, state: tuple[float, float, float], tau: float, dt: float,
-             effort_cmd: float, x_load: float, v_load: float) -> tuple[float, float, float]:
-        """One classical Runge-Kutta step of the drive state and the impulse."""
-        args = (effort_cmd, x_load, v_load)
-        k1 = self._rhs(state, tau, *args)
-        k2 = self._rhs(_axpy(state, 0.5 * dt, k1), tau + 0.5 * dt, *args)
-        k3 = self._rhs(_axpy(state, 0.5 * dt, k2), tau + 0.5 * dt, *args)
-        k4 = self._rhs(_axpy(state, dt, k3), tau + dt, *args)
-        return tuple(s + dt / 6.0 * (a + 2.0 * b + 2.0 * c + d)
-                     for s, a, b, c, d in zip(state, k1, k2, k3, k4))
-
-
-def _axpy(state: tuple[float, ...], scale: float, rate: tuple[float, ...]) -> tuple[float, ...]:
-    return tuple(s + scale * r for s, r in zip(state, rate))

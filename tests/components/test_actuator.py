@@ -190,9 +190,26 @@ def test_nominal_sets_match_the_research_notes():
     assert THIGH_DRIVE_BACKLASH.drive_inertia == pytest.approx(1e-4 * 80 ** 2)
 
 
-def test_inlined_substeps_equal_the_reference_rk4_step_by_step():
-    # the hot path (inlined floats) against _rk4/_rhs, from the same state each step,
-    # over a drive rattling in its gap against an oscillating load
+def _reference_rk4(state, tau, dt, effort_cmd, x_load, v_load, params):
+    """A second, plain implementation of one drive RK4 step, on mesh_force."""
+    def rhs(st, t):
+        force = mesh_force(st[0] - (x_load + v_load * t), st[1] - v_load, params)
+        return st[1], (effort_cmd - params.drive_damping * st[1] - force) / params.drive_inertia, force
+
+    def axpy(st, scale, rate):
+        return tuple(a + scale * b for a, b in zip(st, rate))
+
+    k1 = rhs(state, tau)
+    k2 = rhs(axpy(state, 0.5 * dt, k1), tau + 0.5 * dt)
+    k3 = rhs(axpy(state, 0.5 * dt, k2), tau + 0.5 * dt)
+    k4 = rhs(axpy(state, dt, k3), tau + dt)
+    return tuple(s + dt / 6.0 * (a + 2.0 * b + 2.0 * c + d)
+                 for s, a, b, c, d in zip(state, k1, k2, k3, k4))
+
+
+def test_drive_step_equals_a_plain_rk4_on_mesh_force_step_by_step():
+    # the hot path (local floats) against a plain RK4 built on mesh_force, from
+    # the same state each step, over a drive rattling in its gap against a moving load
     params = THIGH_DRIVE_BACKLASH
     drive = Actuator(params)
     drive.reset(0.0, 0.0)
@@ -206,8 +223,8 @@ def test_inlined_substeps_equal_the_reference_rk4_step_by_step():
         n = drive._substeps(H)
         state = (x0, v0, 0.0)
         for i in range(n):
-            state = drive._rk4(state, i * H / n, H / n, params.gain * saturate(u, 10.0),
-                               x_load, v_load)
+            state = _reference_rk4(state, i * H / n, H / n, params.gain * saturate(u, 10.0),
+                                   x_load, v_load, params)
         assert out.x_drive == pytest.approx(state[0], rel=1e-13, abs=1e-15)
         assert out.v_drive == pytest.approx(state[1], rel=1e-12, abs=1e-12)
         assert out.effort == pytest.approx(state[2] / H, rel=1e-11, abs=1e-9)
