@@ -136,8 +136,13 @@ def _floor_sequence(plan, ports, refresh):
     return seq
 
 
-def _floor_loop(seq, buf, start, h, n):
+def _floor_loop(seq, buf, start, h, n, spent=None):
+    """The minimal loop: per FMU, refreshes, one batched set, doStep, one batched get.
+
+    With ``spent`` (a dict instance name -> seconds) each fmi2DoStep is timed.
+    """
     take = np.take
+    clock = time.perf_counter
     for k in range(n):
         t = start + k * h
         for pre, p in seq:
@@ -149,32 +154,16 @@ def _floor_loop(seq, buf, start, h, n):
                 take(buf, p.in_idx, out=p.in_val[:p.n_in])
                 if p.set(p.c, p.in_vr, p.n_in, p.in_ptr) > 1:
                     raise RuntimeError(f"{p.name}: fmi2SetReal failed at t = {t!r} s")
-            if p.step(p.c, t, h, 1) > 1:
+            if spent is None:
+                status = p.step(p.c, t, h, 1)
+            else:
+                t0 = clock()
+                status = p.step(p.c, t, h, 1)
+                spent[p.name] += clock() - t0
+            if status > 1:
                 raise RuntimeError(f"{p.name}: fmi2DoStep failed at t = {t!r} s")
             if p.get(p.c, p.out_vr, p.n_out, p.out_ptr) > 1:
                 raise RuntimeError(f"{p.name}: fmi2GetReal failed at t = {t!r} s")
-
-
-def _floor_loop_timed(seq, buf, start, h, n):
-    clock = time.perf_counter
-    spent = {p.name: 0.0 for _, p in seq}
-    take = np.take
-    for k in range(n):
-        t = start + k * h
-        for pre, p in seq:
-            for r in pre:
-                take(buf, r.in_idx, out=r.in_val[:r.n_in])
-                r.set(r.c, r.in_vr, r.n_in, r.in_ptr)
-                r.get(r.c, r.out_vr, r.n_out, r.out_ptr)
-            if p.n_in:
-                take(buf, p.in_idx, out=p.in_val[:p.n_in])
-                p.set(p.c, p.in_vr, p.n_in, p.in_ptr)
-            t0 = clock()
-            st = p.step(p.c, t, h, 1)
-            spent[p.name] += clock() - t0
-            if st > 1:
-                raise RuntimeError(f"{p.name}: fmi2DoStep failed at t = {t!r} s")
-            p.get(p.c, p.out_vr, p.n_out, p.out_ptr)
     return spent
 
 
@@ -222,7 +211,8 @@ def floor_run(ssp_path, duration, step_size, *, refresh=False, timed=False):
         seq = _floor_sequence(plan, ports, refresh)
         n = int(round(duration / step_size))
         t0 = time.perf_counter()
-        spent = (_floor_loop_timed if timed else _floor_loop)(seq, buf, start, step_size, n)
+        spent = _floor_loop(seq, buf, start, step_size, n,
+                            {p.name: 0.0 for _, p in seq} if timed else None)
         loop = time.perf_counter() - t0
         final = {f"{i}.{v}": float(buf[k]) for k, (i, v) in enumerate(plan.slots)}
     finally:
