@@ -197,7 +197,21 @@ def _run(args):
     if not args.quiet:
         print(f"wrote {result.csv_path} ({result.summary['rows']} rows) and "
               f"{result.summary_path}")
+        line = _metrics_line(result.summary.get("metrics") or {})
+        if line:
+            print(line)
     return 0
+
+
+def _metrics_line(metrics):
+    """One line of the Sec. 5 metrics of a run, or "" when it has none."""
+    if "rms_q1_mm" not in metrics:
+        return ""
+    return (f"metrics over t >= {metrics['window_start_s']:g} s: rms error q1 "
+            f"{metrics['rms_q1_mm']:.2f} mm, thigh {metrics['rms_q2_deg']:.2f} deg; chatter "
+            f"u1 {metrics['chatter_u1']:.3f} V, u2 {metrics['chatter_u2']:.3f} V; peak Fe "
+            f"{metrics['peak_Fe_N']:.0f} N; knee {metrics['knee_min_deg']:.1f} .. "
+            f"{metrics['knee_max_deg']:.1f} deg")
 
 
 def _info(args):
