@@ -516,6 +516,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._feedthrough_vrs = frozenset(
             i for i, v in enumerate(table) if v.causality == "output" and v.depends_on)
         self._output_vrs = frozenset(i for i, v in enumerate(table) if v.causality == "output")
+        self._input_vrs = frozenset(i for i, v in enumerate(table) if v.causality == "input")
         self._tunable_vrs = frozenset(
             i for i, v in enumerate(table)
             if v.causality == "parameter" and v.effective_variability == "tunable")
@@ -555,31 +556,33 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     # -- values -------------------------------------------------------------
     def _before_get(self, vrs) -> None:
         if self._mode == "initialization" and self._dirty_init:
-            if any(vr in self._output_vrs for vr in vrs):
+            if not self._output_vrs.isdisjoint(vrs):
                 self._guarded(self._prepare, "initialization")
         elif self._dirty_inputs and self._mode == "stepping":
-            if any(vr in self._feedthrough_vrs for vr in vrs):
+            if not self._feedthrough_vrs.isdisjoint(vrs):
                 self._dirty_inputs = False
                 self._guarded(self.feedthrough, "feedthrough")
 
     def _get(self, vrs, wanted: Callable[[Any], Any]) -> list:
-        if self._mode != "failed":
-            try:
-                self._before_get(vrs)
-            except _FmuFailure:
-                pass  # logged; the next doStep reports it (see module docstring)
-        names = self._names
-        return [wanted(getattr(self, names[vr])) for vr in vrs]
+        if self._dirty_init or self._dirty_inputs:
+            if self._mode != "failed":
+                try:
+                    self._before_get(vrs)
+                except _FmuFailure:
+                    pass  # logged; the next doStep reports it (see module docstring)
+        values, names = self.__dict__, self._names
+        return [wanted(values[names[vr]]) for vr in vrs]
 
     def _set(self, vrs, values) -> None:
-        names, casts, causality = self._names, self._casts, self._causality
+        names, casts, values_by_name = self._names, self._casts, self.__dict__
         for vr, value in zip(vrs, values):
-            setattr(self, names[vr], casts[vr](value))
-            if causality[vr] == "input":
-                self._dirty_inputs = True
-            if vr in self._tunable_vrs and self._mode == "stepping":
-                self._dirty_tunables = True
-        self._dirty_init = True
+            values_by_name[names[vr]] = casts[vr](value)
+        if not self._input_vrs.isdisjoint(vrs):
+            self._dirty_inputs = True
+        if self._mode != "stepping":
+            self._dirty_init = True
+        elif self._tunable_vrs and not self._tunable_vrs.isdisjoint(vrs):
+            self._dirty_tunables = True
 
     def get_real(self, vrs):
         return self._get(vrs, float)
