@@ -118,7 +118,7 @@ class _Port:
     def set_inputs(self, t):
         """Set the instance's inputs from the buffer."""
         if self.n_in:
-            np.take(self.buf, self.in_idx, out=self.in_val)
+            self.buf.take(self.in_idx, out=self.in_val)
             if self.affine:
                 self.in_val *= self.in_f
                 self.in_val += self.in_o
@@ -135,7 +135,7 @@ class _Port:
             if not self.n_in:
                 return
             scratch = self.scratch
-            np.take(self.buf, self.in_idx, out=scratch)
+            self.buf.take(self.in_idx, out=scratch)
             if self.affine:
                 scratch *= self.in_f
                 scratch += self.in_o
@@ -328,7 +328,7 @@ class _Recorder:
     def _fill(self, row, t):
         self.times[row] = t
         if self.n_buf:
-            np.take(self.buf, self.buf_src, out=self.rblock[row, :self.n_buf])
+            self.buf.take(self.buf_src, out=self.rblock[row, :self.n_buf])
         for raw, c, vrs, n, addr, stride, inst, fn_name in self.groups:
             st = raw(c, vrs, n, addr + row * stride)
             if st > 1:
