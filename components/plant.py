@@ -141,6 +141,7 @@ def _make_accelerations(k: PlantConstants):
     belt_z, k_belt, c_belt, belt_speed, mu = k.belt_z, k.k_belt, k.c_belt, k.belt_speed, k.mu
     inv_v_belt = 1.0 / k.v_belt_reg
     sin, cos, tanh = math.sin, math.cos, math.tanh
+    solve = _solve_symmetric
 
     def accelerations(q1, q2, q3, qd1, qd2, qd3, f1, tau2, with_belt_friction):
         s2, c2 = sin(q2), cos(q2)
@@ -174,17 +175,7 @@ def _make_accelerations(k: PlantConstants):
                     fx = -mu * fe * tanh((jx2 * qd2 + jx3 * qd3 + belt_speed) * inv_v_belt)
                     r2 += fx * jx2
                     r3 += fx * jx3
-        # closed-form symmetric 3x3 solve (cofactors)
-        c11 = m22 * th5 - m23 * m23
-        c12 = b_cp * m23 - m12 * th5
-        c13 = m12 * m23 - b_cp * m22
-        inv_det = 1.0 / (m11 * c11 + m12 * c12 + b_cp * c13)
-        c22 = m11 * th5 - b_cp * b_cp
-        c23 = m12 * b_cp - m11 * m23
-        c33 = m11 * m22 - m12 * m12
-        return ((c11 * r1 + c12 * r2 + c13 * r3) * inv_det,
-                (c12 * r1 + c22 * r2 + c23 * r3) * inv_det,
-                (c13 * r1 + c23 * r2 + c33 * r3) * inv_det)
+        return solve(m11, m12, b_cp, m22, m23, th5, r1, r2, r3)
 
     return accelerations
 
