@@ -226,8 +226,12 @@ def _read_member(path: Path, name: str) -> bytes | None:
 def is_stale(source: FmuSource, dest_dir: Path | None = None) -> bool:
     """True if the FMU of ``source`` is missing or was built from other sources."""
     dest = Path(dest_dir or default_fmu_dir()) / f"{source.model_name}.fmu"
-    members = _members_for(source, _COMPONENTS_DIR)
-    return _read_member(dest, "resources/source_hash.txt") != members["resources/source_hash.txt"]
+    return not _is_current(dest, _members_for(source, _COMPONENTS_DIR))
+
+
+def _is_current(path: Path, members: dict[str, bytes]) -> bool:
+    """True if the FMU at ``path`` was built from exactly ``members``."""
+    return _read_member(path, "resources/source_hash.txt") == members["resources/source_hash.txt"]
 
 
 def build_fmu(script: Path | str, dest_dir: Path | str | None = None,
@@ -270,11 +274,13 @@ def build_all(dest_dir: Path | str | None = None, *, force: bool = False,
     Returns the paths of all FMUs (built or already up to date).
     """
     dest = Path(dest_dir or default_fmu_dir())
+    dest.mkdir(parents=True, exist_ok=True)
     paths = []
     for source in find_fmu_sources():
         path = dest / f"{source.model_name}.fmu"
-        if force or is_stale(source, dest):
-            build_fmu(source.script, dest)
+        members = _members_for(source, _COMPONENTS_DIR)  # once: for the check and the write
+        if force or not _is_current(path, members):
+            write_deterministic_zip(path, members)
             if report:
                 report(f"built {path}")
         paths.append(path)
