@@ -59,10 +59,6 @@ def is_project_system(path: Path | str) -> bool:
             and path.stem in load_scenarios())
 
 
-def _fmu_sources(ssd: ET.Element) -> list[str]:
-    return [c.get("source") for c in ssd.iter(f"{{{_NS['ssd']}}}Component")]
-
-
 def _default_starts(fmu: Path) -> dict[str, str]:
     with zipfile.ZipFile(fmu) as archive:
         root = ET.fromstring(archive.read("modelDescription.xml"))
@@ -124,10 +120,9 @@ def _members(name: str, entry: dict, fmu_paths: list[Path]) -> dict[str, bytes]:
     root = ssp_dir()
     topology = root / entry["system"]
     by_file = {p.name: p for p in fmu_paths}
-    sources = _fmu_sources(ET.parse(topology).getroot())
     components = {c.get("name"): by_file[Path(c.get("source")).name]
                   for c in ET.parse(topology).getroot().iter(f"{{{_NS['ssd']}}}Component")}
-    members = {f"resources/{Path(s).name}": by_file[Path(s).name].read_bytes() for s in sources}
+    members = {f"resources/{fmu.name}": fmu.read_bytes() for fmu in components.values()}
     bindings = []
     for ssv in entry.get("parameter_sets", []):
         members[f"resources/{ssv}"] = (root / "parameters" / ssv).read_bytes()
