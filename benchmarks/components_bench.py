@@ -1,7 +1,7 @@
 """Per-call cost of the components on the closed loop's own inputs (not a test).
 
 Runs the RPBC topology of an archive (default ``ssp/rpbc_backlash.ssp``) for
-``--duration`` seconds from ``components`` alone, as ``cosim.monolithic`` does,
+``--duration`` seconds from ``components`` alone, as ``cosim.rig.monolithic`` does,
 records the arguments of every component call, then replays each call stream
 alone and prints the mean cost per call in microseconds:
 
@@ -25,7 +25,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cosim.monolithic import _build, _sample, parameters_from_ssp  # noqa: E402
+from cosim.rig.monolithic import _build, _sample, parameters_from_ssp  # noqa: E402
 
 
 def record(parameters, duration, h=5e-4):

@@ -1,9 +1,8 @@
 """The ``cosim`` command line.
 
-Each command lives in a module with ``register(subparsers) -> None`` that adds
-its parser and ``set_defaults(handler=callable(args) -> int)``.  The modules
-listed in :data:`COMMAND_MODULES` are imported in order; one that is missing
-(not written yet) is skipped.  ``run`` and ``info`` are defined here.
+``run`` and ``info`` are defined here; every other command comes from a
+plugin (:mod:`cosim.plugins`) whose ``register(subparsers) -> None`` adds its
+parser with ``set_defaults(handler=callable(args) -> int)``.
 
 Exit codes: 0 success, 1 simulation failure (or interruption), 2 invalid
 input.  Errors are one line ``cosim: error: ...`` on stderr, with a
@@ -14,7 +13,6 @@ traceback only under ``--debug``; warnings are one line
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import os
 import sys
@@ -23,13 +21,9 @@ from pathlib import Path
 
 from .errors import CosimError, CosimWarning, ExperimentError, SspError
 
-__all__ = ["main", "build_parser", "COMMAND_MODULES"]
+from . import plugins
 
-#: Command modules: each has ``register(subparsers)``.
-COMMAND_MODULES = ("cosim.cli", "cosim.build", "cosim.calibrate",
-                   "cosim.metrics", "cosim.interop", "cosim.identify",
-                   "cosim.report", "cosim.bench",
-                   "cosim.crosscheck")
+__all__ = ["main", "build_parser"]
 
 _EPILOG = """examples:
   cosim run ssp/rpbc_nominal.ssp
@@ -90,16 +84,9 @@ def build_parser():
     parser.add_argument("--debug", action="store_true",
                         help="tracebacks and FMU debug messages")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        try:
-            module = (sys.modules[__name__] if name == __name__
-                      else importlib.import_module(name))
-        except ImportError as e:
-            if e.name != name:
-                raise
-            continue
-        if hasattr(module, "register"):
-            module.register(sub)
+    register(sub)
+    for add_commands in plugins.hooks("register"):
+        add_commands(sub)
     return parser
 
 
@@ -159,20 +146,16 @@ def _overrides(items):
     return dict(parse_override(s) for s in items)
 
 
-def _ensure_built(path):
-    try:
-        from . import build
-    except ImportError:
-        return path
-    fn = getattr(build, "ensure_built", None)
-    if fn is None:
-        return path
-    return Path(fn(path, report=lambda m: print(m, file=sys.stderr)))
+def _prepare(path):
+    """Let the plugins prepare the system at `path` (e.g. build it); the path to load."""
+    for prepare in plugins.hooks("prepare"):
+        path = Path(prepare(path, lambda m: print(m, file=sys.stderr)))
+    return path
 
 
 def _run(args):
     from .master import simulate
-    path = _ensure_built(args.ssp)
+    path = _prepare(args.ssp)
     stop = args.stop_time
     if args.duration is not None:
         stop = (args.start_time or 0.0) + args.duration
@@ -197,21 +180,10 @@ def _run(args):
     if not args.quiet:
         print(f"wrote {result.csv_path} ({result.summary['rows']} rows) and "
               f"{result.summary_path}")
-        line = _metrics_line(result.summary.get("metrics") or {})
-        if line:
-            print(line)
+        for lines in plugins.hooks("summary_lines"):
+            for line in lines(result.summary.get("metrics") or {}):
+                print(line)
     return 0
-
-
-def _metrics_line(metrics):
-    """One line of the Sec. 5 metrics of a run, or "" when it has none."""
-    if "rms_q1_mm" not in metrics:
-        return ""
-    return (f"metrics over t >= {metrics['window_start_s']:g} s: rms error q1 "
-            f"{metrics['rms_q1_mm']:.2f} mm, thigh {metrics['rms_q2_deg']:.2f} deg; chatter "
-            f"u1 {metrics['chatter_u1']:.3f} V, u2 {metrics['chatter_u2']:.3f} V; peak Fe "
-            f"{metrics['peak_Fe_N']:.0f} N; knee {metrics['knee_min_deg']:.1f} .. "
-            f"{metrics['knee_max_deg']:.1f} deg")
 
 
 def _info(args):
@@ -221,7 +193,7 @@ def _info(args):
     from .plan import make_plan
     work = Path(tempfile.mkdtemp(prefix="cosim-"))
     try:
-        system = load_system(args.ssp, work)
+        system = load_system(_prepare(args.ssp), work)
         plan = make_plan(system.ssd, system.interfaces,
                          algorithm=args.algorithm)
     finally:

@@ -31,6 +31,7 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from . import plugins
 from .errors import CosimError, ExperimentError, InterruptedRun, SspError
 from .instances import Instance, check_binary, load_model_description, read_interface
 from .plan import make_plan, select_columns
@@ -217,6 +218,7 @@ def simulate(ssp_path, *, start_time=None, stop_time=None, step_size=None,
         Never: an interruption is reported in the result.
     """
     ssp_path = Path(ssp_path)
+    plugins.plugins()
     stem = name or ssp_path.stem
     out_dir = Path(output_dir) if output_dir else Path("results") / stem
     workdir = Path(tempfile.mkdtemp(prefix=TEMP_PREFIX))

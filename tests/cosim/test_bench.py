@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.bench import run_bench, stride_stats
+from cosim.rig.bench import run_bench, stride_stats
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 
@@ -23,7 +23,7 @@ def test_stride_stats_cuts_at_phase_wrap():
 
 
 def test_bench_smoke(tmp_path):
-    from cosim.build import ensure_built
+    from cosim.rig.artefacts import ensure_built
     ssp = ensure_built(ROOT / "ssp" / "rpbc_backlash.ssp", report=None)
     b = run_bench(ssp, duration=0.2, repeats=1, output_dir=tmp_path, memory=False,
                   report=None)

@@ -161,7 +161,7 @@ def test_ssv_problem_names_archive_and_member(tmp_path, fmus, capsys):
 
 
 def test_run_prints_the_gait_metrics_in_one_line():
-    from cosim.cli import _metrics_line
+    from cosim.rig.metrics import summary_line as _metrics_line
 
     metrics = {"window_start_s": 4.0, "rms_q1_mm": 0.5506, "rms_q2_deg": 1.7913,
                "chatter_u1": 0.2858, "chatter_u2": 2.1867, "peak_Fe_N": 998.2,

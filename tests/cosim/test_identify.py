@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.identify import (CHANNELS, Recording, estimate, fit_percent, identification_plant,
+from cosim.rig.identify import (CHANNELS, Recording, estimate, fit_percent, identification_plant,
                             identify_recording, linearized_check, read_recording, run_identify,
                             validate)
 

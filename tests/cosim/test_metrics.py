@@ -1,11 +1,11 @@
-"""Tests of cosim.metrics on hand-made arrays with analytic answers."""
+"""Tests of cosim.rig.metrics on hand-made arrays with analytic answers."""
 
 import math
 
 import numpy as np
 import pytest
 
-from cosim import metrics
+from cosim.rig import metrics
 
 DT = metrics.CHATTER_SAMPLE
 

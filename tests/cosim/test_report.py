@@ -1,4 +1,4 @@
-"""Tests of cosim.calibrate and cosim.report: search logic, file edits, tables, targets."""
+"""Tests of cosim.rig.calibrate and cosim.rig.report: search logic, file edits, tables, targets."""
 
 import json
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from cosim import calibrate
+from cosim.rig import calibrate
 
 
 def _ramp_peak(h):
@@ -64,10 +64,10 @@ def test_write_hip_offsets_changes_only_those_numbers(tmp_path):
 
 
 # ---------------------------------------------------------------------------
-# cosim.report (pure parts; the end-to-end run is below)
+# cosim.rig.report (pure parts; the end-to-end run is below)
 # ---------------------------------------------------------------------------
 
-from cosim import report  # noqa: E402
+from cosim.rig import report  # noqa: E402
 
 
 def _scenario_metrics(changes=None):
@@ -168,7 +168,7 @@ def test_report_end_to_end_short_runs(tmp_path):
 
 def test_calibrate_real_system_hits_target_on_short_runs(tmp_path):
     """RPBC nominal, 3 s runs (peak over 1.5-3 s): scan + bisection lands within 2 %."""
-    from cosim.systems import ssp_dir
+    from cosim.rig.systems import ssp_dir
 
     (ssp,) = calibrate.snapshot([ssp_dir() / "rpbc_nominal.ssp"], tmp_path)
     cal = calibrate.calibrate(ssp, start=0.064, tolerance=0.02, duration=3.0,

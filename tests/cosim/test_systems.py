@@ -13,8 +13,8 @@ import pytest
 from lxml import etree
 
 import fmpy.ssp
-from cosim import systems
-from cosim.build import build_all, project_root
+from cosim.rig import systems
+from cosim.rig.build import build_all, project_root
 from cosim.results import read_csv
 
 SCENARIOS = sorted(systems.load_scenarios())

@@ -9,7 +9,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
 from components.actuator import THIGH_DRIVE_BACKLASH, Actuator, mesh_force, saturate
-from cosim.build import build_fmu
+from cosim.rig.build import build_fmu
 
 FMUS = Path(__file__).parents[2] / "fmus"
 SCRIPTS = {"LinearActuator": FMUS / "prosthesis_rig_linear_actuator.py",

@@ -15,7 +15,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.validation import validate_fmu
 
-from cosim.build import build_fmu
+from cosim.rig.build import build_fmu
 
 SCRIPT = Path(__file__).parent / "scripts" / "prosthesis_rig_test_gain.py"
 COMPONENTS = Path(__file__).parents[2] / "components"

@@ -13,7 +13,7 @@ from fmpy.validation import validate_fmu
 
 from components.ijsmc import IjsmcParameters, ijsmc_control
 from components.rpbc import RpbcController, RpbcParameters
-from cosim.build import build_fmu
+from cosim.rig.build import build_fmu
 
 FMUS = Path(__file__).parents[2] / "fmus"
 RPBC_INPUTS = ["q1_ref", "q1_ref_dot", "q1_ref_ddot", "q2_ref", "q2_ref_dot", "q2_ref_ddot",

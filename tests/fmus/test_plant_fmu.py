@@ -16,7 +16,7 @@ from fmpy.validation import validate_fmu
 from components.parameters import NOMINAL_PLANT
 from components.plant import PlantIntegrator
 
-from cosim.build import build_fmu
+from cosim.rig.build import build_fmu
 
 SCRIPT = Path(__file__).parents[2] / "fmus" / "prosthesis_rig_plant.py"
 H = 5e-4

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 from fmpy import extract, read_model_description
 
-from cosim.build import build_fmu, find_fmu_sources
-from cosim.crosscheck import input_signal
+from cosim.rig.build import build_fmu, find_fmu_sources
+from cosim.rig.crosscheck import input_signal
 
 HERE = Path(__file__).parent
 FMPY_HOST = HERE / "fmpy_host.py"

@@ -26,8 +26,8 @@ import numpy as np
 import pytest
 
 from interop_hosts import run_fmpy_host, run_host, write_plan
-from cosim.build import project_root
-from cosim.interop import host_environment
+from cosim.rig.build import project_root
+from cosim.rig.interop import host_environment
 
 SOURCE = Path(__file__).parent / "c_host.c"
 SYSTEMS = ("rpbc", "smc")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from cosim import interop
+from cosim.rig import interop
 
 TAG = f"{sys.version_info.major}.{sys.version_info.minor}"
 

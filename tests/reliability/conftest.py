@@ -21,7 +21,7 @@ sys.path.insert(0, str(ROOT / "tests" / "cosim"))  # ssd_writer
 @pytest.fixture(scope="session")
 def fmus(tmp_path_factory):
     """Model name -> path of the test FMUs of tests/cosim/fmus and tests/reliability/fmus."""
-    from cosim.build import build_fmu
+    from cosim.rig.build import build_fmu
     dest = tmp_path_factory.mktemp("reliability_fmus")
     scripts = sorted((ROOT / "tests" / "cosim" / "fmus").glob("cosim_test_*.py"))
     scripts += sorted((HERE / "fmus").glob("reliability_test_*.py"))

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.bench import stride_stats
+from cosim.rig.bench import stride_stats
 from cosim.results import read_csv
 
 ROOT = Path(__file__).resolve().parent.parent.parent

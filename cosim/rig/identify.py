@@ -587,7 +587,7 @@ def build_fmus(dest: Path | str) -> list[Path]:
     FMUs, and FMUs built from different ``components`` sources refuse to run
     side by side (``prosthesis_rig_fmi`` source stamp).
     """
-    from cosim.build import build_fmu, project_root
+    from cosim.rig.build import build_fmu, project_root
     return [build_fmu(project_root() / "fmus" / script, dest) for script in _FMU_SCRIPTS]
 
 
@@ -602,7 +602,7 @@ def build_system(channel: str, dest: Path | str, fmus: list[Path] | None = None)
     fmus : list of Path, optional
         From :func:`build_fmus`; None: built now.
     """
-    from cosim.build import project_root
+    from cosim.rig.build import project_root
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     archive = dest / f"identify_{channel}.ssp"

@@ -1,7 +1,7 @@
 """``cosim bench``: how fast is the master, and where does the time go.
 
 Every figure is the median of ``--repeats`` runs, each kind measured in its
-own fresh subprocess (``python -m cosim.bench _worker KIND ...``), so a
+own fresh subprocess (``python -m cosim.rig.bench _worker KIND ...``), so a
 failing FMU (pythonfmu reports Python exceptions as fmi2Fatal, after which a
 process may not instantiate FMUs again) cannot take the bench down and every
 memory figure starts from a clean interpreter.
@@ -27,7 +27,7 @@ Kinds measured (default ``ssp/rpbc_backlash.ssp``, 10 s at 5e-4 s):
     ignores the SSD's parameter bindings, so it runs another system; see
     ``fmpy_note`` in the output).
 ``monolithic``
-    :func:`cosim.monolithic.simulate_monolithic`: the same closed loop from
+    :func:`cosim.rig.monolithic.simulate_monolithic`: the same closed loop from
     ``components`` alone, no FMI.
 ``memory``
     Peak RSS (``ru_maxrss``) of a master run of 10 s and of 60 s simulated.
@@ -64,7 +64,7 @@ __all__ = ["register", "run_bench", "floor_run", "stride_stats", "rss_mb",
 #: The Gauss-Seidel order of the floor loop.
 FLOOR_ORDER = ("gait", "hip_drive", "thigh_drive", "plant", "controller")
 #: The archive benchmarked by default.
-DEFAULT_SSP = Path(__file__).resolve().parent.parent / "ssp" / "rpbc_backlash.ssp"
+DEFAULT_SSP = Path(__file__).resolve().parents[2] / "ssp" / "rpbc_backlash.ssp"
 _MARK = "BENCH-JSON:"
 _RAMP_END = 2.0   # s; strides before this are skipped by stride_stats
 
@@ -288,7 +288,7 @@ def _worker_fmpy(a):
 
 
 def _worker_monolithic(a):
-    from cosim.monolithic import parameters_from_ssp, simulate_monolithic
+    from cosim.rig.monolithic import parameters_from_ssp, simulate_monolithic
 
     params = parameters_from_ssp(a.ssp)
     walls, res = [], None
@@ -334,7 +334,7 @@ _WORKERS = {"master": _worker_master, "floor": _worker_floor, "fmpy": _worker_fm
 
 
 def _worker_main(argv):
-    p = argparse.ArgumentParser(prog="cosim.bench _worker")
+    p = argparse.ArgumentParser(prog="cosim.rig.bench _worker")
     p.add_argument("kind", choices=sorted(_WORKERS))
     p.add_argument("--ssp", type=Path, required=True)
     p.add_argument("--duration", type=float, required=True)
@@ -351,10 +351,10 @@ def _worker_main(argv):
 
 
 def _spawn(kind, ssp, duration, step, repeats, out, *extra, timeout=None):
-    cmd = [sys.executable, "-m", "cosim.bench", "_worker", kind, "--ssp", str(ssp),
+    cmd = [sys.executable, "-m", "cosim.rig.bench", "_worker", kind, "--ssp", str(ssp),
            "--duration", repr(duration), "--step", repr(step), "--repeats", str(repeats),
            "--out", str(out), *extra]
-    root = str(Path(__file__).resolve().parent.parent)
+    root = str(Path(__file__).resolve().parents[2])
     env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
     for line in proc.stdout.splitlines():
@@ -532,7 +532,7 @@ def _handler(args):
                                   f"got {v!r}")
     if args.repeats < 1:
         raise ExperimentError(f"--repeats must be >= 1; got {args.repeats}")
-    from cosim.build import ensure_built
+    from cosim.rig.artefacts import ensure_built
     args.ssp = Path(ensure_built(args.ssp, report=lambda m: print(m, file=sys.stderr)))
     if not Path(args.ssp).is_file():
         raise ExperimentError(f"{args.ssp}: no such archive (run `cosim build` first)")

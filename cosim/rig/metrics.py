@@ -49,7 +49,7 @@ import numpy as np
 __all__ = [
     "WINDOW_START", "CHATTER_SAMPLE", "CHATTER_BAND_LOW", "DEFAULT_LIMITS",
     "window_start", "window_mask", "rms", "rms_error", "chatter", "saturation_fraction",
-    "gait_metrics", "register_provider",
+    "gait_metrics", "summary_line", "register_provider",
 ]
 
 #: Start of the metric window, s (ramp 1 s + about 2.6 strides).
@@ -232,6 +232,17 @@ def _voltage_metrics(columns, time, mask, key, drive, limit) -> dict:
     return out
 
 
+def summary_line(metrics: dict) -> str:
+    """One line of the Sec. 5 metrics of a run, or "" when it has none."""
+    if "rms_q1_mm" not in metrics:
+        return ""
+    return (f"metrics over t >= {metrics['window_start_s']:g} s: rms error q1 "
+            f"{metrics['rms_q1_mm']:.2f} mm, thigh {metrics['rms_q2_deg']:.2f} deg; chatter "
+            f"u1 {metrics['chatter_u1']:.3f} V, u2 {metrics['chatter_u2']:.3f} V; peak Fe "
+            f"{metrics['peak_Fe_N']:.0f} N; knee {metrics['knee_min_deg']:.1f} .. "
+            f"{metrics['knee_max_deg']:.1f} deg")
+
+
 def register_provider() -> bool:
     """Add :func:`gait_metrics` to ``cosim.master.METRIC_PROVIDERS`` once; True if it is there."""
     try:
@@ -245,7 +256,3 @@ def register_provider() -> bool:
         providers.append(gait_metrics)
     return True
 
-
-# ``cosim run`` gets these metrics whenever this module is imported (the CLI
-# imports it through cosim.report).
-register_provider()

@@ -291,7 +291,7 @@ def register(subparsers) -> None:
 
 def run_crosscheck_command(args) -> int:
     """Handler of ``cosim crosscheck``: build, write, list the model folders."""
-    from cosim.build import build_all
+    from cosim.rig.build import build_all
 
     fmus = build_all(args.fmu_dir, report=None)
     for folder in write_cross_check(args.dir, fmus):

@@ -24,7 +24,8 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from cosim.build import project_root, write_deterministic_zip
+from cosim.rig.build import project_root
+from cosim.rig.zipfiles import write_deterministic_zip
 
 __all__ = ["ssp_dir", "load_scenarios", "is_project_system", "package", "package_all",
            "scenario_parameters"]
@@ -160,7 +161,7 @@ def package(ssp_path: Path | str, fmu_paths: list[Path], *, force: bool = False,
     ssp_path : path
         ``ssp/<scenario>.ssp`` of this project.
     fmu_paths : list of Path
-        The built FMUs (see ``cosim.build.build_all``).
+        The built FMUs (see ``cosim.rig.build.build_all``).
     force : bool
         Rewrite even if up to date.
     report : callable or None

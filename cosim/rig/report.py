@@ -7,7 +7,7 @@ output folder:
 
 * ``report.json``: ``{"scenarios": {name: metrics}, "perturbed_plant": {...},
   "targets": [...], "timing": {...}}`` with the metrics of
-  :func:`cosim.metrics.gait_metrics` (mm, deg, V, N, fractions);
+  :func:`cosim.rig.metrics.gait_metrics` (mm, deg, V, N, fractions);
 * ``report.md``: Table 1 side by side with the paper, chatter ratios, the
   targets with pass/fail and the model's limits;
 * ``fig4_perturbed_plant.png``, ``fig6``-``fig11`` (tracking, voltages, knee and
@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim import metrics as _metrics
+from cosim.rig import metrics as _metrics
 
 __all__ = ["PAPER_TABLE1", "PERTURBED_PARAMETERS", "draw_plant_perturbations",
            "evaluate_targets", "table1_markdown", "run_report", "register"]
@@ -163,7 +163,7 @@ def _run_checked(job: dict, began: float) -> dict:
 
 
 def _jobs(stop_time, draws, folder) -> list[dict]:
-    from cosim.systems import load_scenarios
+    from cosim.rig.systems import load_scenarios
 
     jobs = [{"name": n, "ssp": str(Path(folder) / f"{n}.ssp"), "stop_time": stop_time,
              "rpbc": n.startswith("rpbc")} for n in load_scenarios()]
@@ -177,7 +177,7 @@ def _jobs(stop_time, draws, folder) -> list[dict]:
 
 
 def _scenario_hip_offset(name):
-    from cosim.systems import load_scenarios
+    from cosim.rig.systems import load_scenarios
 
     return load_scenarios().get(name, {}).get("parameters", {}).get("gait.hip_offset")
 
@@ -530,8 +530,8 @@ def run_report(output_dir, *, draws: int = 20, stop_time: float | None = None, s
     dict
         The content of ``report.json``.
     """
-    from cosim.calibrate import snapshot
-    from cosim.systems import load_scenarios, ssp_dir
+    from cosim.rig.calibrate import snapshot
+    from cosim.rig.systems import load_scenarios, ssp_dir
 
     progress = progress or (lambda line: print(line, file=sys.stderr, flush=True))
     out = Path(output_dir)

@@ -198,7 +198,7 @@ def write_hip_offsets(values: dict[str, float], path: Path | None = None) -> Non
 
     Only those numbers are replaced; the rest of the file keeps its text.
     """
-    from cosim.systems import ssp_dir
+    from cosim.rig.systems import ssp_dir
 
     path = Path(path or ssp_dir() / "scenarios.json")
     text = path.read_text()
@@ -252,14 +252,14 @@ def _stderr(line: str) -> None:
 
 
 def snapshot(paths, folder) -> list[Path]:
-    """Build and package ``paths`` (``cosim.build.ensure_built``), copy them into ``folder``.
+    """Build and package ``paths`` (``cosim.rig.artefacts.ensure_built``), copy them into ``folder``.
 
     Runs then use these copies, so FMUs rebuilt meanwhile from edited sources
     (other work in the same tree) cannot mix into one process.
     """
     import shutil
 
-    from cosim.build import ensure_built
+    from cosim.rig.artefacts import ensure_built
 
     copies = []
     for path in [ensure_built(Path(p), report=_stderr) for p in paths]:
@@ -269,7 +269,7 @@ def snapshot(paths, folder) -> list[Path]:
 
 
 def _run(args) -> int:
-    from cosim.systems import load_scenarios, ssp_dir
+    from cosim.rig.systems import load_scenarios, ssp_dir
 
     paths = args.ssp or [ssp_dir() / f"{name}.ssp" for name in load_scenarios()]
     with tempfile.TemporaryDirectory(prefix="cosim-calibrate-") as folder:

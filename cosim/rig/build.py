@@ -22,7 +22,6 @@ importing the script to read its class attributes.
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import importlib.util
 import sys
@@ -30,6 +29,8 @@ import uuid
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+
+from .zipfiles import write_deterministic_zip
 
 __all__ = [
     "FmuSource",
@@ -39,16 +40,12 @@ __all__ = [
     "build_fmu",
     "build_all",
     "is_stale",
-    "ensure_built",
-    "write_deterministic_zip",
-    "register",
 ]
 
-_PACKAGE_DIR = Path(__file__).resolve().parent
+_PACKAGE_DIR = Path(__file__).resolve().parent.parent
 _FMUS_DIR = _PACKAGE_DIR.parent / "fmus"
 _COMPONENTS_DIR = _PACKAGE_DIR.parent / "components"
 _ADAPTER_MODULE = "prosthesis_rig_fmi"
-_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 _PLATFORM_BINARIES = {"linux64": ".so", "win64": ".dll", "darwin64": ".dylib"}
 
 
@@ -181,18 +178,6 @@ def _hash_members(members: dict[str, bytes]) -> str:
     return digest.hexdigest()
 
 
-def write_deterministic_zip(path: Path, members: dict[str, bytes]) -> None:
-    """Write ``members`` (name -> bytes) as a zip: sorted, fixed dates, atomic replace."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-        for name in sorted(members):
-            info = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
-            archive.writestr(info, members[name])
-    tmp.replace(path)
-
-
 def _members_for(source: FmuSource, components_dir: Path) -> dict[str, bytes]:
     from importlib.metadata import version
 
@@ -285,62 +270,3 @@ def build_all(dest_dir: Path | str | None = None, *, force: bool = False,
                 report(f"built {path}")
         paths.append(path)
     return paths
-
-
-def ensure_built(ssp_path: Path | str, report=print) -> Path:
-    """Build what ``cosim run ssp_path`` needs if it is one of this project's systems.
-
-    FMUs are rebuilt when stale; an archive under this project's ``ssp/`` whose
-    system source is known is (re)packaged when missing or older than its
-    sources.  Any other path is returned unchanged.
-    """
-    ssp_path = Path(ssp_path)
-    try:
-        from cosim import systems
-    except ImportError:
-        return ssp_path
-    if not systems.is_project_system(ssp_path):
-        return ssp_path
-    fmus = build_all(report=report)
-    return systems.package(ssp_path, fmus, report=report)
-
-
-# ---------------------------------------------------------------------------
-# CLI
-# ---------------------------------------------------------------------------
-
-def register(subparsers) -> None:
-    """Add ``cosim build`` to an argparse subparsers object."""
-    parser = subparsers.add_parser(
-        "build", help="build the FMUs (and the SSP archives) from the sources",
-        description="Build every FMU in fmus/ into build/fmus/ and package the "
-                    "systems of ssp/ into ssp/*.ssp. Only missing or stale "
-                    "artefacts are rebuilt unless --force is given.",
-        epilog="examples:\n  cosim build\n  cosim build --force --fmu-dir /tmp/fmus\n"
-               "  cosim build --cross-check /tmp/cross-check",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--fmu-dir", type=Path, default=None,
-                        help="output folder for the FMUs (default: build/fmus)")
-    parser.add_argument("--force", action="store_true", help="rebuild everything")
-    parser.add_argument("--fmus-only", action="store_true",
-                        help="build the FMUs but not the SSP archives")
-    parser.add_argument("--cross-check", type=Path, default=None, metavar="DIR",
-                        help="also write the FMUs in the FMI Cross-Check layout under DIR "
-                             "(with reference results, see `cosim crosscheck`)")
-    parser.set_defaults(handler=_run_build)
-
-
-def _run_build(args) -> int:
-    fmus = build_all(args.fmu_dir, force=args.force)
-    if args.cross_check is not None:
-        from cosim.crosscheck import write_cross_check
-
-        for folder in write_cross_check(args.cross_check, fmus):
-            print(f"cross-check {folder}")
-    if not args.fmus_only:
-        try:
-            from cosim import systems
-        except ImportError:
-            return 0
-        systems.package_all(fmus, force=args.force, report=print)
-    return 0

@@ -1,0 +1,44 @@
+"""The rig's plugin for the generic master (entry point ``cosim.plugins``: ``rig``).
+
+It adds the rig's commands to ``cosim``, builds our FMUs and scenario archives
+before ``cosim run`` / ``cosim info`` when they are missing or stale, and
+contributes the Sec. 5 metrics to runs of systems with a gait reference and a
+plant.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+__all__ = ["COMMAND_MODULES", "register", "prepare", "summary_lines"]
+
+#: The rig's command modules, each with ``register(subparsers)``.
+COMMAND_MODULES = ("artefacts", "calibrate", "interop", "identify", "report", "bench",
+                   "crosscheck")
+
+
+def register(subparsers) -> None:
+    """Add the rig's commands to the ``cosim`` parser."""
+    for name in COMMAND_MODULES:
+        importlib.import_module(f"{__package__}.{name}").register(subparsers)
+
+
+def prepare(path, report):
+    """Build what the system at `path` needs when it is one of ours (else `path`)."""
+    from .artefacts import ensure_built
+    return ensure_built(path, report=report)
+
+
+def summary_lines(metrics: dict) -> list:
+    """The one-line Sec. 5 metrics of a run, when it has them."""
+    from .metrics import summary_line
+    line = summary_line(metrics)
+    return [line] if line else []
+
+
+def _register_metrics():
+    from . import metrics
+    metrics.register_provider()
+
+
+_register_metrics()
