@@ -13,6 +13,7 @@ from pathlib import Path
 from . import systems
 from .build import build_all
 from .crosscheck import write_cross_check
+from .locations import CACHE_NAME, locations
 
 __all__ = ["ensure_built", "register"]
 
@@ -20,9 +21,9 @@ __all__ = ["ensure_built", "register"]
 def ensure_built(ssp_path: Path | str, report=print) -> Path:
     """Build what ``cosim run ssp_path`` needs if it is one of this project's systems.
 
-    FMUs are rebuilt when stale; an archive under this project's ``ssp/`` whose
-    system source is known is (re)packaged when missing or older than its
-    sources.  Any other path is returned unchanged.
+    FMUs are rebuilt when stale; an archive of ours (``cosim.rig.systems.is_project_system``)
+    is (re)packaged when missing or older than its sources.  Any other path is
+    returned unchanged.
     """
     ssp_path = Path(ssp_path)
     if not systems.is_project_system(ssp_path):
@@ -33,16 +34,23 @@ def ensure_built(ssp_path: Path | str, report=print) -> Path:
 
 def register(subparsers) -> None:
     """Add ``cosim build`` to an argparse subparsers object."""
+    here = locations()
     parser = subparsers.add_parser(
         "build", help="build the FMUs (and the SSP archives) from the sources",
-        description="Build every FMU in fmus/ into build/fmus/ and package the "
-                    "systems of ssp/ into ssp/*.ssp. Only missing or stale "
-                    "artefacts are rebuilt unless --force is given.",
+        description="Build every FMU script of fmus/ into an FMU and package the scenarios\n"
+                    "of ssp/scenarios.json into <scenario>.ssp archives. Only missing or\n"
+                    "stale artefacts are rebuilt unless --force is given.\n\n"
+                    "Where the artefacts go (never into site-packages):\n"
+                    "  running from a checkout: <checkout>/build/fmus and <checkout>/ssp;\n"
+                    "  installed (pip install .): the sources are the package's data and the\n"
+                    f"  artefacts go to $XDG_CACHE_HOME/{CACHE_NAME}/fmus and .../ssp\n"
+                    "  (XDG_CACHE_HOME defaults to ~/.cache).\n"
+                    f"Here: FMUs to {here.fmu_dir},\n      archives to {here.archive_dir}.",
         epilog="examples:\n  cosim build\n  cosim build --force --fmu-dir /tmp/fmus\n"
                "  cosim build --cross-check /tmp/cross-check",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--fmu-dir", type=Path, default=None,
-                        help="output folder for the FMUs (default: build/fmus)")
+                        help=f"output folder for the FMUs (default: {here.fmu_dir})")
     parser.add_argument("--force", action="store_true", help="rebuild everything")
     parser.add_argument("--fmus-only", action="store_true",
                         help="build the FMUs but not the SSP archives")

@@ -1,5 +1,9 @@
 """Build the FMUs of ``fmus/`` reproducibly: ``cosim build``.
 
+The scripts are read from, and the FMUs written to, the folders of
+:mod:`cosim.rig.locations` (a checkout's ``fmus/`` and ``build/fmus``, or the
+installed package data and the user's cache).
+
 An FMU script is a module ``fmus/prosthesis_rig_<name>.py`` that defines a
 subclass of ``prosthesis_rig_fmi.RigSlave`` with a ``MODEL_NAME``.  For each
 one, :func:`build_fmu` writes ``<MODEL_NAME>.fmu`` containing
@@ -30,6 +34,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from .locations import locations
 from .zipfiles import write_deterministic_zip
 
 __all__ = [
@@ -42,9 +47,6 @@ __all__ = [
     "is_stale",
 ]
 
-_PACKAGE_DIR = Path(__file__).resolve().parent.parent
-_FMUS_DIR = _PACKAGE_DIR.parent / "fmus"
-_COMPONENTS_DIR = _PACKAGE_DIR.parent / "components"
 _ADAPTER_MODULE = "prosthesis_rig_fmi"
 _PLATFORM_BINARIES = {"linux64": ".so", "win64": ".dll", "darwin64": ".dylib"}
 
@@ -59,13 +61,21 @@ class FmuSource:
 
 
 def project_root() -> Path:
-    """The checkout this package runs from (the folder holding ``pyproject.toml``)."""
-    return _PACKAGE_DIR.parent
+    """The folder above the ``cosim`` package: the checkout's root when running from one."""
+    return Path(__file__).resolve().parents[2]
 
 
 def default_fmu_dir() -> Path:
-    """Where built FMUs go by default: ``<project>/build/fmus``."""
-    return project_root() / "build" / "fmus"
+    """Where built FMUs go by default (``cosim.rig.locations``: build/fmus or the user cache)."""
+    return locations().fmu_dir
+
+
+def _fmus_dir() -> Path:
+    return locations().fmu_scripts
+
+
+def _components_dir() -> Path:
+    return locations().components
 
 
 def _import_script(script: Path):
@@ -119,12 +129,12 @@ def find_fmu_sources(folder: Path | None = None) -> list[FmuSource]:
     Modules there without a ``RigSlave`` subclass that has a ``MODEL_NAME`` are
     helper modules: they are bundled into every FMU instead.
     """
-    folder = Path(folder or _FMUS_DIR)
+    folder = Path(folder or _fmus_dir())
     sources = []
     for script in sorted(folder.glob("*.py")):
         if script.name == "__init__.py" or script.stem == _ADAPTER_MODULE:
             continue
-        _ensure_adapter_importable(_FMUS_DIR)
+        _ensure_adapter_importable(_fmus_dir())
         cls = _slave_class(_import_script(script))
         if cls is not None:
             sources.append(FmuSource(script, cls.MODEL_NAME, cls.__name__))
@@ -182,7 +192,7 @@ def _members_for(source: FmuSource, components_dir: Path) -> dict[str, bytes]:
     from importlib.metadata import version
 
     folder = source.script.parent
-    _ensure_adapter_importable(_FMUS_DIR)
+    _ensure_adapter_importable(_fmus_dir())
     adapter = sys.modules[_ADAPTER_MODULE]
     adapter_file = Path(adapter.__file__).resolve()
     scripts = {s.script for s in find_fmu_sources(folder)}
@@ -211,7 +221,7 @@ def _read_member(path: Path, name: str) -> bytes | None:
 def is_stale(source: FmuSource, dest_dir: Path | None = None) -> bool:
     """True if the FMU of ``source`` is missing or was built from other sources."""
     dest = Path(dest_dir or default_fmu_dir()) / f"{source.model_name}.fmu"
-    return not _is_current(dest, _members_for(source, _COMPONENTS_DIR))
+    return not _is_current(dest, _members_for(source, _components_dir()))
 
 
 def _is_current(path: Path, members: dict[str, bytes]) -> bool:
@@ -239,14 +249,14 @@ def build_fmu(script: Path | str, dest_dir: Path | str | None = None,
         The written ``<MODEL_NAME>.fmu``.
     """
     script = Path(script).resolve()
-    _ensure_adapter_importable(_FMUS_DIR)
+    _ensure_adapter_importable(_fmus_dir())
     cls = _slave_class(_import_script(script))
     if cls is None:
         raise ValueError(f"{script}: defines no RigSlave subclass with a MODEL_NAME")
     source = FmuSource(script, cls.MODEL_NAME, cls.__name__)
     dest = Path(dest_dir or default_fmu_dir())
     dest.mkdir(parents=True, exist_ok=True)
-    members = _members_for(source, Path(components_dir or _COMPONENTS_DIR))
+    members = _members_for(source, Path(components_dir or _components_dir()))
     path = dest / f"{source.model_name}.fmu"
     write_deterministic_zip(path, members)
     return path
@@ -263,7 +273,7 @@ def build_all(dest_dir: Path | str | None = None, *, force: bool = False,
     paths = []
     for source in find_fmu_sources():
         path = dest / f"{source.model_name}.fmu"
-        members = _members_for(source, _COMPONENTS_DIR)  # once: for the check and the write
+        members = _members_for(source, _components_dir())  # once: for the check and the write
         if force or not _is_current(path, members):
             write_deterministic_zip(path, members)
             if report:

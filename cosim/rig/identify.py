@@ -81,7 +81,6 @@ import csv
 import json
 import math
 import tempfile
-import zipfile
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -587,12 +586,17 @@ def build_fmus(dest: Path | str) -> list[Path]:
     FMUs, and FMUs built from different ``components`` sources refuse to run
     side by side (``prosthesis_rig_fmi`` source stamp).
     """
-    from cosim.rig.build import build_fmu, project_root
-    return [build_fmu(project_root() / "fmus" / script, dest) for script in _FMU_SCRIPTS]
+    from cosim.rig.build import build_fmu
+    from cosim.rig.locations import locations
+    scripts = locations().fmu_scripts
+    return [build_fmu(scripts / script, dest) for script in _FMU_SCRIPTS]
 
 
 def build_system(channel: str, dest: Path | str, fmus: list[Path] | None = None) -> Path:
     """Write ``dest/identify_<channel>.ssp`` (the SSD and the FMUs) and return it.
+
+    The archive is deterministic (``cosim.rig.zipfiles``): the same sources give
+    the same bytes.
 
     Parameters
     ----------
@@ -602,16 +606,17 @@ def build_system(channel: str, dest: Path | str, fmus: list[Path] | None = None)
     fmus : list of Path, optional
         From :func:`build_fmus`; None: built now.
     """
-    from cosim.rig.build import project_root
+    from cosim.rig.locations import locations
+    from cosim.rig.zipfiles import write_deterministic_zip
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     archive = dest / f"identify_{channel}.ssp"
+    topology = locations().systems / f"identify_{channel}.ssd"
     with tempfile.TemporaryDirectory(prefix="cosim-identify-") as tmp:
         fmus = fmus or build_fmus(tmp)
-        with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
-            zf.write(project_root() / "ssp" / f"identify_{channel}.ssd", "SystemStructure.ssd")
-            for fmu in fmus:
-                zf.write(fmu, f"resources/{Path(fmu).name}")
+        members = {"SystemStructure.ssd": topology.read_bytes()}
+        members.update({f"resources/{Path(fmu).name}": Path(fmu).read_bytes() for fmu in fmus})
+    write_deterministic_zip(archive, members)
     return archive
 
 

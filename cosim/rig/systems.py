@@ -14,6 +14,13 @@ with the scenario's ParameterBindings added at system level, the last one
 being the generated ``resources/scenario.ssv``.  Archives are deterministic and
 carry the hash of everything they were made from, so :func:`package` rebuilds
 only what is stale.
+
+Where: the sources are read from :func:`source_dir` and the archives written to
+:func:`ssp_dir` (both ``<checkout>/ssp`` in a checkout; the installed package
+data and ``<user cache>/ssp`` after ``pip install .``, see
+:mod:`cosim.rig.locations`).  An archive path whose own folder holds a
+``scenarios.json`` naming it (the ``ssp/`` of a checkout, whatever installation
+runs) is packaged in place from that folder's sources.
 """
 
 from __future__ import annotations
@@ -24,10 +31,10 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from cosim.rig.build import project_root
+from cosim.rig.locations import locations
 from cosim.rig.zipfiles import write_deterministic_zip
 
-__all__ = ["ssp_dir", "load_scenarios", "is_project_system", "package", "package_all",
+__all__ = ["ssp_dir", "source_dir", "load_scenarios", "is_project_system", "package", "package_all",
            "scenario_parameters"]
 
 _NS = {
@@ -42,22 +49,45 @@ for _prefix, _uri in _NS.items():
 _HASH_MEMBER = "extra/org.prosthesis-rig/source_hash.txt"
 
 
+_SCENARIO_TABLE = "scenarios.json"
+
+
 def ssp_dir() -> Path:
-    """The folder holding the system sources and the packaged archives."""
-    return project_root() / "ssp"
+    """The folder the scenario archives ``<scenario>.ssp`` are written to."""
+    return locations().archive_dir
 
 
-def load_scenarios() -> dict[str, dict]:
-    """The scenario table of ``ssp/scenarios.json`` (keys starting with ``_`` dropped)."""
-    table = json.loads((ssp_dir() / "scenarios.json").read_text())
+def source_dir() -> Path:
+    """The folder of the system sources: ``scenarios.json``, ``*.ssd``, ``parameters/``."""
+    return locations().systems
+
+
+def load_scenarios(folder: Path | None = None) -> dict[str, dict]:
+    """The scenario table of ``scenarios.json`` (keys starting with ``_`` dropped).
+
+    ``folder`` holds the table; None means :func:`source_dir`.
+    """
+    table = json.loads((Path(folder or source_dir()) / _SCENARIO_TABLE).read_text())
     return {name: entry for name, entry in table.items() if not name.startswith("_")}
 
 
+def _sources_of(path: Path) -> Path | None:
+    """The source folder an archive path of ours is made from, or None if it is not ours."""
+    folder = path.resolve().parent
+    if folder == ssp_dir().resolve():
+        return source_dir()
+    if (folder / _SCENARIO_TABLE).is_file():
+        return folder
+    return None
+
+
 def is_project_system(path: Path | str) -> bool:
-    """True if ``path`` names one of this project's scenario archives."""
+    """True if ``path`` names one of this project's scenario archives (see the module docstring)."""
     path = Path(path)
-    return (path.suffix == ".ssp" and path.resolve().parent == ssp_dir().resolve()
-            and path.stem in load_scenarios())
+    if path.suffix != ".ssp":
+        return False
+    sources = _sources_of(path)
+    return sources is not None and path.stem in load_scenarios(sources)
 
 
 def _default_starts(fmu: Path) -> dict[str, str]:
@@ -117,8 +147,7 @@ def _ssd_bytes(topology: Path, bindings: list[str], description: str) -> bytes:
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(tree.getroot()) + b"\n"
 
 
-def _members(name: str, entry: dict, fmu_paths: list[Path]) -> dict[str, bytes]:
-    root = ssp_dir()
+def _members(name: str, entry: dict, fmu_paths: list[Path], root: Path) -> dict[str, bytes]:
     topology = root / entry["system"]
     by_file = {p.name: p for p in fmu_paths}
     components = {c.get("name"): by_file[Path(c.get("source")).name]
@@ -159,7 +188,8 @@ def package(ssp_path: Path | str, fmu_paths: list[Path], *, force: bool = False,
     Parameters
     ----------
     ssp_path : path
-        ``ssp/<scenario>.ssp`` of this project.
+        ``<scenario>.ssp`` in :func:`ssp_dir`, or beside a ``scenarios.json``
+        naming it (then packaged from that folder's sources).
     fmu_paths : list of Path
         The built FMUs (see ``cosim.rig.build.build_all``).
     force : bool
@@ -168,14 +198,16 @@ def package(ssp_path: Path | str, fmu_paths: list[Path], *, force: bool = False,
         Called with one line when an archive is written.
     """
     ssp_path = Path(ssp_path)
-    scenarios = load_scenarios()
+    sources = _sources_of(ssp_path) or source_dir()
+    scenarios = load_scenarios(sources)
     if ssp_path.stem not in scenarios:
-        raise ValueError(f"{ssp_path}: no scenario {ssp_path.stem!r} in ssp/scenarios.json; "
-                         f"known: {', '.join(sorted(scenarios))}")
-    members = _members(ssp_path.stem, scenarios[ssp_path.stem], fmu_paths)
+        raise ValueError(f"{ssp_path}: no scenario {ssp_path.stem!r} in "
+                         f"{sources / _SCENARIO_TABLE}; known: {', '.join(sorted(scenarios))}")
+    members = _members(ssp_path.stem, scenarios[ssp_path.stem], fmu_paths, sources)
     digest = _hash(members)
     if force or _stored_hash(ssp_path) != digest:
         members[_HASH_MEMBER] = digest
+        ssp_path.parent.mkdir(parents=True, exist_ok=True)
         write_deterministic_zip(ssp_path, members)
         if report:
             report(f"packaged {ssp_path}")
@@ -183,6 +215,6 @@ def package(ssp_path: Path | str, fmu_paths: list[Path], *, force: bool = False,
 
 
 def package_all(fmu_paths: list[Path], *, force: bool = False, report=None) -> list[Path]:
-    """Package every scenario of ``ssp/scenarios.json``; returns the archive paths."""
+    """Package every scenario of :func:`source_dir` into :func:`ssp_dir`; returns the paths."""
     return [package(ssp_dir() / f"{name}.ssp", fmu_paths, force=force, report=report)
             for name in load_scenarios()]
