@@ -5,7 +5,7 @@ Runs the RPBC topology of an archive (default ``ssp/rpbc_backlash.ssp``) for
 records the arguments of every component call, then replays each call stream
 alone and prints the mean cost per call in microseconds:
 
-    /work/main/.venv/bin/python benchmarks/components_bench.py [ssp] [--duration 2]
+    python benchmarks/components_bench.py [ssp] [--duration 2]
 
 ``--save FILE`` also writes the loop's trajectory (``.npz``: time, plant state,
 drive efforts, voltages) so that two versions of the components can be compared.

@@ -8,8 +8,8 @@ equations hold in both unit systems; "force" below means force or torque.
 
 Model
 -----
-Servo amplifier in torque mode (MR-J3-A TC input, ``research/parameters.md``
-sections 4 and 8)::
+Servo amplifier in torque mode (MR-J3-A TC input, ``docs/parameters.md``
+sections 1 and 3)::
 
     u_applied  = sat(u, u_max) = clip(u, -u_max, +u_max)
     effort_cmd = gain * u_applied
@@ -35,8 +35,8 @@ is never less than the rate of its stored energy ``mesh_stiffness * p**2 / 2``.
 
 Optional worm-gear back-drive friction: a Coulomb friction on the drive side
 proportional to the transmitted force, ``backdrive_friction * |F_mesh|``,
-opposing ``v_drive`` (regularised with tanh). ``research/feasibility.md``
-(section 5, rows "worm back-drive friction") found it unnecessary, so it
+opposing ``v_drive`` (regularised with tanh). The feasibility study
+(``docs/feasibility.md`` section 3) found it unnecessary, so it
 defaults to 0.
 
 Ideal drive: with ``backlash == 0`` and ``drive_inertia == 0`` the drive has
@@ -53,8 +53,8 @@ the step, ``impulse / h``. The plant holds this effort over its next step, so
 the impulse the load receives equals the impulse the drive gave away:
 momentum is exchanged consistently, whatever the substep.
 
-Nominal values (``research/parameters.md`` section 8, ``feasibility.md``
-section 6, recommendation 4): hip drive K_a1 = 321.5 N/V, +-8 V, ideal; thigh
+Nominal values (``docs/parameters.md`` section 3, ``docs/feasibility.md``
+section 3): hip drive K_a1 = 321.5 N/V, +-8 V, ideal; thigh
 drive K_a2 = 18.85 N*m/V, +-10 V; for the backlash scenario 0.75 deg total,
 mesh 5e4 N*m/rad and 100 N*m*s/rad, drive inertia J_m r^2 = 0.64 kg*m^2.
 """
@@ -117,14 +117,14 @@ class ActuatorParameters:
         Drive-side viscous damping, N*s/m or N*m*s/rad, >= 0. Default 0.
     mesh_stiffness : float, optional
         Contact stiffness of the engaged mesh, N/m or N*m/rad, > 0.
-        Default 5e4 (``feasibility.md``, thigh drive, N*m/rad).
+        Default 5e4 (``docs/feasibility.md``, thigh drive, N*m/rad).
     mesh_damping : float, optional
         Contact damping of the engaged mesh, N*s/m or N*m*s/rad, >= 0.
-        Default 100 (``feasibility.md``, thigh drive, N*m*s/rad).
+        Default 100 (``docs/feasibility.md``, thigh drive, N*m*s/rad).
     backdrive_friction : float, optional
         Worm-gear back-drive friction coefficient, ratio of the Coulomb
         friction on the drive to the transmitted force, in [0, 1).
-        Default 0 (``feasibility.md`` found it unnecessary).
+        Default 0 (``docs/feasibility.md`` found it unnecessary).
     """
 
     gain: float
@@ -158,18 +158,18 @@ class ActuatorParameters:
         return self.backlash == 0.0 and self.drive_inertia == 0.0
 
 
-#: Vertical ballscrew drive, ideal (``parameters.md`` section 8: K_a1, +-8 V).
+#: Vertical ballscrew drive, ideal (``docs/parameters.md`` section 3: K_a1, +-8 V).
 #: Its mesh values (proposed; used only once backlash or inertia is set) give
 #: the same mesh frequency and damping rate against the reflected m0 = 48 kg
 #: as the thigh setting against 0.64 kg*m^2: 3.75e6 N/m and 7.5e3 N*s/m.
 HIP_DRIVE = ActuatorParameters(gain=321.5, u_max=8.0,
                                mesh_stiffness=3.75e6, mesh_damping=7.5e3)
 
-#: Thigh worm-gear drive, ideal (``parameters.md`` section 8: K_a2, +-10 V).
+#: Thigh worm-gear drive, ideal (``docs/parameters.md`` section 3: K_a2, +-10 V).
 THIGH_DRIVE = ActuatorParameters(gain=18.85, u_max=10.0)
 
 #: Thigh drive with the backlash that reproduces the paper's Fig. 12
-#: (``feasibility.md`` section 6, recommendation 4): 0.75 deg total gap,
+#: (``docs/feasibility.md`` section 3, setting 4): 0.75 deg total gap,
 #: J_m r^2 = 1e-4 * 80^2 = 0.64 kg*m^2 moved out of the plant.
 THIGH_DRIVE_BACKLASH = replace(
     THIGH_DRIVE, backlash=math.radians(0.75), drive_inertia=0.64,

@@ -25,7 +25,7 @@ M a + C(q, qd) (v1, v2, v3) + g + B_a v + F_fa, B_a = diag(0, b),
 F_fa = (f sign(q1_dot), 0); the RPBC passes v3 = q3_dot and a3 = the knee
 acceleration estimate.
 
-Appendix misprints (research/parameters.md section 2) and the version used here:
+Appendix misprints (docs/model.md section 2) and the version used here:
 
 * Y1(5) printed sign(q1); the code uses **sign(q1_dot)** (the paper's own F_fa).
 * Y2(4) printed ``... + q3_dot v2 sin(q3)``; the code uses **- q3_dot v2 sin(q3)**

@@ -3,7 +3,7 @@
 The paper (Richter & Simon, JDSMC 2014, Sec. 5) drives the robot with hip
 and thigh trajectories of normal human walking (van den Bogert's data, its
 ref. [15]). The built-in cycle here is the Fourier fit (8 harmonics) of a
-public treadmill trial by the same lab, ``research/parameters.md`` section 6:
+public treadmill trial by the same lab, ``docs/parameters.md`` section 5:
 
     csu-hmc/GaitAnalysisToolKit, gaitanalysis/octave/2d_inverse_dynamics/
     test/rawdata.txt (subject 7 of the HBM paper), Apache License 2.0,
@@ -15,7 +15,7 @@ greater trochanter height about its mean (positive up, range 37.2 mm); the
 thigh angle is measured from the vertical, flexion positive (the paper's q2v,
 from -9.0 to +23.6 deg, range 32.6 deg).
 
-Robot coordinates (``research/parameters.md`` section 1: z0 points down, so
+Robot coordinates (``docs/conventions.md`` sections 1 and 3: z0 points down, so
 q1 is positive DOWN, and q2 is measured from the horizontal)::
 
     q1 = hip_offset - hip_scale * r(t) * (dz(phi) - mean dz)          [m]
@@ -59,7 +59,7 @@ __all__ = [
 #: Fundamental of the paper's gait, Hz (Sec. 5: 0.87 Hz at 2.6 mph).
 PAPER_STRIDE_FREQUENCY = 0.87
 
-#: Harmonics of every fitted profile (``parameters.md`` section 6: 8
+#: Harmonics of every fitted profile (``docs/parameters.md`` section 5: 8
 #: harmonics leave 0.045 mm and 0.031 deg rms on the built-in cycle).
 N_HARMONICS = 8
 
@@ -111,12 +111,12 @@ _THIGH_COS, _THIGH_SIN = _series(
     (10.192, 15.425, -3.883, -0.045, 0.002, -0.017, 0.161, 0.081, 0.090),
     (-3.515, -0.131, 1.838, 0.105, 0.296, 0.119, -0.030, -0.010), _DEG)
 
-#: Built-in normal walk (``research/parameters.md`` section 6, Fourier table,
-#: fitted to csu-hmc/GaitAnalysisToolKit rawdata.txt, Apache-2.0).
+#: Built-in normal walk (``docs/parameters.md`` section 5, Fourier fit
+#: to csu-hmc/GaitAnalysisToolKit rawdata.txt, Apache-2.0).
 NORMAL_WALK = GaitProfile(
     _HIP_COS, _HIP_SIN, _THIGH_COS, _THIGH_SIN,
     "csu-hmc/GaitAnalysisToolKit rawdata.txt (subject 7, Apache-2.0), "
-    "Fourier fit of research/parameters.md section 6")
+    "Fourier fit, docs/parameters.md section 5")
 
 
 @dataclass(frozen=True)
@@ -129,7 +129,7 @@ class GaitParameters:
         Duration of one gait cycle, s, > 0. Default 1/0.87 (paper, Sec. 5).
     hip_offset : float, optional
         q1 about which the hip oscillates (the operator's manual bias of the
-        vertical stage), m. Default 0.064 (``feasibility.md``: 1000 N peak
+        vertical stage), m. Default 0.064 (``docs/feasibility.md``: 1000 N peak
         ground force with belt_z = 0.95 m at thigh_scale 1).
     thigh_offset : float, optional
         Added to the thigh angle from the vertical, rad. Default 0.
@@ -354,7 +354,7 @@ def load_gait_profile(path: str | Path) -> GaitProfile:
     (cycle fraction from 0 to 1, strictly increasing, first row 0, last row 1
     closing the cycle), the hip vertical displacement dz in mm (positive up)
     and the thigh angle from the vertical in deg (flexion positive), the
-    layout of the table in ``research/parameters.md`` section 6. Blank lines
+    layout of the 2 % table in ``tests/components/test_gait.py``. Blank lines
     and lines starting with ``#`` are skipped.
 
     Parameters

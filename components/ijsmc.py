@@ -27,7 +27,7 @@ and never leaves it; inside it, |s| ultimately stays below phi D / eta.
 Channels and signs. Channel 1 controls the hip slide q1 (m, positive down),
 channel 2 the thigh angle q2 (rad, from the horizontal, positive down). Both
 act on the interface coordinate directly: the drives produce the generalized
-forces F1 = ka1 u1 along +q1 and tau2 = ka2 u2 along +q2 (DESIGN.md, Plant:
+forces F1 = ka1 u1 along +q1 and tau2 = ka2 u2 along +q2 (docs/architecture.md, Plant:
 "F1 and tau2 are generalized forces along +q1 and +q2"; Eq. (1) has K_a u_a on
 its right-hand side), so k > 0 means that a positive voltage accelerates the
 coordinate in its positive direction, as Eq. (21) requires. Gravity (along
@@ -39,7 +39,7 @@ Units: the paper's constants in SI
 The paper (Sec. 5.2) identifies the constants of Eq. (21) as J1 = 1, b1 = 44.4,
 k1 = 1610 (vertical) and J2 = 1, b2 = 6.5, k2 = 10 (rotary), with the gains
 eta1 = 1e4, lambda1 = 90, phi1 = 166 and eta2 = 50, lambda2 = 10, phi2 = 0.5.
-The units it prints are not consistent; `research/parameters.md` (section 3)
+The units it prints are not consistent; `docs/controllers.md` (section 3)
 shows that only one reading is physical: J = 1 is a normalisation (so b means
 b/J in 1/s and k means k/J), the vertical variable is the **ballscrew motor
 angle** theta1 in rad and the rotary variable is the **thigh angle** q2 in rad.
@@ -258,7 +258,7 @@ def smc_voltage(
 class IjsmcParameters:
     """IJ-SMC parameters in the SI units of the FMI interface.
 
-    Field names are the IJSMC FMU's parameter names (DESIGN.md). Channel 1 is
+    Field names are the IJSMC FMU's parameter names (docs/architecture.md). Channel 1 is
     the hip slide in m of q1, channel 2 the thigh angle in rad of q2.
     Defaults are the paper's Sec. 5.2 values, channel 1 converted from motor
     rad to metres as derived in the module docstring.

@@ -1,11 +1,11 @@
 """Physical parameters of the prosthesis test robot plant (robot + passive knee + treadmill).
 
 The field names of :class:`PlantParameters` are the FMI parameter names of the
-Plant FMU (``DESIGN.md``, "Plant"): SSV files and other tools rely on them.
+Plant FMU (``docs/architecture.md``, "Plant"): SSV files and other tools rely on them.
 All values are SI: m, rad, s, kg, N.
 
-Sources (``research/parameters.md`` section 8, ``research/feasibility.md``
-section 6): the paper (Richter & Simon, JDSMC 2014) gives the gear ratio, the
+Sources (``docs/parameters.md`` section 2, ``docs/feasibility.md``
+section 3): the paper (Richter & Simon, JDSMC 2014) gives the gear ratio, the
 knee damper coefficients (1.57 / 0.533 N*s/mm), the belt speed (2.6 mph) and the
 structure of the model; the masses, lengths and inertias of refs. [9, 10] were
 not available, so those values are *proposed* estimates. ``PARAMETER_SOURCES``
@@ -170,7 +170,7 @@ class PlantParameters:
 
 NOMINAL_PLANT: PlantParameters = PlantParameters().validated()
 
-_PROPOSED = "proposed: refs. [9,10] not available (research/parameters.md s. 8)"
+_PROPOSED = "proposed: refs. [9,10] not available (docs/parameters.md s. 2)"
 
 PARAMETER_SOURCES: dict[str, str] = {
     "m0": "derived: J_vert (2 pi / lead)^2, lead 12.7 mm (paper), J_vert 1.96e-4 kg m^2 (datasheet + proposed)",
@@ -185,24 +185,24 @@ PARAMETER_SOURCES: dict[str, str] = {
     "Jm": "proposed: typical NEMA-34 rotor, RP34 datasheet value not found",
     "gear_ratio": "paper: 80:1 worm gear (Sec. 2)",
     "g": "paper: standard gravity",
-    "f": "proposed: slide Coulomb friction (research/parameters.md s. 8)",
+    "f": "proposed: slide Coulomb friction (docs/parameters.md s. 2)",
     "b": "derived: (b2/J2) J2_eff = 6.5 x 1.885, identified rotary constants (paper Sec. 5.2)",
     "b_slide": "derived: lumped c_v = (b1/J1) M_eq = 44.4 x 98.8 (paper Sec. 5.2)",
     "b_flex": "paper: 1.57 N s/mm, Mauch setting 7 (Sec. 5)",
     "b_ext": "paper: 0.533 N s/mm, Mauch setting 2 (Sec. 5)",
     "o_d": _PROPOSED,
     "r_d": _PROPOSED,
-    "knee_stop_stiffness": "proposed: research/feasibility.md s. 6 scenario default",
-    "knee_stop_damping": "proposed: research/feasibility.md s. 6 scenario default",
+    "knee_stop_stiffness": "proposed: docs/feasibility.md s. 3 scenario default",
+    "knee_stop_damping": "proposed: docs/feasibility.md s. 3 scenario default",
     "l_cx": _PROPOSED + "; knee to sole 0.47 m",
     "l_cy": _PROPOSED + "; contact point forward of the shank axis",
     "belt_z": "proposed: hip zero 0.95 m above the belt, foot 50 mm clear with the leg hanging",
-    "belt_stiffness": "proposed: k_c, 1000 N at 20 mm (research/parameters.md s. 8)",
-    "belt_damping": "proposed: c_c (research/parameters.md s. 8)",
+    "belt_stiffness": "proposed: k_c, 1000 N at 20 mm (docs/parameters.md s. 2)",
+    "belt_damping": "proposed: c_c (docs/parameters.md s. 2)",
     "belt_speed": "paper: 2.6 mph = 1.16 m/s (Sec. 5)",
-    "belt_friction": "proposed: mu = 0.5, research/feasibility.md s. 6 (mu = 0 sends the knee to 108 deg)",
+    "belt_friction": "proposed: mu = 0.5, docs/feasibility.md s. 3 (mu = 0 sends the knee to 108 deg)",
     "slide_friction_velocity": "proposed: regularisation of sign(q1_dot), small against the 0.24 m/s hip speed",
-    "belt_friction_velocity": "proposed: regularisation used in research/feasibility.md s. 7",
+    "belt_friction_velocity": "proposed: regularisation used in docs/feasibility.md s. 1",
     "q1_start": "proposed: foot 50 mm above the belt with the leg hanging",
     "q2_start": "proposed: thigh hanging straight down (pi/2)",
     "q3_start": "proposed: knee straight",

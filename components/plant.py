@@ -1,4 +1,4 @@
-"""The plant: robot + passive knee prosthesis + treadmill (DESIGN.md "Plant"), Eq. (1)-(3).
+"""The plant: robot + passive knee prosthesis + treadmill (docs/architecture.md "Plant"), Eq. (1)-(3).
 
 State x = [q1, q2, q3, q1_dot, q2_dot, q3_dot] (m, rad, rad, m/s, rad/s, rad/s),
 input u = [F1, tau2]: generalized forces along +q1 (N, down) and +q2 (N*m).
@@ -24,8 +24,8 @@ Equations of motion, Eq. (1) with every term on the left::
 Integration (:class:`PlantIntegrator`). The stiff part of this model is the
 regularised belt friction: its slope mu F_e / v_b (about 1e4 N*s/m at 1000 N)
 through a lever of up to 0.9 m on a small inertia has eigenvalues near
--1e4 1/s, which limits explicit RK4 to 25-50 us steps (research/feasibility.md
-s. 7). The integrator therefore splits it off (Strang splitting): a half step of
+-1e4 1/s, which limits explicit RK4 to 25-50 us steps (docs/model.md
+s. 5). The integrator therefore splits it off (Strang splitting): a half step of
 the friction flow, a classical RK4 step of everything else, another half step of
 the friction flow. With q, F_e and J_x frozen, the friction flow moves the
 velocities along M^{-1} J_x^T and the relative slip obeys the scalar ODE
@@ -58,7 +58,7 @@ _SATURATED_SLIP = 30.0
 
 @dataclass(frozen=True)
 class PlantOutputs:
-    """Outputs of the plant at one state (DESIGN.md Plant outputs besides the state).
+    """Outputs of the plant at one state (docs/architecture.md, Plant outputs besides the state).
 
     Attributes
     ----------

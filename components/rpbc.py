@@ -29,7 +29,7 @@ regressor through Y2(6) = v2, with b = Theta20(6).
 
 Measured disturbance (Eq. (1), (4)). J_e^T F_e stands on the LEFT of Eq. (1),
 with F_e = (0, 0, Fe) and Fe >= 0 the measured vertical ground reaction
-magnitude (``research/parameters.md`` section 1): the ground pushes the foot
+magnitude (``docs/conventions.md`` section 2): the ground pushes the foot
 up, i.e. along -z (z is down), so its generalized force on the right-hand side
 is -J_e^T (0, 0, Fe); moved to the left it is +J_e^T F_e. Its actuated part is
 F_a = Fe (J_e(3,1), J_e(3,2)) = Fe (1, x_LC), x_LC the contact point's lever

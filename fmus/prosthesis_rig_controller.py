@@ -2,7 +2,7 @@
 
 A helper module (no ``MODEL_NAME``): the build bundles it into every FMU.
 
-Sampled data and timing (DESIGN.md): at initialization the outputs are computed
+Sampled data and timing (docs/architecture.md, section 3): at initialization the outputs are computed
 from the initial inputs, so their InitialUnknowns depend on every input;
 ``doStep(t, h)`` samples the inputs set before the call (with the master's
 Gauss-Seidel order gait, drives, plant, controller they belong to t + h) when a

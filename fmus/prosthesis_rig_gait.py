@@ -1,8 +1,8 @@
 """GaitReference FMU: hip and thigh references of normal walking.
 
 Physics in ``components.gait`` (built-in cycle: csu-hmc/GaitAnalysisToolKit
-treadmill trial, Apache-2.0, Fourier fit of ``research/parameters.md``
-section 6).  The outputs depend on time only (no inputs): after
+treadmill trial, Apache-2.0, Fourier fit of ``docs/parameters.md``
+section 5).  The outputs depend on time only (no inputs): after
 ``doStep(t, h)`` they are the reference at ``t + h``, after initialization
 the reference at the start time.  ``profile`` names a user's CSV cycle
 (see ``components.gait.load_gait_profile``; relative paths are taken from

@@ -2,7 +2,7 @@
 
 Adapter in ``prosthesis_rig_actuator``; physics in ``components.actuator``.
 Defaults: the ideal hip drive, K_a1 = 321.5 N/V, +-8 V
-(``research/parameters.md`` section 8).
+(``docs/parameters.md`` section 3).
 """
 
 from prosthesis_rig_actuator import LINEAR_UNITS, ActuatorSlave, actuator_variables

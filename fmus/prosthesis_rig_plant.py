@@ -1,4 +1,4 @@
-"""Plant FMU: robot + passive knee prosthesis + treadmill (DESIGN.md "Plant").
+"""Plant FMU: robot + passive knee prosthesis + treadmill (docs/architecture.md "Plant").
 
 Physics in ``components.plant`` (Eq. (1)-(3), Appendix). Inputs F1 and tau2 are
 generalized forces along +q1 (down) and +q2, held over each communication step;

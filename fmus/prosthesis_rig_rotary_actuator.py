@@ -2,8 +2,8 @@
 
 Adapter in ``prosthesis_rig_actuator``; physics in ``components.actuator``.
 Defaults: the ideal thigh drive, K_a2 = 18.85 N*m/V, +-10 V
-(``research/parameters.md`` section 8), with the backlash scenario's mesh
-(5e4 N*m/rad, 100 N*m*s/rad, ``research/feasibility.md``) ready for when
+(``docs/parameters.md`` section 3), with the backlash scenario's mesh
+(5e4 N*m/rad, 100 N*m*s/rad, ``docs/feasibility.md``) ready for when
 ``backlash`` and ``drive_inertia`` are set.
 """
 

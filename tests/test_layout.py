@@ -192,8 +192,10 @@ def test_the_dependency_scan_sees_third_party_imports():
 # ---------------------------------------------------------------------------
 
 #: Pointers to the design and research notes that live outside the repository.
-_OUTSIDE = re.compile(r"research/|DESIGN\.md|shared/|\.\./shared|/work/|seeds/"
-                      r"|(?<![\w/])(?:parameters|feasibility|interop|cosim-anchors)\.md")
+_OUTSIDE = re.compile(r"research/|DESIGN\.md|shared/|/work/|seeds/|STYLE\.md|PREAMBLE\.md")
+#: A note by name (``feasibility.md``): fine only where it resolves inside the repository.
+_NOTE = re.compile(r"[\w./-]*\b(?:parameters|feasibility|interop|cosim-anchors|model"
+                   r"|conventions|controllers|metrics|architecture)\.md")
 _TEXT_SUFFIXES = {".py", ".md", ".json", ".ssd", ".ssv", ".toml", ".c", ".txt", ".cfg", ""}
 
 
@@ -201,13 +203,21 @@ def _text_files() -> list[Path]:
     return [p for p in _ALL_FILES if p.suffix in _TEXT_SUFFIXES and p.name != Path(__file__).name]
 
 
+def _outside_references(path: Path, text: str) -> list[str]:
+    """The references in ``text`` (of the file ``path``) that leave the repository."""
+    found = [m.group() for m in _OUTSIDE.finditer(text)]
+    for m in _NOTE.finditer(text):
+        if not ((path.parent / m.group()).is_file() or (ROOT / m.group()).is_file()):
+            found.append(m.group())
+    return found
+
+
 def test_no_file_refers_outside_the_repository():
     hits = []
     for path in _text_files():
         for number, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
-            for match in _OUTSIDE.finditer(line):
-                if not line[:match.start()].endswith("docs/"):
-                    hits.append(f"{path.relative_to(ROOT)}:{number}: {line.strip()}")
+            if _outside_references(path, line):
+                hits.append(f"{path.relative_to(ROOT)}:{number}: {line.strip()}")
     assert not hits, "\n".join(hits)
 
 
@@ -218,10 +228,11 @@ def test_docs_cited_in_the_code_exist():
     assert not {name for name in cited if not (ROOT / "docs" / name).is_file()}
 
 
-def test_outside_pattern_flags_what_it_should():
+def test_outside_references_are_recognised():
+    code = ROOT / "components" / "plant.py"
     for line in ("see research/parameters.md", "DESIGN.md, Plant", "feasibility.md s. 6",
-                 "/work/main/.venv/bin/python"):
-        assert _OUTSIDE.search(line), line
+                 "/work/main/.venv/bin/python", "docs/nowhere/model.md"):
+        assert _outside_references(code, line), line
     for line in ("docs/parameters.md section 2", "report.md", "README.md"):
-        match = _OUTSIDE.search(line)
-        assert match is None or line[:match.start()].endswith("docs/"), line
+        assert not _outside_references(code, line), line
+    assert not _outside_references(ROOT / "docs" / "model.md", "[parameters.md](parameters.md)")

@@ -12,7 +12,7 @@ down) and the peak is measured on short runs:
   peak reaches the target: this gives a bracket ``[lo, hi]`` with
   ``peak(lo) < target <= peak(hi)`` on the first crossing (with backlash the
   peak is not monotonic in the offset, so bisection alone can lock onto a
-  wrong branch, ``research/feasibility.md`` section 1);
+  wrong branch, ``docs/feasibility.md`` section 1);
 * bisection on that bracket, at most ``bisection_steps`` = 10 steps, stopped
   early once the peak is within ``tolerance`` (1 %) of the target.
 

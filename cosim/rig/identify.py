@@ -8,7 +8,7 @@ a time::
 and compares ``b/J`` and ``k/J`` with the paper's Sec. 5.2 constants (hip:
 J1 = 1, b1 = 44.4, k1 = 1610 with theta1 the ballscrew motor angle in rad,
 theta1 = q1 2 pi / 12.7 mm; thigh: J2 = 1, b2 = 6.5, k2 = 10 with theta2 the
-thigh angle in rad; ``research/parameters.md`` section 3).
+thigh angle in rad; ``docs/controllers.md`` section 3).
 
 Experiment (simulated rig, ``ssp/identify_hip.ssd``, ``ssp/identify_thigh.ssd``)
 ---------------------------------------------------------------------------

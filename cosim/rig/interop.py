@@ -18,7 +18,7 @@ plainly when that Python cannot serve a C host and why (a static build without
 ``libpython3.X.so``, a platform other than Linux, a glibc older than
 pythonfmu's binary needs).  ``cosim env`` prints it as shell ``export`` lines;
 ``cosim env -- TOOL ARGS`` runs TOOL with that environment and exits with its
-status.  See ``research/interop.md`` for the measurements behind each rule.
+status.  See ``docs/interop.md`` for the measurements behind each rule.
 """
 
 from __future__ import annotations

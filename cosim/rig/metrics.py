@@ -12,7 +12,7 @@ Window
     Every metric is taken over ``t >= t_w`` with
     ``t_w = min(WINDOW_START, t_end / 2)``, ``WINDOW_START = 4 s``: the 1 s
     amplitude ramp of the reference plus about 2.6 strides (0.87 Hz) of
-    settling, as in ``research/feasibility.md``.  Runs shorter than 8 s use
+    settling, as in ``docs/feasibility.md``.  Runs shorter than 8 s use
     their second half.
 Tracking
     ``rms_q1_mm = 1e3 sqrt(mean((q1 - q1_ref)^2))`` with the plant's q1, and

@@ -19,7 +19,7 @@ for each communication step ``[t_k, t_k + h]``
    state and ``Fe`` at ``t_k + h``, and holds its voltages.
 
 Parameters come as ``{instance: {variable: value}}`` with the FMU variable
-names of DESIGN.md; :func:`parameters_from_ssp` reads them from an archive
+names of docs/architecture.md; :func:`parameters_from_ssp` reads them from an archive
 (FMU start values overridden by the SSD's bindings, resolved by
 :func:`cosim.plan.make_plan`), without instantiating any FMU.
 """

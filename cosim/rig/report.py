@@ -315,7 +315,7 @@ _LIMITS_TEXT = """\
 * **Point-foot contact: the stance is short and late.** With a rigid point foot
   the foot touches the belt only while the leg is nearly vertical (about 28-55 %
   of the cycle, peak near 45-50 %), not the heel strike at 0 % and the ~60 %
-  stance of Figs. 7 and 10 (`research/feasibility.md`, finding 4). The *peak*
+  stance of Figs. 7 and 10 (`docs/feasibility.md`, finding 4). The *peak*
   of 1000 N and the knee range are reproduced, the *shape and timing* of the
   ground force are not; that needs a rollover (curved-foot) contact model.
 * **Absolute chatter values are not comparable with Table 1.** Ours is the rms

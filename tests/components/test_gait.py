@@ -10,7 +10,7 @@ from components.gait import (NORMAL_WALK, GaitParameters, GaitReference, load_ga
 
 PERIOD = 1.0 / 0.87
 
-# research/parameters.md section 6 table (GaitAnalysisToolKit trial, Apache-2.0):
+# The 2 % table of the built-in cycle (docs/parameters.md section 5; GaitAnalysisToolKit trial, Apache-2.0):
 # hip dz (mm, up) and thigh (deg from vertical) every 2 % of the cycle, 0..100 %.
 TABLE_HIP_MM = (
     -13.9, -13.8, -12.1, -9.2, -6.0, -2.9, -0.2, 2.4, 4.9, 7.3, 9.5, 11.2, 12.2, 12.6, 12.4,
@@ -36,7 +36,7 @@ def _thigh_deg(sample):
 def test_builtin_cycle_reproduces_the_published_table():
     params = GaitParameters(ramp_time=0.0)
     sample = GaitReference(params).evaluate(np.array(TABLE_PHASE) * PERIOD)
-    # parameters.md: 8-harmonic residual max 0.11 mm and 0.09 deg (plus table rounding)
+    # docs/parameters.md: 8-harmonic residual max 0.11 mm and 0.09 deg (plus table rounding)
     assert np.max(np.abs(_hip_mm(sample, params) - TABLE_HIP_MM)) < 0.15
     assert np.max(np.abs(_thigh_deg(sample) - TABLE_THIGH_DEG)) < 0.12
 

@@ -6,7 +6,7 @@ PYTHONPATH).  It runs the FMI 2.0 co-simulation call sequence and prints the
 outputs as CSV; ``fmpy_host.py`` runs the same sequence through fmpy's
 FMU2Slave, and the two must agree to round-off.
 
-pythonfmu 0.7.0 corrupts the heap while the process exits (research/interop.md,
+pythonfmu 0.7.0 corrupts the heap while the process exits (docs/interop.md,
 "Crash at host exit"): here the C host aborts in exit-time destructors for
 GaitReference, Plant, RPBC, IJSMC and every whole system, after every FMI call
 has returned and every instance was freed.  So the exit status is checked

@@ -1,7 +1,7 @@
 """All FMUs, two instances each, in one process give the results they give alone.
 
 pythonfmu runs every FMU of a process in one interpreter with one
-``sys.modules`` (research/interop.md, "One interpreter, one module cache"):
+``sys.modules`` (docs/interop.md, "One interpreter, one module cache"):
 scripts or bundled modules with the same name would collide, and shared
 module state would couple instances.  Each FMU is run alone in a fresh Python
 process (fmpy), once per input signal; then all of them, two instances each
