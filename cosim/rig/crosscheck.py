@@ -285,7 +285,7 @@ def register(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("dir", type=Path, help="root folder of the Cross-Check tree")
     parser.add_argument("--fmu-dir", type=Path, default=None,
-                        help="where the FMUs are built (default: build/fmus)")
+                        help="where the FMUs are built (default: as `cosim build`, see its --help)")
     parser.set_defaults(handler=run_crosscheck_command)
 
 

@@ -172,3 +172,23 @@ def test_identify_simulated_rig_end_to_end(tmp_path):
         assert abs(entry["error_percent"]["k"]) < 15.0, f"{channel} k/J within 15 % of the paper"
         assert entry["fit"] >= 90.0, f"{channel} validation fit"
         assert all(Path(p).is_file() for p in entry["plots"])
+
+
+def test_identification_archive_builds_are_byte_identical(tmp_path):
+    """Two builds give the same bytes, whatever the time stamps of the files they pack."""
+    import os
+    import zipfile
+
+    from cosim.rig.identify import build_fmus, build_system
+
+    first = build_system("thigh", tmp_path / "a")  # builds its own FMUs
+    fmus = build_fmus(tmp_path / "fmus")
+    day_ago = first.stat().st_mtime - 86400.0
+    for fmu in fmus:
+        os.utime(fmu, (day_ago, day_ago))
+    second = build_system("thigh", tmp_path / "b", fmus)
+    assert first.read_bytes() == second.read_bytes()
+    with zipfile.ZipFile(second) as archive:
+        names = archive.namelist()
+    assert names == sorted(names) and "SystemStructure.ssd" in names
+    assert {f"resources/{f.name}" for f in fmus} <= set(names)
