@@ -79,6 +79,7 @@ def test_wheel_ships_the_build_sources_and_no_fmus_package(installed):
 def test_every_declared_package_and_module_imports(installed):
     _, python, site, _ = installed
     script = ("import pkgutil, importlib, cosim, components\n"
+              "import cosim.rig.sources  # the data-only package of pyproject.toml\n"
               "mods = ['components', 'cosim']\n"
               "for pkg in (cosim, components):\n"
               "    mods += [m.name for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + '.')]\n"
