@@ -3,17 +3,25 @@
 Sources, all under ``ssp/``:
 
 * ``rpbc.ssd`` and ``smc.ssd``: one topology per controller (schema-valid SSDs);
-* ``parameters/*.ssv``: parameter sets shared by scenarios;
-* ``scenarios.json``: each scenario's topology, the parameter sets it binds (in
-  order: later ones win), its own parameter values, and the seeded factors of
-  the off-nominal controller models.
+* ``parameters/*.ssv``: parameter sets shared by scenarios, with names of the
+  form ``component.variable``;
+* ``scenarios.json``: each scenario's topology, the parameter sets it uses (in
+  order: later ones win), its own parameter values, the seeded factors of the
+  off-nominal controller models, and the stepping its findings need.
 
 :func:`package` writes ``ssp/<scenario>.ssp`` (SSP 1.0 layout: the SSD as
-``SystemStructure.ssd`` at the root, FMUs and .ssv files under ``resources/``)
-with the scenario's ParameterBindings added at system level, the last one
-being the generated ``resources/scenario.ssv``.  Archives are deterministic and
-carry the hash of everything they were made from, so :func:`package` rebuilds
-only what is stale.
+``SystemStructure.ssd`` at the root, FMUs and .ssv files under ``resources/``).
+The scenario's values are resolved here, once, into one parameter set per
+component, ``resources/parameters/<component>.ssv``, with plain variable names,
+bound by a ParameterBinding on that component: the form every SSP 1.0 master
+applies (libcosim reads bindings only on components; a system-level binding
+with dotted names is silently ignored there).  Each parameter's
+``description`` names where its value came from.  A scenario whose findings
+hold only under one stepping algorithm says so in a root-level annotation of
+type :data:`FINDINGS_ANNOTATION` (``cosim info`` prints it).
+
+Archives are deterministic and carry the hash of everything they were made
+from, so :func:`package` rebuilds only what is stale.
 """
 
 from __future__ import annotations
@@ -25,19 +33,24 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from cosim.rig.build import project_root
+from cosim.ssp import read_ssv
 from cosim.rig.zipfiles import write_deterministic_zip
 
 __all__ = ["ssp_dir", "load_scenarios", "is_project_system", "package", "package_all",
-           "scenario_parameters"]
+           "scenario_parameters", "FINDINGS_ANNOTATION"]
 
 _NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
     "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+    "rig": "urn:org.prosthesis-rig",
 }
 for _prefix, _uri in _NS.items():
     ET.register_namespace(_prefix, _uri)
+
+#: Annotation type (on the SSD root) of the stepping a scenario's findings need.
+FINDINGS_ANNOTATION = "org.prosthesis-rig.findings"
 
 _HASH_MEMBER = "extra/org.prosthesis-rig/source_hash.txt"
 
@@ -71,17 +84,18 @@ def _default_starts(fmu: Path) -> dict[str, str]:
     return starts
 
 
-def scenario_parameters(entry: dict, fmus: dict[str, Path]) -> dict[str, float]:
-    """The values of a scenario's own ``scenario.ssv``: ``parameters`` plus perturbed defaults.
-
-    Parameters
-    ----------
-    entry : dict
-        One scenario of ``scenarios.json``.
-    fmus : dict
-        Component name -> built FMU path (the perturbed component's defaults are read there).
-    """
-    values = {name: float(value) for name, value in entry.get("parameters", {}).items()}
+def _resolved_values(entry: dict, fmus: dict[str, Path]) -> dict[str, tuple[float, str]]:
+    """``component.variable`` -> (value, where it came from), later sources winning."""
+    values = {}
+    for ssv in entry.get("parameter_sets", []):
+        parameters, _ = read_ssv(ssp_dir() / "parameters" / ssv)
+        for param in parameters:
+            if param.type != "Real":
+                raise ValueError(f"ssp/parameters/{ssv}: parameter {param.name} is of type "
+                                 f"{param.type}; scenario sets hold Real values only")
+            values[param.name] = (float(param.value), f"ssp/parameters/{ssv}")
+    for name, value in entry.get("parameters", {}).items():
+        values[name] = (float(value), "ssp/scenarios.json parameters")
     perturb = entry.get("perturb")
     if perturb:
         component = perturb["component"]
@@ -90,50 +104,98 @@ def scenario_parameters(entry: dict, fmus: dict[str, Path]) -> dict[str, float]:
             if name not in starts:
                 raise ValueError(f"scenario perturbs {component}.{name}, which the FMU "
                                  f"{fmus[component].name} does not have")
-            values[f"{component}.{name}"] = float(starts[name]) * float(factor)
+            values[f"{component}.{name}"] = (
+                float(starts[name]) * float(factor),
+                f"ssp/scenarios.json perturb: default {starts[name]} times {factor}")
     return values
 
 
-def _ssv_bytes(name: str, values: dict[str, float]) -> bytes:
+def scenario_parameters(entry: dict, fmus: dict[str, Path]) -> dict[str, float]:
+    """Every parameter value a scenario sets, as ``component.variable`` -> value.
+
+    The parameter sets in order, then the scenario's ``parameters``, then its
+    perturbed defaults; a later source wins.
+
+    Parameters
+    ----------
+    entry : dict
+        One scenario of ``scenarios.json``.
+    fmus : dict
+        Component name -> built FMU path (the perturbed component's defaults are read there).
+    """
+    return {name: value for name, (value, _) in _resolved_values(entry, fmus).items()}
+
+
+def _by_component(values: dict[str, tuple[float, str]],
+                  components: dict[str, Path]) -> dict[str, dict[str, tuple[float, str]]]:
+    grouped: dict[str, dict[str, tuple[float, str]]] = {}
+    for name, value in values.items():
+        component, dot, variable = name.partition(".")
+        if not dot or component not in components:
+            raise ValueError(f"parameter {name!r} does not name a component of the system "
+                             f"(expected component.variable with one of "
+                             f"{', '.join(sorted(components))})")
+        grouped.setdefault(component, {})[variable] = value
+    return grouped
+
+
+def _ssv_bytes(name: str, values: dict[str, tuple[float, str]]) -> bytes:
     root = ET.Element(f"{{{_NS['ssv']}}}ParameterSet", {"version": "1.0", "name": name})
     params = ET.SubElement(root, f"{{{_NS['ssv']}}}Parameters")
     for key in sorted(values):
-        param = ET.SubElement(params, f"{{{_NS['ssv']}}}Parameter", {"name": key})
-        ET.SubElement(param, f"{{{_NS['ssv']}}}Real", {"value": repr(values[key])})
+        value, origin = values[key]
+        param = ET.SubElement(params, f"{{{_NS['ssv']}}}Parameter",
+                              {"name": key, "description": origin})
+        ET.SubElement(param, f"{{{_NS['ssv']}}}Real", {"value": repr(value)})
     ET.indent(root)
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root) + b"\n"
 
 
-def _ssd_bytes(topology: Path, bindings: list[str], description: str) -> bytes:
-    tree = ET.parse(topology)
-    system = tree.getroot().find("ssd:System", _NS)
-    system.set("description", description)
+def _bind(component: ET.Element, source: str) -> None:
+    """Add a ParameterBinding of ``source`` to a Component (after its Connectors)."""
     node = ET.Element(f"{{{_NS['ssd']}}}ParameterBindings")
-    for source in bindings:
-        ET.SubElement(node, f"{{{_NS['ssd']}}}ParameterBinding", {"source": source})
-    position = 1 if system.find("ssd:Connectors", _NS) is not None else 0
-    system.insert(position, node)
-    ET.indent(tree.getroot())
-    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(tree.getroot()) + b"\n"
+    ET.SubElement(node, f"{{{_NS['ssd']}}}ParameterBinding", {"source": source})
+    position = 1 if component.find("ssd:Connectors", _NS) is not None else 0
+    component.insert(position, node)
+
+
+def _annotate_stepping(root: ET.Element, stepping: dict) -> None:
+    """Root-level annotation: the stepping algorithm the scenario's findings need, and why."""
+    annotations = ET.SubElement(root, f"{{{_NS['ssd']}}}Annotations")
+    annotation = ET.SubElement(annotations, f"{{{_NS['ssc']}}}Annotation",
+                               {"type": FINDINGS_ANNOTATION})
+    ET.SubElement(annotation, f"{{{_NS['rig']}}}Findings",
+                  {"algorithm": stepping["algorithm"], "reason": stepping["reason"]})
+
+
+def _ssd_bytes(tree: ET.ElementTree, bindings: dict[str, str], description: str,
+               stepping: dict | None) -> bytes:
+    root = tree.getroot()
+    system = root.find("ssd:System", _NS)
+    system.set("description", description)
+    for component in system.iter(f"{{{_NS['ssd']}}}Component"):
+        if component.get("name") in bindings:
+            _bind(component, bindings[component.get("name")])
+    if stepping:
+        _annotate_stepping(root, stepping)
+    ET.indent(root)
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root) + b"\n"
 
 
 def _members(name: str, entry: dict, fmu_paths: list[Path]) -> dict[str, bytes]:
-    root = ssp_dir()
-    topology = root / entry["system"]
+    tree = ET.parse(ssp_dir() / entry["system"])
     by_file = {p.name: p for p in fmu_paths}
     components = {c.get("name"): by_file[Path(c.get("source")).name]
-                  for c in ET.parse(topology).getroot().iter(f"{{{_NS['ssd']}}}Component")}
+                  for c in tree.getroot().iter(f"{{{_NS['ssd']}}}Component")}
     members = {f"resources/{fmu.name}": fmu.read_bytes() for fmu in components.values()}
-    bindings = []
-    for ssv in entry.get("parameter_sets", []):
-        members[f"resources/{ssv}"] = (root / "parameters" / ssv).read_bytes()
-        bindings.append(f"resources/{ssv}")
-    values = scenario_parameters(entry, components)
-    if values:
-        members["resources/scenario.ssv"] = _ssv_bytes(name, values)
-        bindings.append("resources/scenario.ssv")
-    members["SystemStructure.ssd"] = _ssd_bytes(topology, bindings,
-                                                entry.get("description", name))
+    bindings = {}
+    grouped = _by_component(_resolved_values(entry, components), components)
+    for component, values in grouped.items():
+        source = f"resources/parameters/{component}.ssv"
+        members[source] = _ssv_bytes(f"{name}.{component}", values)
+        bindings[component] = source
+    members["SystemStructure.ssd"] = _ssd_bytes(tree, bindings, entry.get("description", name),
+                                                entry.get("stepping"))
     return members
 
 

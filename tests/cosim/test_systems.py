@@ -1,6 +1,7 @@
 """Our six scenario archives: packaging, and one end-to-end run of each."""
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -19,6 +20,7 @@ from cosim.results import read_csv
 
 SCENARIOS = sorted(systems.load_scenarios())
 SSD_NS = "{http://ssp-standard.org/SSP1/SystemStructureDescription}"
+SSV_NS = "{http://ssp-standard.org/SSP1/SystemStructureParameterValues}"
 
 
 @pytest.fixture(scope="module")
@@ -52,11 +54,80 @@ def test_archive_is_schema_valid_ssp_with_its_bindings(archives, name):
             if member.endswith(".ssv"):
                 doc = etree.fromstring(archive.read(member))
                 assert ssv_schema.validate(doc), (member, ssv_schema.error_log)
-    bindings = [b.get("source") for b in ET.fromstring(ssd).iter(f"{SSD_NS}ParameterBinding")]
-    expected = [f"resources/{s}" for s in entry["parameter_sets"]] + ["resources/scenario.ssv"]
-    assert bindings == expected, "the scenario's parameter sets, in order, then its own values"
-    sources = {c.get("source") for c in ET.fromstring(ssd).iter(f"{SSD_NS}Component")}
+    ssd_root = ET.fromstring(ssd)
+    assert not ssd_root.find(f"{SSD_NS}System").findall(f"{SSD_NS}ParameterBindings"), \
+        "no system-level bindings: libcosim ignores them"
+    sources = {c.get("source") for c in ssd_root.iter(f"{SSD_NS}Component")}
     assert sources <= set(names), "every FMU is inside the archive"
+
+
+def _component_bindings(path):
+    """component -> {variable: value} as bound on the components of an archive."""
+    with zipfile.ZipFile(path) as archive:
+        root = ET.fromstring(archive.read("SystemStructure.ssd"))
+        bound = {}
+        for component in root.iter(f"{SSD_NS}Component"):
+            for binding in component.iter(f"{SSD_NS}ParameterBinding"):
+                ssv = ET.fromstring(archive.read(binding.get("source")))
+                bound[component.get("name")] = {
+                    p.get("name"): float(p[0].get("value")) for p in ssv.iter(f"{SSV_NS}Parameter")}
+    return bound
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_every_value_is_bound_on_its_component_with_a_plain_name(archives, name):
+    components = {"controller": archives[1][0].parent
+                  / ("RPBC.fmu" if name.startswith("rpbc") else "IJSMC.fmu")}
+    expected = systems.scenario_parameters(systems.load_scenarios()[name], components)
+    bound = _component_bindings(archives[0][name])
+    flat = {f"{c}.{v}": value for c, values in bound.items() for v, value in values.items()}
+    assert flat == expected
+    assert all("." not in v for values in bound.values() for v in values)
+    assert bound["gait"]["thigh_scale"] == pytest.approx(47.0 / 32.6, rel=1e-12)
+
+
+def test_the_backlash_set_reaches_the_thigh_drive_and_the_plant(archives):
+    bound = _component_bindings(archives[0]["smc_backlash"])
+    assert bound["thigh_drive"]["backlash"] == pytest.approx(math.radians(0.75), rel=1e-12)
+    assert bound["plant"] == {"Jm": 0.0}, "the rotor inertia moves onto the drive side"
+    assert "thigh_drive" not in _component_bindings(archives[0]["smc_nominal"])
+
+
+def test_our_master_applies_component_and_system_level_bindings_alike(archives, tmp_path):
+    from cosim.master import load_system
+    from cosim.plan import make_plan
+
+    def assignments(path, work):
+        work.mkdir()
+        system = load_system(path, work)
+        plan = make_plan(system.ssd, system.interfaces)
+        return {(a.instance, a.variable): a.value for a in plan.assignments}
+
+    path = archives[0]["rpbc_offnominal"]
+    bound = _component_bindings(path)
+    with zipfile.ZipFile(path) as archive:
+        members = {m: archive.read(m) for m in archive.namelist()}
+    root = ET.fromstring(members["SystemStructure.ssd"])
+    for component in root.iter(f"{SSD_NS}Component"):
+        for node in component.findall(f"{SSD_NS}ParameterBindings"):
+            component.remove(node)
+    flat = {f"{c}.{v}": value for c, values in bound.items() for v, value in values.items()}
+    members["resources/system.ssv"] = systems._ssv_bytes(
+        "system", {k: (v, "test") for k, v in flat.items()})
+    system = root.find(f"{SSD_NS}System")
+    node = ET.Element(f"{SSD_NS}ParameterBindings")
+    ET.SubElement(node, f"{SSD_NS}ParameterBinding", {"source": "resources/system.ssv"})
+    system.insert(0, node)  # before Elements (the system has no Connectors)
+    members["SystemStructure.ssd"] = ET.tostring(root)
+    dotted = tmp_path / "dotted.ssp"
+    with zipfile.ZipFile(dotted, "w") as archive:
+        for member, data in members.items():
+            archive.writestr(member, data)
+    component_level = assignments(path, tmp_path / "a")
+    system_level = assignments(dotted, tmp_path / "b")
+    assert component_level == system_level
+    assert component_level[("controller", "theta10_1")] == pytest.approx(
+        flat["controller.theta10_1"], rel=0)
 
 
 def test_offnominal_controller_values_are_the_defaults_times_the_seeded_factors(archives):
