@@ -239,12 +239,18 @@ def shell_exports(env: HostEnvironment) -> str:
 
 
 def run_with_environment(command: list[str], env: HostEnvironment) -> int:
-    """Run ``command`` with the host environment and return its exit status."""
+    """Run ``command`` with the host environment and return its exit status.
+
+    A tool killed by signal N gives ``128 + N``, as a POSIX shell reports it
+    (134 for SIGABRT), not subprocess's ``-N`` (which an exit status would
+    wrap to ``256 - N``).
+    """
     try:
-        return subprocess.run(command, env=env.apply(), check=False).returncode
+        status = subprocess.run(command, env=env.apply(), check=False).returncode
     except FileNotFoundError:
         print(f"cosim: error: {command[0]}: command not found", file=sys.stderr)
         return 127
+    return 128 - status if status < 0 else status
 
 
 # ---------------------------------------------------------------------------

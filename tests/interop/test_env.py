@@ -68,6 +68,13 @@ def test_double_dash_runs_the_tool_with_the_environment_and_its_status(usable_en
     assert args.handler(args) == 7
 
 
+def test_a_tool_killed_by_a_signal_exits_128_plus_the_signal_as_in_a_shell(usable_env):
+    args = parse(["env", "--", sys.executable, "-c", "import os; os.abort()"])
+    assert args.handler(args) == 128 + 6, "SIGABRT is 134, as bash reports it"
+    shell = subprocess.run(["sh", "-c", f"{shlex.quote(sys.executable)} -c 'import os; os.abort()'"])
+    assert shell.returncode == 134
+
+
 def test_missing_tool_is_one_line_error(usable_env, capsys):
     args = parse(["env", "--", "no-such-tool-cosim-test"])
     assert args.handler(args) == 127
