@@ -6,16 +6,30 @@ they differ only in names, units and default parameters.  This helper module
 an FMU of it) holds the variable table, built from a :class:`DriveUnits`, and
 the hooks.
 
-Direct feedthrough: an ideal drive (``backlash = 0``, ``drive_inertia = 0``)
-is algebraic, ``effort = gain * sat(u) - drive_damping * v_load``,
-``x_drive = x_load``, ``v_drive = v_load``, so ModelStructure declares
-``effort`` <- ``u``, ``v_load``; ``u_applied`` <- ``u``; ``x_drive`` <-
-``x_load``; ``v_drive`` <- ``v_load``, and :meth:`ActuatorSlave.feedthrough`
-recomputes them when an input was set.  With backlash or inertia only
-``u_applied`` really feeds through; the other outputs come from the drive
-state and the last step's mean mesh force.  The declaration is then a safe
-over-approximation (a master orders the drive before the plant either way,
-and no algebraic loop arises because the plant has no feedthrough).
+Direct feedthrough, per configuration (measured by
+``tests/fmus/test_actuator_fmu.py``, which perturbs each input between steps):
+
+* ideal drive (``backlash = 0`` and ``drive_inertia = 0``): ``effort`` <- ``u``
+  (inside +-u_max) and ``v_load`` (when ``drive_damping > 0``); ``u_applied``
+  <- ``u``; ``x_drive`` <- ``x_load``; ``v_drive`` <- ``v_load``;
+* drive with state (``backlash > 0`` or ``drive_inertia > 0``): only
+  ``u_applied`` <- ``u``; ``effort`` is the last step's mean mesh force and
+  ``x_drive``, ``v_drive``, ``engaged`` are the drive state;
+* ``engaged`` never depends on an input.
+
+ModelStructure is written at build time, before any parameter is set, so it
+declares the union over both configurations (the ideal list): FMI 2.0
+dependencies list the inputs an output *may* depend on, and leaving one out
+would let a master feed the plant a stale ideal-drive effort.  For a drive
+with state the extra entries cost a master one needless refresh and nothing
+else: the plant has no feedthrough, so no algebraic loop can arise.
+:meth:`ActuatorSlave.feedthrough` recomputes the outputs when an input was set.
+
+Start values: the inputs start where the plant starts (``x_load`` = the
+plant's ``q1_start`` = 0 m for the hip, ``q2_start`` = pi/2 rad for the thigh;
+``v_load`` = 0), so a master that initializes with start values alone (no
+exchange in Initialization Mode) centres a drive with backlash in its gap
+around the plant's position, at rest and in mesh, instead of 90 deg away.
 
 Outputs after ``doStep(t, h)``: ``effort`` is the mean mesh force over
 ``[t, t + h]`` (impulse / h, see ``components.actuator``), the others belong
@@ -55,7 +69,8 @@ ROTARY_UNITS = DriveUnits("N.m", "rad", "rad/s", "deg", "deg/s", "N.m/V", "kg.m2
                           "N.m.s/rad", "N.m/rad", "torque")
 
 
-def actuator_variables(units: DriveUnits, defaults: ActuatorParameters) -> tuple[Var, ...]:
+def actuator_variables(units: DriveUnits, defaults: ActuatorParameters,
+                       x_load_start: float) -> tuple[Var, ...]:
     """The FMI variable table of a drive FMU.
 
     Parameters
@@ -64,12 +79,15 @@ def actuator_variables(units: DriveUnits, defaults: ActuatorParameters) -> tuple
         :data:`LINEAR_UNITS` or :data:`ROTARY_UNITS`.
     defaults : ActuatorParameters
         Start values of the parameters.
+    x_load_start : float
+        Start value of ``x_load``: the plant's initial position of this axis
+        (m or rad), so that start values alone begin in mesh.
     """
     u, word = units, units.effort_word
     return (
         Var("u", "input", "Amplifier command voltage", unit="V", start=0.0),
         Var("x_load", "input", "Load-side position (from the plant)", unit=u.position,
-            display_unit=u.position_display, start=0.0),
+            display_unit=u.position_display, start=x_load_start),
         Var("v_load", "input", "Load-side velocity (from the plant)", unit=u.velocity,
             display_unit=u.velocity_display, start=0.0),
         Var("effort", "output", f"Drive {word} on the load; mean over the last step",

@@ -8,6 +8,7 @@ Defaults: the ideal hip drive, K_a1 = 321.5 N/V, +-8 V
 from prosthesis_rig_actuator import LINEAR_UNITS, ActuatorSlave, actuator_variables
 
 from components.actuator import HIP_DRIVE
+from components.parameters import NOMINAL_PLANT
 
 __all__ = ["LinearActuator"]
 
@@ -17,4 +18,4 @@ class LinearActuator(ActuatorSlave):
 
     MODEL_NAME = "LinearActuator"
     DESCRIPTION = "Linear servo drive with amplifier saturation, drive inertia and backlash"
-    VARIABLES = actuator_variables(LINEAR_UNITS, HIP_DRIVE)
+    VARIABLES = actuator_variables(LINEAR_UNITS, HIP_DRIVE, NOMINAL_PLANT.q1_start)

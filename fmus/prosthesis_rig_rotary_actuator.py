@@ -10,6 +10,7 @@ Defaults: the ideal thigh drive, K_a2 = 18.85 N*m/V, +-10 V
 from prosthesis_rig_actuator import ROTARY_UNITS, ActuatorSlave, actuator_variables
 
 from components.actuator import THIGH_DRIVE
+from components.parameters import NOMINAL_PLANT
 
 __all__ = ["RotaryActuator"]
 
@@ -19,4 +20,4 @@ class RotaryActuator(ActuatorSlave):
 
     MODEL_NAME = "RotaryActuator"
     DESCRIPTION = "Rotary servo drive with amplifier saturation, drive inertia and backlash"
-    VARIABLES = actuator_variables(ROTARY_UNITS, THIGH_DRIVE)
+    VARIABLES = actuator_variables(ROTARY_UNITS, THIGH_DRIVE, NOMINAL_PLANT.q2_start)

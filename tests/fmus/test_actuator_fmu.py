@@ -108,7 +108,7 @@ def test_ideal_drive_fmu_outputs_follow_inputs_without_a_step(fmus, name):
 def test_backlash_drive_fmu_equals_the_component(fmus):
     params = THIGH_DRIVE_BACKLASH
     drive = Drive(fmus["RotaryActuator"], backlash=params.backlash,
-                  drive_inertia=params.drive_inertia)
+                  drive_inertia=params.drive_inertia, x_load=0.0)
     reference = Actuator(params)
     reference.reset(0.0, 0.0)
     try:
@@ -182,7 +182,7 @@ def _monolithic(dt):
 def _cosimulated(path, h, substeps=10):
     """Gauss-Seidel: the drive FMU steps first, the load then integrates the held mean effort."""
     p = THIGH_DRIVE_BACKLASH
-    drive = Drive(path, backlash=p.backlash, drive_inertia=p.drive_inertia)
+    drive = Drive(path, backlash=p.backlash, drive_inertia=p.drive_inertia, x_load=0.0)
     x, v, positions = 0.0, 0.0, [0.0]
     try:
         for k in range(round(T_END / h)):
@@ -236,3 +236,84 @@ def test_linear_drive_fmu_runs_in_fmpy_and_saturates(fmus):
     assert all(result["u_applied"] == 8.0)
     assert all(result["effort"] == 321.5 * 8.0)
     assert all(result["v_drive"] == 0.2)
+
+
+#: Parameters of the two configurations and the direct feedthrough each really has.
+CONFIGURATIONS = {
+    "ideal": ({"drive_damping": 2.0},
+              {"effort": {"u", "v_load"}, "u_applied": {"u"}, "x_drive": {"x_load"},
+               "v_drive": {"v_load"}, "engaged": set()}),
+    "with state": ({"backlash": 0.01, "drive_inertia": 0.64, "drive_damping": 2.0},
+                   {"effort": set(), "u_applied": {"u"}, "x_drive": set(), "v_drive": set(),
+                    "engaged": set()}),
+}
+INPUTS = ("u", "x_load", "v_load")
+
+
+def _outputs(drive):
+    return {name: drive.real(name) for name in ("effort", "u_applied", "x_drive", "v_drive")} \
+        | {"engaged": drive.engaged()}
+
+
+def measured_feedthrough(drive):
+    """Output -> inputs that change it between two steps (no doStep in between)."""
+    base = {"u": 1.5, "x_load": drive.real("x_load") + 0.004, "v_load": 0.05}
+    for key, value in base.items():
+        drive.set(key, value)
+    drive.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=5e-4)
+    before = _outputs(drive)
+    found = {name: set() for name in before}
+    for key in INPUTS:
+        drive.set(key, base[key] + 0.25)
+        after = _outputs(drive)
+        drive.set(key, base[key])
+        assert _outputs(drive) == before, "setting the input back restores the outputs"
+        for name in before:
+            if after[name] != before[name]:
+                found[name].add(key)
+    return found
+
+
+@pytest.mark.parametrize("name", SCRIPTS)
+@pytest.mark.parametrize("configuration", CONFIGURATIONS)
+def test_drive_feedthrough_is_what_the_configuration_really_has(fmus, name, configuration):
+    parameters, expected = CONFIGURATIONS[configuration]
+    drive = Drive(fmus[name], **parameters)
+    try:
+        assert measured_feedthrough(drive) == expected
+    finally:
+        drive.close()
+
+
+@pytest.mark.parametrize("name", SCRIPTS)
+def test_declared_dependencies_are_the_union_of_the_configurations(fmus, name):
+    # ModelStructure is fixed at build time: it must hold for every parameter value
+    md = read_model_description(fmus[name])
+    declared = {u.variable.name: {d.name for d in u.dependencies} for u in md.outputs}
+    union = {out: set().union(*(c[1][out] for c in CONFIGURATIONS.values()))
+             for out in declared}
+    assert declared == union
+
+
+@pytest.mark.parametrize("name, plant_start", [("LinearActuator", "q1_start"),
+                                               ("RotaryActuator", "q2_start")])
+def test_load_inputs_start_where_the_plant_starts(fmus, name, plant_start):
+    from components.parameters import NOMINAL_PLANT
+
+    starts = {v.name: v.start for v in read_model_description(fmus[name]).modelVariables}
+    assert float(starts["x_load"]) == getattr(NOMINAL_PLANT, plant_start)
+    assert float(starts["v_load"]) == 0.0
+
+
+def test_backlash_drive_on_start_values_alone_begins_centred_on_the_hanging_thigh(fmus):
+    # a master that sets no input before the first step (only start values)
+    drive = Drive(fmus["RotaryActuator"], backlash=THIGH_DRIVE_BACKLASH.backlash,
+                  drive_inertia=THIGH_DRIVE_BACKLASH.drive_inertia)
+    try:
+        assert drive.real("x_drive") == math.pi / 2
+        assert not drive.engaged(), "centred in the gap, no mesh force"
+        drive.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=5e-4)
+        assert drive.real("effort") == 0.0
+        assert drive.real("x_drive") == pytest.approx(math.pi / 2, abs=1e-12)
+    finally:
+        drive.close()
