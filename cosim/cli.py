@@ -22,6 +22,7 @@ from pathlib import Path
 from .errors import CosimError, CosimWarning, ExperimentError, SspError
 
 from . import plugins
+from .plan import ALGORITHMS
 
 __all__ = ["main", "build_parser"]
 
@@ -48,8 +49,9 @@ def register(subparsers):
     stop.add_argument("--stop-time", type=float, help="default: the SSD's")
     stop.add_argument("--duration", type=float, help="stop = start + this")
     g.add_argument("--step-size", type=float, help="communication step (s)")
-    g.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"),
-                   default="gauss-seidel")
+    g.add_argument("--algorithm", choices=ALGORITHMS, default="gauss-seidel",
+                   help="default: gauss-seidel; jacobi-no-feedthrough is "
+                        "libcosim's fixed-step algorithm")
     g.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override instance.variable (repeatable)")
     g.add_argument("--real-time", action="store_true",
@@ -71,7 +73,7 @@ def register(subparsers):
         description="Print the components, connections, parameters applied "
                     "and the stepping order of an SSP system.")
     info.add_argument("ssp", type=Path)
-    info.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"),
+    info.add_argument("--algorithm", choices=ALGORITHMS,
                       default="gauss-seidel")
     info.set_defaults(handler=_info)
 

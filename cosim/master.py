@@ -185,7 +185,7 @@ def simulate(ssp_path, *, start_time=None, stop_time=None, step_size=None,
         ``SystemStructure.ssd``.
     start_time, stop_time, step_size : float, optional
         None: from the SSD, else from the FMUs (start 0).
-    algorithm : {"gauss-seidel", "jacobi"}, optional
+    algorithm : {"gauss-seidel", "jacobi", "jacobi-no-feedthrough"}, optional
     overrides : dict, optional
         ``"instance.variable"`` -> value or text (applied last).
     record : list of str, optional

@@ -62,6 +62,12 @@ algebraic loop; the plan reports it as an error.
 dependency order), then all inputs are set from the outputs at ``t_k``, then
 every FMU steps.  This adds one step of delay around every loop.
 
+*Jacobi without feedthrough* (``"jacobi-no-feedthrough"``).  Jacobi with every
+output taken as read after the last ``doStep``, direct feedthrough ignored:
+each connection from an algebraic output adds one more step of delay.  This is
+libcosim's fixed-step algorithm (OSP, libcosimpy 0.0.6), which reads outputs
+only after a step; on our archives the two agree to 1e-12.
+
 *Initialization.*  An instance graph with an edge ``S -> X`` when an output of
 ``X`` depends in ``<InitialUnknowns>`` on an input connected from ``S`` is
 ordered like the component graph; each group sets its inputs and gets its
@@ -91,7 +97,11 @@ __all__ = [
     "parse_override",
     "unit_conversion",
     "select_columns",
+    "ALGORITHMS",
 ]
+
+#: Stepping algorithms of :func:`make_plan` (see the module docstring).
+ALGORITHMS = ("gauss-seidel", "jacobi", "jacobi-no-feedthrough")
 
 _CAUSALITY_OF_KIND = {"input": "input", "output": "output",
                       "parameter": "parameter",
@@ -275,7 +285,7 @@ def make_plan(ssd, interfaces, *, algorithm="gauss-seidel", overrides=None):
         The system, as read by :func:`cosim.ssp.read_ssd`.
     interfaces : dict
         Component name -> :class:`FmuInterface`.
-    algorithm : {"gauss-seidel", "jacobi"}, optional
+    algorithm : {"gauss-seidel", "jacobi", "jacobi-no-feedthrough"}, optional
         Only validated and stored here.
     overrides : dict, optional
         ``"instance.variable"`` -> value (a string is parsed by the variable's
@@ -291,9 +301,9 @@ def make_plan(ssd, interfaces, *, algorithm="gauss-seidel", overrides=None):
         With every problem found.
     """
     problems = []
-    if algorithm not in ("gauss-seidel", "jacobi"):
-        problems.append(f"unknown algorithm {algorithm!r}; expected "
-                        "'gauss-seidel' or 'jacobi'")
+    if algorithm not in ALGORITHMS:
+        problems.append(f"unknown algorithm {algorithm!r}; expected one of "
+                        f"{', '.join(ALGORITHMS)}")
     missing = [c.name for c in ssd.components if c.name not in interfaces]
     if missing:
         raise SspError([f"no FMU interface for component {n!r}"

@@ -456,7 +456,8 @@ class Runner:
                          for n in self.plan.instances}
         self._gs = [(self._refresh[n], self.ports[n])
                     for n in self.plan.order]
-        self._ft = [self.ports[n] for n in self.plan.feedthrough_order]
+        self._ft = ([] if self.plan.algorithm == "jacobi-no-feedthrough" else
+                    [self.ports[n] for n in self.plan.feedthrough_order])
 
     def _init_group(self, group, t):
         ports = [self.ports[n] for n in group]
@@ -492,7 +493,7 @@ class Runner:
 
     def step(self, t, h):
         """One macro step from `t` to `t + h`."""
-        if self.plan.algorithm == "jacobi":
+        if self.plan.algorithm != "gauss-seidel":
             for p in self._ft:
                 p.refresh(t)
             for p in self._order:
