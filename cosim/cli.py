@@ -196,6 +196,7 @@ def _info(args):
     work = Path(tempfile.mkdtemp(prefix="cosim-"))
     try:
         system = load_system(_prepare(args.ssp), work)
+        findings = _findings(system.ssd.filename)
         plan = make_plan(system.ssd, system.interfaces,
                          algorithm=args.algorithm)
     finally:
@@ -221,7 +222,19 @@ def _info(args):
         print(f"  feedback loop: {', '.join(loop)}")
     for i, v in plan.unconnected:
         print(f"  unconnected input: {i}.{v}")
+    for algorithm, reason in findings:
+        print(f"findings need --algorithm {algorithm}: {reason}")
     return 0
+
+
+def _findings(ssd_file):
+    """(algorithm, reason) of each findings annotation on the SSD's root."""
+    from xml.etree import ElementTree as ET
+    from .ssp import FINDINGS_ANNOTATION, NS
+    root = ET.parse(ssd_file).getroot()
+    return [(e.get("algorithm"), e.get("reason", ""))
+            for a in root.findall(f"ssd:Annotations/ssc:Annotation[@type='{FINDINGS_ANNOTATION}']", NS)
+            for e in a if e.get("algorithm")]
 
 
 class _Progress:

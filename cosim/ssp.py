@@ -88,6 +88,8 @@ NS = {
 EXPERIMENT_ANNOTATION = "org.prosthesis-rig.experiment"
 #: Annotation type of the stepping order inside feedback loops.
 STEPPING_ANNOTATION = "org.prosthesis-rig.stepping"
+#: Annotation type (SSD root) of the stepping a system's findings need (``cosim info``).
+FINDINGS_ANNOTATION = "org.prosthesis-rig.findings"
 _OSP_ANNOTATION = "com.opensimulationplatform"
 
 #: Largest total uncompressed size of an archive that is extracted (bytes).

@@ -33,7 +33,7 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from cosim.rig.build import project_root
-from cosim.ssp import read_ssv
+from cosim.ssp import FINDINGS_ANNOTATION, read_ssv
 from cosim.rig.zipfiles import write_deterministic_zip
 
 __all__ = ["ssp_dir", "load_scenarios", "is_project_system", "package", "package_all",
@@ -48,9 +48,6 @@ _NS = {
 }
 for _prefix, _uri in _NS.items():
     ET.register_namespace(_prefix, _uri)
-
-#: Annotation type (on the SSD root) of the stepping a scenario's findings need.
-FINDINGS_ANNOTATION = "org.prosthesis-rig.findings"
 
 _HASH_MEMBER = "extra/org.prosthesis-rig/source_hash.txt"
 

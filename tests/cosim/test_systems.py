@@ -191,3 +191,23 @@ def test_archives_also_run_in_fmpys_own_ssp_simulator(archives):
     assert len(result) == 100
     assert {"plant.q1", "controller.u1", "gait.q2_ref"} <= set(result.dtype.names)
     assert np.all(np.isfinite(result["plant.q2"]))
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_rpbc_archives_say_their_findings_need_gauss_seidel_and_info_shows_it(archives, name):
+    from cosim.ssp import FINDINGS_ANNOTATION
+
+    with zipfile.ZipFile(archives[0][name]) as archive:
+        root = ET.fromstring(archive.read("SystemStructure.ssd"))
+    notes = [a for a in root.iter("{http://ssp-standard.org/SSP1/SystemStructureCommon}Annotation")
+             if a.get("type") == FINDINGS_ANNOTATION]
+    env = dict(os.environ, PYTHONPATH=str(project_root()))
+    info = subprocess.run([sys.executable, "-m", "cosim.cli", "info", f"ssp/{name}.ssp"],
+                          cwd=project_root(), env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert info.returncode == 0, info.stderr
+    if name.startswith("rpbc"):
+        assert [e.get("algorithm") for a in notes for e in a] == ["gauss-seidel"]
+        assert "findings need --algorithm gauss-seidel: the RPBC's chattering" in info.stdout
+    else:
+        assert notes == [] and "findings need" not in info.stdout
