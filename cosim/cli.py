@@ -22,6 +22,7 @@ from pathlib import Path
 from .errors import CosimError, CosimWarning, ExperimentError, SspError
 
 from . import plugins
+from .plan import ALGORITHMS
 
 __all__ = ["main", "build_parser"]
 
@@ -48,8 +49,9 @@ def register(subparsers):
     stop.add_argument("--stop-time", type=float, help="default: the SSD's")
     stop.add_argument("--duration", type=float, help="stop = start + this")
     g.add_argument("--step-size", type=float, help="communication step (s)")
-    g.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"),
-                   default="gauss-seidel")
+    g.add_argument("--algorithm", choices=ALGORITHMS, default="gauss-seidel",
+                   help="default: gauss-seidel; jacobi-no-feedthrough is "
+                        "libcosim's fixed-step algorithm")
     g.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override instance.variable (repeatable)")
     g.add_argument("--real-time", action="store_true",
@@ -71,7 +73,7 @@ def register(subparsers):
         description="Print the components, connections, parameters applied "
                     "and the stepping order of an SSP system.")
     info.add_argument("ssp", type=Path)
-    info.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"),
+    info.add_argument("--algorithm", choices=ALGORITHMS,
                       default="gauss-seidel")
     info.set_defaults(handler=_info)
 
@@ -194,6 +196,7 @@ def _info(args):
     work = Path(tempfile.mkdtemp(prefix="cosim-"))
     try:
         system = load_system(_prepare(args.ssp), work)
+        findings = _findings(system.ssd.filename)
         plan = make_plan(system.ssd, system.interfaces,
                          algorithm=args.algorithm)
     finally:
@@ -219,7 +222,19 @@ def _info(args):
         print(f"  feedback loop: {', '.join(loop)}")
     for i, v in plan.unconnected:
         print(f"  unconnected input: {i}.{v}")
+    for algorithm, reason in findings:
+        print(f"findings need --algorithm {algorithm}: {reason}")
     return 0
+
+
+def _findings(ssd_file):
+    """(algorithm, reason) of each findings annotation on the SSD's root."""
+    from xml.etree import ElementTree as ET
+    from .ssp import FINDINGS_ANNOTATION, NS
+    root = ET.parse(ssd_file).getroot()
+    return [(e.get("algorithm"), e.get("reason", ""))
+            for a in root.findall(f"ssd:Annotations/ssc:Annotation[@type='{FINDINGS_ANNOTATION}']", NS)
+            for e in a if e.get("algorithm")]
 
 
 class _Progress:
