@@ -20,6 +20,7 @@ import warnings
 from pathlib import Path
 
 from .errors import CosimError, CosimWarning, ExperimentError, SspError
+from .plan import LOOP_TOLERANCE, MAX_LOOP_ITERATIONS
 
 from . import plugins
 
@@ -46,12 +47,22 @@ def register(subparsers):
     g.add_argument("--start-time", type=float, help="default: the SSD's")
     stop = g.add_mutually_exclusive_group()
     stop.add_argument("--stop-time", type=float, help="default: the SSD's")
-    stop.add_argument("--duration", type=float, help="stop = start + this")
+    stop.add_argument("--duration", type=float,
+                      help="stop = start (given or the SSD's) + this")
     g.add_argument("--step-size", type=float, help="communication step (s)")
     g.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"),
                    default="gauss-seidel")
     g.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="override instance.variable (repeatable)")
+                   help="override instance.variable (repeatable; dotted "
+                        "paths into nested systems: Sub.pump.k=2)")
+    g.add_argument("--loop-tolerance", type=float, default=LOOP_TOLERANCE,
+                   help="relative and absolute tolerance of the fixed-point "
+                        "iteration of algebraic loops (default: "
+                        f"{LOOP_TOLERANCE:g})")
+    g.add_argument("--max-loop-iterations", type=int,
+                   default=MAX_LOOP_ITERATIONS,
+                   help="sweeps before an algebraic loop counts as not "
+                        f"converging (default: {MAX_LOOP_ITERATIONS})")
     g.add_argument("--real-time", action="store_true",
                    help="pace the run to the wall clock")
     o = run.add_argument_group("output")
@@ -156,15 +167,15 @@ def _prepare(path):
 def _run(args):
     from .master import simulate
     path = _prepare(args.ssp)
-    stop = args.stop_time
-    if args.duration is not None:
-        stop = (args.start_time or 0.0) + args.duration
     progress = None
     if not args.quiet and sys.stderr.isatty():
         progress = _Progress()
     out_dir = args.output_dir or Path("results") / path.stem
-    result = simulate(path, start_time=args.start_time, stop_time=stop,
+    result = simulate(path, start_time=args.start_time,
+                      stop_time=args.stop_time, duration=args.duration,
                       step_size=args.step_size, algorithm=args.algorithm,
+                      loop_tolerance=args.loop_tolerance,
+                      max_loop_iterations=args.max_loop_iterations,
                       overrides=_overrides(args.set), record=args.record,
                       output_interval=args.output_interval,
                       output_dir=out_dir, progress=progress,
@@ -203,9 +214,7 @@ def _info(args):
     print(f"experiment: start {de.start_time}, stop {de.stop_time}, "
           f"step {de.step_size}")
     print("components:")
-    for c in system.ssd.components:
-        print(f"  {c.name}: {system.interfaces[c.name].model_name} "
-              f"({c.source})")
+    _print_tree(system.ssd.tree, system, "  ")
     print("connections:")
     for lk in plan.links:
         extra = ("" if (lk.factor, lk.offset) == (1.0, 0.0)
@@ -217,9 +226,24 @@ def _info(args):
     print(f"stepping order ({plan.algorithm}): {', '.join(plan.order)}")
     for loop in plan.loops:
         print(f"  feedback loop: {', '.join(loop)}")
+    for loop, cycle in zip(plan.algebraic_loops, plan.loop_cycles):
+        print(f"  algebraic loop (iterated): {cycle}")
+    for label in plan.breaks:
+        print(f"  loop broken (previous step's value): {label}")
     for i, v in plan.unconnected:
         print(f"  unconnected input: {i}.{v}")
     return 0
+
+
+def _print_tree(node, system, indent):
+    """The components of `node` and its subsystems, indented by level."""
+    for c in node.components:
+        print(f"{indent}{c.name}: {system.interfaces[c.name].model_name} "
+              f"({c.source})")
+    for sub in node.systems:
+        cons = ", ".join(f"{c.name} ({c.kind})" for c in sub.connectors)
+        print(f"{indent}{sub.path}: system" + (f" [{cons}]" if cons else ""))
+        _print_tree(sub, system, indent + "  ")
 
 
 class _Progress:

@@ -61,7 +61,10 @@ def load_model_description(fmu_path, where=""):
     except Exception as e:  # fmpy raises bare Exceptions
         raise SspError([f"{where}{fmu_path}: cannot read the model "
                         f"description ({e})"]) from None
-    if md.fmiVersion != "2.0" or md.coSimulation is None:
+    if md.fmiVersion != "2.0":
+        raise SspError([f"{where}{fmu_path}: is an FMI {md.fmiVersion} FMU; "
+                        "only FMI 2.0 co-simulation is supported"])
+    if md.coSimulation is None:
         raise SspError([f"{where}{fmu_path}: not an FMI 2.0 co-simulation "
                         "FMU"])
     return md

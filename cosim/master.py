@@ -34,7 +34,8 @@ from pathlib import Path
 from . import plugins
 from .errors import CosimError, ExperimentError, InterruptedRun, SspError
 from .instances import Instance, check_binary, load_model_description, read_interface
-from .plan import make_plan, select_columns
+from .plan import (LOOP_TOLERANCE, MAX_LOOP_ITERATIONS, make_plan,
+                   select_columns)
 from .results import CsvWriter, package_versions, read_csv, write_summary
 from .ssp import extract_ssp, read_ssd, resolve_source
 from .stepping import Runner
@@ -136,23 +137,26 @@ class _Renamer:
 def _load_system(path, workdir, root):
     if not path.exists():
         raise SspError([f"{path}: no such file or folder"])
+    contained = False   # a loose SSD's relative sources may leave its folder
     if path.is_dir():
         ssd_file = path / "SystemStructure.ssd"
     elif path.suffix == ".ssd":
         ssd_file = path
     else:
+        contained = True
         root.mkdir()
         extract_ssp(path, root)
         ssd_file = root / "SystemStructure.ssd"
         if not ssd_file.exists():
             raise SspError([f"{path}: archive has no SystemStructure.ssd at "
                             "its root"])
-    ssd = read_ssd(ssd_file)
+    ssd = read_ssd(ssd_file, contained=contained)
     problems, interfaces, dirs, models, seen = [], {}, {}, {}, {}
     for i, comp in enumerate(ssd.components):
         try:
             fmu = resolve_source(ssd_file.parent, comp.source,
-                                 what=f"component {comp.name!r} source")
+                                 what=f"component {comp.name!r} source",
+                                 contained=contained)
             if not fmu.is_file():
                 raise SspError([f"component {comp.name!r}: FMU {comp.source!r}"
                                 " not found"])
@@ -175,7 +179,9 @@ def _load_system(path, workdir, root):
 def simulate(ssp_path, *, start_time=None, stop_time=None, step_size=None,
              algorithm="gauss-seidel", overrides=None, record=None,
              output_interval=None, output_dir=None, progress=None,
-             real_time=False, keep_data=False, metrics=True, name=None):
+             real_time=False, keep_data=False, metrics=True, name=None,
+             duration=None, loop_tolerance=LOOP_TOLERANCE,
+             max_loop_iterations=MAX_LOOP_ITERATIONS):
     """Run a co-simulation of an SSP system.
 
     Parameters
@@ -185,6 +191,9 @@ def simulate(ssp_path, *, start_time=None, stop_time=None, step_size=None,
         ``SystemStructure.ssd``.
     start_time, stop_time, step_size : float, optional
         None: from the SSD, else from the FMUs (start 0).
+    duration : float, optional
+        Instead of `stop_time`: the stop time is the start time (given or
+        from the SSD) plus this.
     algorithm : {"gauss-seidel", "jacobi"}, optional
     overrides : dict, optional
         ``"instance.variable"`` -> value or text (applied last).
@@ -204,6 +213,8 @@ def simulate(ssp_path, *, start_time=None, stop_time=None, step_size=None,
         Run :data:`METRIC_PROVIDERS` (default True).
     name : str, optional
         Stem of the result files (default: the system's file stem).
+    loop_tolerance, max_loop_iterations : optional
+        Fixed-point iteration of algebraic loops (see :mod:`cosim.loops`).
 
     Returns
     -------
@@ -227,11 +238,14 @@ def simulate(ssp_path, *, start_time=None, stop_time=None, step_size=None,
             warnings.simplefilter("always")
             system = load_system(ssp_path, workdir)
             plan = make_plan(system.ssd, system.interfaces,
-                             algorithm=algorithm, overrides=overrides)
+                             algorithm=algorithm, overrides=overrides,
+                             loop_tolerance=loop_tolerance,
+                             max_loop_iterations=max_loop_iterations)
         for wmsg in caught:
             warnings.warn_explicit(wmsg.message, wmsg.category, wmsg.filename,
                                    wmsg.lineno)
-        start, stop, h = _experiment(system, start_time, stop_time, step_size)
+        start, stop, h = _experiment(system, start_time, stop_time, step_size,
+                                     duration)
         n_steps = _n_steps(start, stop, h)
         every = _every(output_interval, h)
         columns = select_columns(system.interfaces, record)
@@ -242,11 +256,13 @@ def simulate(ssp_path, *, start_time=None, stop_time=None, step_size=None,
         shutil.rmtree(workdir, ignore_errors=True)
 
 
-def _experiment(system, start, stop, h):
+def _experiment(system, start, stop, h, duration=None):
     de = system.ssd.default_experiment
     fmu_de = [i.default_experiment for i in system.interfaces.values()]
     if start is None:
         start = de.start_time if de.start_time is not None else 0.0
+    if duration is not None and stop is None:
+        stop = float(start) + float(duration)
     if stop is None:
         stop = de.stop_time
     if stop is None:

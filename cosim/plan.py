@@ -93,6 +93,11 @@ __all__ = [
     "select_columns",
 ]
 
+#: Default convergence test of loop iterations (relative and absolute).
+LOOP_TOLERANCE = 1e-12
+#: Default cap on the sweeps of one loop iteration.
+MAX_LOOP_ITERATIONS = 100
+
 _CAUSALITY_OF_KIND = {"input": "input", "output": "output",
                       "parameter": "parameter",
                       "calculatedParameter": "calculatedParameter"}
@@ -148,6 +153,10 @@ class FmuInterface:
         deps = (self.initial_dependencies if initial else
                 self.dependencies).get(output, None)
         return tuple(self.inputs()) if deps is None else tuple(deps)
+
+    def declares(self, output):
+        """Whether the FMU lists the step dependencies of `output`."""
+        return self.dependencies.get(output) is not None
 
 
 @dataclass
@@ -244,10 +253,21 @@ class Plan:
         by Jacobi and after initialization).
     init_groups : list of list of str
         Initialization groups in order; a group of several is a loop.
+    algebraic_loops : list of list of str
+        Instances whose direct feedthrough closes a loop, in stepping order;
+        the runner iterates each to a fixed point.  ``loop_cycles`` names one
+        cycle of each for messages.
+    breaks : list of str
+        Connections of loops through assumed dependencies that pass the
+        previous step's value (``delays`` holds their buffer slots:
+        ``(slot, source slot, initial value)``).
     links, assignments, exchanges, slots, unconnected
         The resolved connections, parameter values, per-instance exchange
         arrays, the flat buffer layout ``[(instance, variable)]`` and the
         unconnected inputs.
+    loop_tolerance, max_loop_iterations
+        Convergence test of loop iterations: values agree to
+        ``loop_tolerance`` (relative and absolute) within that many sweeps.
     """
 
     instances: list
@@ -262,11 +282,19 @@ class Plan:
     slots: list
     unconnected: list
     algorithm: str = "gauss-seidel"
+    algebraic_loops: list = field(default_factory=list)
+    loop_cycles: list = field(default_factory=list)
+    breaks: list = field(default_factory=list)
+    delays: list = field(default_factory=list)
+    loop_tolerance: float = LOOP_TOLERANCE
+    max_loop_iterations: int = MAX_LOOP_ITERATIONS
 
 
 # -- public functions --------------------------------------------------------
 
-def make_plan(ssd, interfaces, *, algorithm="gauss-seidel", overrides=None):
+def make_plan(ssd, interfaces, *, algorithm="gauss-seidel", overrides=None,
+              loop_tolerance=LOOP_TOLERANCE,
+              max_loop_iterations=MAX_LOOP_ITERATIONS):
     """Resolve a system into an exchange plan.
 
     Parameters
@@ -279,7 +307,14 @@ def make_plan(ssd, interfaces, *, algorithm="gauss-seidel", overrides=None):
         Only validated and stored here.
     overrides : dict, optional
         ``"instance.variable"`` -> value (a string is parsed by the variable's
-        type).  None means no overrides.
+        type); dotted names reach into nested systems and may name a system
+        connector.  None means no overrides.
+    loop_tolerance : float, optional
+        Relative and absolute tolerance of loop iterations (default
+        :data:`LOOP_TOLERANCE`).
+    max_loop_iterations : int, optional
+        Sweeps before a loop iteration fails (default
+        :data:`MAX_LOOP_ITERATIONS`).
 
     Returns
     -------
@@ -302,18 +337,29 @@ def make_plan(ssd, interfaces, *, algorithm="gauss-seidel", overrides=None):
     links = _resolve_links(ssd, interfaces, problems)
     assignments = _resolve_parameters(ssd, interfaces, overrides or {},
                                       problems)
-    names = [c.name for c in ssd.components]
-    order, loops = _stepping_order(names, links, ssd.stepping_order)
-    refresh, ft_order = _feedthrough(names, links, interfaces, problems)
-    init_groups = _init_groups(names, links, interfaces, order)
+    if not (loop_tolerance > 0 and math.isfinite(loop_tolerance)):
+        problems.append(f"loop tolerance must be positive and finite; got "
+                        f"{loop_tolerance!r}")
+    if int(max_loop_iterations) < 1:
+        problems.append(f"max loop iterations must be at least 1; got "
+                        f"{max_loop_iterations!r}")
     if problems:
         raise SspError(problems)
-    unconnected = _unconnected(ssd, interfaces, links)
-    slots, exchanges = _exchanges(names, links)
-    return Plan(instances=names, order=order, loops=loops, refresh=refresh,
-                feedthrough_order=ft_order, init_groups=init_groups,
-                links=links, assignments=assignments, exchanges=exchanges,
-                slots=slots, unconnected=unconnected, algorithm=algorithm)
+    names = [c.name for c in ssd.components]
+    order, loops = _stepping_order(names, links, ssd.stepping_order)
+    ft = _feedthrough(names, links, interfaces, order)
+    init_groups = _init_groups(names, links, interfaces, order, ft.cut)
+    unconnected = _unconnected(ssd, interfaces, links, assignments)
+    slots, exchanges, delays = _exchanges(names, links, interfaces, ft.cut)
+    return Plan(instances=names, order=order, loops=loops,
+                refresh=ft.refresh, feedthrough_order=ft.order,
+                init_groups=init_groups, links=links,
+                assignments=assignments, exchanges=exchanges, slots=slots,
+                unconnected=unconnected, algorithm=algorithm,
+                algebraic_loops=ft.groups, loop_cycles=ft.cycles,
+                breaks=[links[k].label for k in ft.cut], delays=delays,
+                loop_tolerance=float(loop_tolerance),
+                max_loop_iterations=int(max_loop_iterations))
 
 
 def parse_override(text):
@@ -471,28 +517,60 @@ def _link(ssd, interfaces, conn, sv, tv, problems):
 
 
 def _transform(ssd, interfaces, conn, sv, tv, link):
-    t = conn.transformation
+    """Fold units and transformations of every piece into `link`.
+
+    A connection through system connectors has one piece per hop; each
+    piece converts from the unit it receives to the unit of the connector
+    it ends at (a system connector without a unit passes the unit on), then
+    applies its own transformation.
+    """
     if link.type == "Real":
+        unit = _connector_unit(ssd, conn.start_element, conn.start_connector,
+                               sv)
         a, b = 1.0, 0.0
-        if not conn.suppress_unit_conversion:
-            a, b = _connection_units(ssd, interfaces, conn, sv, tv)
-        if t is not None:
-            if t.kind != "linear":
-                raise ValueError(f"a {t.kind} mapping cannot transform Real "
-                                 "values")
-            a, b = t.factor * a, t.factor * b + t.offset
-        link.factor, link.offset = a, b
-        return
-    if t is None:
+        for hop in conn.via:
+            a, b = _real_piece(a, b, unit, hop.unit or unit, hop, ssd,
+                               interfaces, conn)
+            unit = hop.unit or unit
+        target = _connector_unit(ssd, conn.end_element, conn.end_connector,
+                                 tv)
+        link.factor, link.offset = _real_piece(a, b, unit, target, conn, ssd,
+                                               interfaces, conn)
         return
     want = {"Boolean": "boolean", "Integer": ("integer", "enumeration")}
-    if t.kind not in want.get(link.type, ()):
-        raise ValueError(f"a {t.kind} transformation cannot be applied to "
-                         f"{sv.type} values")
-    if t.kind == "enumeration":
-        link.mapping = _enum_mapping(t.mapping, sv, tv)
-    else:
-        link.mapping = dict(t.mapping)
+    for t in [h.transformation for h in conn.via] + [conn.transformation]:
+        if t is None:
+            continue
+        if t.kind not in want.get(link.type, ()):
+            raise ValueError(f"a {t.kind} transformation cannot be applied "
+                             f"to {sv.type} values")
+        step = (_enum_mapping(t.mapping, sv, tv) if t.kind == "enumeration"
+                else dict(t.mapping))
+        link.mapping = _compose_maps(link.mapping, step)
+
+
+def _real_piece(a, b, su, tu, piece, ssd, interfaces, conn):
+    """``(a, b)`` followed by one piece: unit conversion, then transformation."""
+    t = piece.transformation
+    if not piece.suppress_unit_conversion:
+        ca, cb = _connection_units(ssd, interfaces, conn, su, tu)
+        if (ca, cb) != (1.0, 0.0):
+            a, b = ca * a, ca * b + cb
+    if t is not None:
+        if t.kind != "linear":
+            raise ValueError(f"a {t.kind} mapping cannot transform Real "
+                             "values")
+        a, b = t.factor * a, t.factor * b + t.offset
+    return a, b
+
+
+def _compose_maps(first, then):
+    """The value map of `first` followed by `then` (unmapped values pass)."""
+    if first is None:
+        return then
+    out = {k: then.get(v, v) for k, v in first.items()}
+    out.update({k: v for k, v in then.items() if k not in first})
+    return out
 
 
 def _enum_mapping(mapping, sv, tv):
@@ -505,9 +583,8 @@ def _enum_mapping(mapping, sv, tv):
     return out
 
 
-def _connection_units(ssd, interfaces, conn, sv, tv):
-    su = _connector_unit(ssd, conn.start_element, conn.start_connector, sv)
-    tu = _connector_unit(ssd, conn.end_element, conn.end_connector, tv)
+def _connection_units(ssd, interfaces, conn, su, tu):
+    """Conversion from unit name `su` to `tu` on connection `conn`."""
     if not su or not tu or su == tu:
         return 1.0, 0.0
     us = _unit(su, ssd, interfaces[conn.start_element])
@@ -534,14 +611,18 @@ def _exps(u):
     return {k: v for k, v in u.exponents.items() if v}
 
 
-def _unconnected(ssd, interfaces, links):
+def _unconnected(ssd, interfaces, links, assignments):
+    """Inputs nobody feeds; a warning for each one no parameter sets either."""
     fed = {(lk.target, lk.target_variable) for lk in links}
+    fed_by_value = {(a.instance, a.variable) for a in assignments}
     out = []
     for comp in ssd.components:
         itf = interfaces[comp.name]
         for name in itf.inputs():
-            if (comp.name, name) not in fed:
-                out.append((comp.name, name))
+            if (comp.name, name) in fed:
+                continue
+            out.append((comp.name, name))
+            if (comp.name, name) not in fed_by_value:
                 start = itf.variables[name].start
                 warnings.warn(f"input {comp.name}.{name} is not connected; "
                               f"it keeps its start value {start!r}",
@@ -552,25 +633,40 @@ def _unconnected(ssd, interfaces, links):
 # -- parameters ----------------------------------------------------------------
 
 def _resolve_parameters(ssd, interfaces, overrides, problems):
+    """Bindings deepest level first, in document order, then the overrides."""
     values = {}
-    comps = {c.name: c for c in ssd.components}
-    for comp in ssd.components:
-        for b in comp.bindings:
-            _apply_binding(b, comp.name, ssd, interfaces, values, problems)
-    for b in ssd.bindings:
-        _apply_binding(b, None, ssd, interfaces, values, problems)
+    bindings = [b for c in ssd.components for b in c.bindings] + ssd.bindings
+    for b in sorted(bindings, key=lambda b: (-b.level, b.sequence)):
+        _apply_binding(b, ssd, interfaces, values, problems)
+    names = ", ".join(c.name for c in ssd.components)
     for full, raw in overrides.items():
-        inst, _, name = full.partition(".")
-        if inst not in comps:
+        targets = _targets(ssd, interfaces, full)
+        if not targets:
+            inst = full.partition(".")[0]
             problems.append(f"override {full!r}: unknown component {inst!r} "
-                            f"(components: {', '.join(comps)})")
-            continue
-        _assign(values, inst, name, None, raw, None, "override",
-                ssd, interfaces[inst], problems)
+                            f"(components: {names})")
+        for inst, name, _ in targets:
+            _assign(values, inst, name, None, raw, None, "override",
+                    ssd, interfaces[inst], problems)
     return list(values.values())
 
 
-def _apply_binding(b, owner, ssd, interfaces, values, problems):
+def _targets(ssd, interfaces, name):
+    """The FMU variables a hierarchical `name` sets: ``[(instance, variable, transformations)]``.
+
+    `name` is a system connector (its value goes to every component
+    connector it feeds) or ``component.variable`` with the longest
+    component name that fits (variable names may contain dots).  Empty if
+    no component or system connector matches.
+    """
+    if name in ssd.system_connectors:
+        return list(ssd.connector_targets.get(name, ()))
+    best = max((c.name for c in ssd.components
+                if name.startswith(c.name + ".")), key=len, default=None)
+    return [] if best is None else [(best, name[len(best) + 1:], [])]
+
+
+def _apply_binding(b, ssd, interfaces, values, problems):
     by_name = {b.prefix + p.name: p for p in b.parameters}
     if b.mapping is not None:
         pairs = []
@@ -579,18 +675,30 @@ def _apply_binding(b, owner, ssd, interfaces, values, problems):
                 pairs.append((e.target, by_name[e.source], e.transformation))
     else:
         pairs = [(n, p, None) for n, p in by_name.items()]
+    component = ssd.component(b.owner) if b.level else None
     for target, p, t in pairs:
-        inst, name = owner, target
-        if owner is None:
-            inst, _, name = target.partition(".")
-            if ssd.component(inst) is None or not name:
-                problems.append(f"{p.origin}: parameter {target!r} names no "
-                                "component of the system")
-                continue
-        value = _map_value(p.value, t)
-        _assign(values, inst, name, p.type, value, p.unit,
-                f"{p.origin} parameter {p.name!r}", ssd, interfaces[inst],
-                problems, b.units)
+        if component is not None:
+            found = [(b.owner, target, [])]
+        else:
+            found = _targets(ssd, interfaces, _dotted(b.owner, target))
+        found = [f for f in found if f[1] in interfaces[f[0]].variables]
+        if not found:
+            where = f"component {b.owner}" if component is not None else (
+                f"system {b.owner}" if b.owner else "the system")
+            warnings.warn(f"{p.origin}: parameter {target!r} matches no "
+                          f"variable or connector of {where}; ignored",
+                          CosimWarning, stacklevel=5)
+        for inst, name, ts in found:
+            value = p.value
+            for step in [t] + ts:
+                value = _map_value(value, step)
+            _assign(values, inst, name, p.type, value, p.unit,
+                    f"{p.origin} parameter {p.name!r}", ssd,
+                    interfaces[inst], problems, b.units)
+
+
+def _dotted(prefix, name):
+    return f"{prefix}.{name}" if prefix else name
 
 
 def _map_value(value, t):
@@ -681,8 +789,12 @@ def _parse_text(var, text):
 
 def _convert_value(v, unit, var_unit, ssd, itf, units):
     us, ut = _unit(unit, ssd, itf, units), _unit(var_unit, ssd, itf, units)
-    if us is None or ut is None:
-        raise ValueError(f"unit {unit!r} or {var_unit!r} is not defined")
+    missing = [n for n, u in ((unit, us), (var_unit, ut)) if u is None]
+    if missing:
+        raise ValueError(("unit " if len(missing) == 1 else "units ")
+                         + " and ".join(map(repr, missing))
+                         + (" is" if len(missing) == 1 else " are")
+                         + " not defined")
     a, b = unit_conversion(us, ut)
     return a * v + b
 
@@ -779,64 +891,188 @@ def _tarjan(nodes, edges):
     return out
 
 
-def _feedthrough(names, links, interfaces, problems):
-    """Refresh lists for algebraic outputs; detect algebraic loops."""
-    into = {}
-    for lk in links:
-        into.setdefault(lk.target, []).append(lk)
-    df = {}  # instance -> connected outputs with direct feedthrough
-    for lk in links:
-        itf = interfaces[lk.source]
-        if itf.depends(lk.source_variable):
-            df.setdefault(lk.source, set()).add(lk.source_variable)
-    # instance-level DF graph: S -> T when a DF output of T depends on an
-    # input of T fed by a DF output of S
+@dataclass
+class _Edge:
+    """Direct feedthrough: output `src` feeds, through link number `link`, an
+    input that output `dst` depends on; `declared` unless FMI 2.0's default
+    (no dependencies given: every input) is what says so."""
+
+    src: tuple
+    dst: tuple
+    link: int
+    declared: bool
+
+
+@dataclass
+class _Feedthrough:
+    refresh: dict
+    order: list
+    groups: list            # algebraic loops: instance lists, stepping order
+    cycles: list            # per group, the cycle for messages
+    cut: list               # link numbers broken with a one-step delay
+
+
+def _feedthrough(names, links, interfaces, order):
+    """Refresh lists for algebraic outputs; break or group feedback loops.
+
+    A loop that exists only through assumed dependencies is broken at a
+    link (the target then reads the source's previous-step value; one
+    warning per loop).  What is left of loops becomes algebraic-loop groups
+    that the runner iterates to a fixed point.
+    """
+    rank = {n: i for i, n in enumerate(order)}
+    df, edges = _feedthrough_edges(links, interfaces)
+    cut = _cut_assumed_loops(edges, links, rank)
+    live = [e for e in edges if e.link not in cut]
     dep = {n: [] for n in names}
-    nodes = [(lk.source, lk.source_variable) for lk in links]
-    var_edges = {}
-    for lk in links:
-        itf = interfaces[lk.target]
-        for out in df.get(lk.target, ()):
-            if lk.target_variable in itf.depends(out) and (
-                    lk.source_variable in df.get(lk.source, ())):
-                var_edges.setdefault((lk.source, lk.source_variable),
-                                     set()).add((lk.target, out))
-                if lk.source not in dep[lk.target]:
-                    dep[lk.target].append(lk.source)
-    for scc in _tarjan(sorted(set(nodes) | {n for v in var_edges.values()
-                                             for n in v}), var_edges):
-        if len(scc) > 1 or scc[0] in var_edges.get(scc[0], ()):
-            chain = " -> ".join(f"{i}.{v}" for i, v in reversed(scc))
-            problems.append(f"algebraic loop through direct feedthrough: "
-                            f"{chain}; break it with a delay or declare "
-                            "the outputs without dependencies")
-    if problems:
-        return {}, []
+    for e in live:
+        if e.src[0] not in dep[e.dst[0]]:
+            dep[e.dst[0]].append(e.src[0])
+    groups = [sorted(g, key=rank.get) for g in _ordered_sccs(names, {
+        n: {t for t in names if n in dep[t]} for n in names})
+        if len(g) > 1 or g[0] in dep[g[0]]]
+    group_of = {n: g for g in groups for n in g}
     refresh = {}
-    for n in names:
+    for i, n in enumerate(names):
         seq = []
-        for lk in into.get(n, ()):
-            if lk.source_variable in df.get(lk.source, ()):
-                _chain(lk.source, dep, seq)
+        for k, lk in enumerate(links):
+            if (lk.target == n and k not in cut
+                    and lk.source_variable in df.get(lk.source, ())):
+                _chain(lk.source, dep, group_of, seq)
+        own = group_of.get(n)
+        if own is not None and own[0] != n:
+            seq = [m for m in seq if m not in own]
         refresh[n] = seq
     ft_order = []
     for n in names:
         if n in df:
-            _chain(n, dep, ft_order)
-    return refresh, ft_order
+            _chain(n, dep, group_of, ft_order)
+    cycles = [_cycle_label(g, live, links) for g in groups]
+    return _Feedthrough(refresh, ft_order, groups, cycles, sorted(cut))
 
 
-def _chain(inst, dep, seq):
-    for d in dep[inst]:
-        if d != inst:
-            _chain(d, dep, seq)
-    if inst not in seq:
-        seq.append(inst)
-
-
-def _init_groups(names, links, interfaces, order):
-    edges = {n: set() for n in names}
+def _feedthrough_edges(links, interfaces):
+    df = {}  # instance -> connected outputs with direct feedthrough
     for lk in links:
+        if interfaces[lk.source].depends(lk.source_variable):
+            df.setdefault(lk.source, []).append(lk.source_variable)
+    edges = []
+    for k, lk in enumerate(links):
+        if lk.source_variable not in df.get(lk.source, ()):
+            continue
+        itf = interfaces[lk.target]
+        for out in dict.fromkeys(df.get(lk.target, ())):
+            if lk.target_variable in itf.depends(out):
+                edges.append(_Edge((lk.source, lk.source_variable),
+                                   (lk.target, out), k, itf.declares(out)))
+    return df, edges
+
+
+def _cut_assumed_loops(edges, links, rank):
+    """Links to break so that every loop left is one of declared edges.
+
+    Per loop, the candidates are Real links all of whose feedthrough edges
+    are assumed; the one chosen is the link running farthest back in the
+    stepping order (its target steps first, so under Gauss-Seidel it reads
+    the previous step's value anyway), the first declared on ties.
+    """
+    cut, reports = set(), {}
+    first = None
+    while True:
+        live = [e for e in edges if e.link not in cut]
+        loops = _edge_sccs(live)
+        if first is None:
+            first = loops
+        pick = None
+        for scc in loops:
+            inside = [e for e in live if e.src in scc and e.dst in scc]
+            if all(e.declared for e in inside):
+                continue
+            declared = {e.link for e in live if e.declared}
+            cands = sorted({e.link for e in inside if not e.declared
+                            and e.link not in declared
+                            and links[e.link].type == "Real"})
+            if cands:
+                pick = max(cands, key=lambda k: (
+                    rank[links[k].source] - rank[links[k].target], -k))
+                origin = next(i for i, f in enumerate(first) if any(
+                    e.link == pick and e.src in f and e.dst in f
+                    for e in edges))
+                reports.setdefault(origin, []).append(pick)
+                break
+        if pick is None:
+            break
+        cut.add(pick)
+    for origin, picked in reports.items():
+        _warn_break(first[origin], picked, links, edges)
+    return cut
+
+
+def _edge_sccs(edges):
+    """Variable sets of the feedback loops (SCCs with a cycle) of `edges`."""
+    graph = {}
+    for e in edges:
+        graph.setdefault(e.src, set()).add(e.dst)
+        graph.setdefault(e.dst, set())
+    return [set(scc) for scc in _tarjan(sorted(graph), graph)
+            if len(scc) > 1 or scc[0] in graph[scc[0]]]
+
+
+def _warn_break(scc, picked, links, edges):
+    instances = sorted({v[0] for v in scc})
+    assumed = sorted({e.dst[0] for e in edges if not e.declared
+                      and e.dst in scc})
+    breaks = "; ".join(links[k].label for k in picked)
+    warnings.warn(
+        f"feedback loop {', '.join(instances)} is algebraic only because "
+        f"{', '.join(assumed)} declare{'s' if len(assumed) == 1 else ''} no "
+        "output dependencies (FMI 2.0 then assumes every input); broken at "
+        f"{breaks}, which passes the previous step's value", CosimWarning,
+        stacklevel=5)
+
+
+def _cycle_label(group, edges, links):
+    """One cycle of the loop as the connections it runs through."""
+    inside = [e for e in edges if e.src[0] in group and e.dst[0] in group]
+    graph = {}
+    for e in inside:
+        graph.setdefault(e.src, []).append(e)
+    for start in sorted(graph, key=lambda v: (group.index(v[0]), v[1])):
+        path = _find_cycle(start, start, graph, [], set())
+        if path:
+            return ", ".join(links[e.link].label for e in path)
+    return " -> ".join(group + group[:1])
+
+
+def _find_cycle(start, node, graph, path, seen):
+    for e in graph.get(node, ()):
+        if e.dst == start:
+            return path + [e]
+        if e.dst not in seen:
+            seen.add(e.dst)
+            found = _find_cycle(start, e.dst, graph, path + [e], seen)
+            if found:
+                return found
+    return None
+
+
+def _chain(inst, dep, group_of, seq):
+    """Append to `seq` what must be refreshed, in order, to read `inst`."""
+    members = group_of.get(inst, [inst])
+    if all(m in seq for m in members):
+        return
+    for m in members:
+        for d in dep[m]:
+            if d not in members:
+                _chain(d, dep, group_of, seq)
+    seq.extend(m for m in members if m not in seq)
+
+
+def _init_groups(names, links, interfaces, order, cut=()):
+    edges = {n: set() for n in names}
+    for k, lk in enumerate(links):
+        if k in cut:
+            continue
         itf = interfaces[lk.target]
         for out, v in itf.variables.items():
             if v.causality == "output" and (
@@ -851,7 +1087,7 @@ def _init_groups(names, links, interfaces, order):
 
 # -- exchange arrays ----------------------------------------------------------
 
-def _exchanges(names, links):
+def _exchanges(names, links, interfaces, cut=()):
     slots, slot_of = [], {}
     outs = {n: [] for n in names}
     for lk in links:
@@ -867,6 +1103,16 @@ def _exchanges(names, links):
             slots.append((inst, var))
         exchanges[n] = Exchange(n, out_vrs=tuple(v for _, _, v in outs[n]),
                                 out_start=start)
+    delays, delayed = [], {}
+    for k in cut:
+        lk = links[k]
+        key = (lk.source, lk.source_variable)
+        if key not in delayed:
+            delayed[key] = len(slots)
+            slots.append((lk.source, f"{lk.source_variable} (previous step)"))
+            start = interfaces[lk.source].variables[lk.source_variable].start
+            delays.append((delayed[key], slot_of[key], float(start or 0.0)))
+    cut_links = {id(links[k]) for k in cut}
     for n in names:
         real = [lk for lk in links if lk.target == n and lk.type == "Real"]
         other = tuple(lk for lk in links if lk.target == n
@@ -878,10 +1124,11 @@ def _exchanges(names, links):
                 other_out.append(key)
         ex = exchanges[n]
         ex.in_vrs = tuple(lk.target_vr for lk in real)
-        ex.in_slots = tuple(slot_of[(lk.source, lk.source_variable)]
-                            for lk in real)
+        ex.in_slots = tuple(
+            delayed[(lk.source, lk.source_variable)] if id(lk) in cut_links
+            else slot_of[(lk.source, lk.source_variable)] for lk in real)
         ex.in_factor = tuple(lk.factor for lk in real)
         ex.in_offset = tuple(lk.offset for lk in real)
         ex.other_in = other
         ex.other_out = tuple(other_out)
-    return slots, exchanges
+    return slots, exchanges, delays

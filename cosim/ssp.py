@@ -89,6 +89,9 @@ EXPERIMENT_ANNOTATION = "org.prosthesis-rig.experiment"
 #: Annotation type of the stepping order inside feedback loops.
 STEPPING_ANNOTATION = "org.prosthesis-rig.stepping"
 _OSP_ANNOTATION = "com.opensimulationplatform"
+#: Annotation type -> (element name or None for any, step size attribute).
+_STEP_ATTRIBUTES = {EXPERIMENT_ANNOTATION: (None, "stepSize"),
+                    _OSP_ANNOTATION: ("FixedStepAlgorithm", "baseStepSize")}
 
 #: Largest total uncompressed size of an archive that is extracted (bytes).
 MAX_UNCOMPRESSED_SIZE = 2 * 1024**3
@@ -99,6 +102,9 @@ _TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration", "Binary")
 _KINDS = ("input", "output", "parameter", "calculatedParameter", "inout")
 _BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 _FMU_TYPE = "application/x-fmu-sharedlibrary"
+_TRANSFORMATIONS = ("LinearTransformation", "BooleanMappingTransformation",
+                    "IntegerMappingTransformation",
+                    "EnumerationMappingTransformation")
 
 
 @dataclass
@@ -141,10 +147,31 @@ class Transformation:
 
 
 @dataclass
+class Hop:
+    """One piece of a connection that runs through a system connector.
+
+    The piece ends at system connector ``connector`` (dotted name), whose
+    unit is ``unit`` (None: not declared, the value passes in the unit it
+    has); ``transformation`` and ``suppress_unit_conversion`` are those of
+    the piece.
+    """
+
+    connector: str
+    unit: str | None = None
+    transformation: Transformation | None = None
+    suppress_unit_conversion: bool = False
+
+
+@dataclass
 class Connection:
     """A connection ``start_element.start_connector -> end_element.end_connector``.
 
-    An empty ``start_element``/``end_element`` means a system connector.
+    In a :class:`SystemStructure` both ends are components (dotted names in
+    nested systems); ``via`` lists the pieces before the last one when the
+    connection runs through system connectors, and ``transformation`` and
+    ``suppress_unit_conversion`` belong to the last piece.  While parsing a
+    system, an empty ``start_element``/``end_element`` means a connector of
+    that system.
     """
 
     start_element: str
@@ -154,13 +181,14 @@ class Connection:
     transformation: Transformation | None = None
     suppress_unit_conversion: bool = False
     line: int | None = None
+    via: list = field(default_factory=list)
 
     @property
     def label(self):
-        """``a.y -> b.u`` for messages."""
+        """``a.y -> b.u`` (``a.y -> Sub.in -> Sub.b.u`` through systems)."""
         s = f"{self.start_element}.{self.start_connector}".lstrip(".")
         e = f"{self.end_element}.{self.end_connector}".lstrip(".")
-        return f"{s} -> {e}"
+        return " -> ".join([s] + [h.connector for h in self.via] + [e])
 
 
 @dataclass
@@ -192,9 +220,12 @@ class MappingEntry:
 class ParameterBinding:
     """A ParameterBinding of a component or system, with its values resolved.
 
-    ``level`` is 0 for the root system and 1 for its components: a binding with
-    a smaller level wins over one with a larger level; within a level, later
-    bindings win.  ``order`` is the position inside its element.
+    ``owner`` is the dotted name of the component or system ("" for the root
+    system).  ``level`` is its depth: 0 for the root system, 1 for its
+    elements, 2 for theirs, ...: a binding with a smaller level wins over one
+    with a larger level; within a level, later bindings win (SSP 1.0, 5.3.6).
+    ``order`` is the position inside its element and ``sequence`` the
+    position among all bindings of the SSD.
     """
 
     owner: str
@@ -205,6 +236,7 @@ class ParameterBinding:
     mapping: list | None = None
     source: str | None = None
     units: dict = field(default_factory=dict)
+    sequence: int = 0
 
 
 @dataclass
@@ -237,8 +269,33 @@ class DefaultExperiment:
 
 
 @dataclass
+class SystemNode:
+    """A system of the hierarchy, for display: ``path`` is its dotted name
+    ("" for the root), ``components`` its own :class:`Component` objects and
+    ``systems`` its subsystems."""
+
+    name: str
+    path: str = ""
+    connectors: list = field(default_factory=list)
+    components: list = field(default_factory=list)
+    systems: list = field(default_factory=list)
+    line: int | None = None
+
+
+@dataclass
 class SystemStructure:
-    """A flat SSP system: components, connections, bindings, units."""
+    """An SSP system, flattened: components, connections, bindings, units.
+
+    Components of nested systems are named by their dotted path
+    (``Sub.Inner.pump``) and connections through system connectors are
+    traced to the component outputs feeding them (see :class:`Connection`).
+    ``bindings`` are the ParameterBindings of every system (root and nested;
+    ``owner`` says which), ``connectors`` the root system's connectors,
+    ``system_connectors`` every system's by dotted name, and
+    ``connector_targets`` for each system connector the component connectors
+    it feeds: ``[(component, connector, [transformations])]``.  ``tree`` is
+    the hierarchy as parsed.
+    """
 
     name: str
     version: str
@@ -252,6 +309,9 @@ class SystemStructure:
     default_experiment: DefaultExperiment = field(
         default_factory=DefaultExperiment)
     stepping_order: list | None = None
+    system_connectors: dict = field(default_factory=dict)
+    connector_targets: dict = field(default_factory=dict)
+    tree: SystemNode | None = None
 
     def component(self, name):
         """The component called `name`, or None."""
@@ -263,7 +323,7 @@ class SystemStructure:
 
 # -- public functions --------------------------------------------------------
 
-def read_ssd(filename):
+def read_ssd(filename, *, contained=True):
     """Read and validate an SSD file.
 
     Parameters
@@ -271,6 +331,10 @@ def read_ssd(filename):
     filename : str or Path
         The ``.ssd`` file; ``.ssv``/``.ssm`` sources are resolved against its
         folder.
+    contained : bool, optional
+        Refuse sources outside the SSD's folder (default: an SSD extracted
+        from an archive); False for a loose SSD on the user's disk, whose
+        relative sources may use ``..``.
 
     Returns
     -------
@@ -281,7 +345,7 @@ def read_ssd(filename):
     SspError
         With every problem found.
     """
-    ssd, problems = _parse_ssd(Path(filename))
+    ssd, problems = _parse_ssd(Path(filename), contained)
     if problems:
         raise SspError(problems)
     return ssd
@@ -376,11 +440,12 @@ def extract_ssp(archive, dest, *, max_size=MAX_UNCOMPRESSED_SIZE):
     return dest
 
 
-def resolve_source(base_dir, source, *, what="source"):
-    """Resolve a relative URI `source` inside `base_dir`.
+def resolve_source(base_dir, source, *, what="source", contained=True):
+    """Resolve a relative URI `source` against `base_dir`.
 
-    Refuses absolute URIs and paths, ``..`` escapes and symlinks leading out
-    of `base_dir`.
+    Refuses absolute URIs and paths and URI schemes other than ``file``
+    (which is absolute).  With `contained` (the default, for archives) also
+    ``..`` escapes and symlinks leading out of `base_dir`.
 
     Returns
     -------
@@ -392,6 +457,11 @@ def resolve_source(base_dir, source, *, what="source"):
     """
     base = Path(base_dir).resolve()
     parsed = urllib.parse.urlparse(source)
+    drive = len(parsed.scheme) == 1          # C:\\x.fmu
+    if parsed.scheme and parsed.scheme != "file" and not drive:
+        raise SspError([f"{what} {source!r} uses the URI scheme "
+                        f"{parsed.scheme!r}; only relative sources (and no "
+                        "scheme) are supported"])
     if parsed.scheme or parsed.netloc or source.startswith(("/", "\\")):
         raise SspError([f"{what} {source!r} is absolute; only sources "
                         "relative to the SSD are allowed"])
@@ -399,7 +469,7 @@ def resolve_source(base_dir, source, *, what="source"):
     if os.path.isabs(rel) or "\\" in rel:
         raise SspError([f"{what} {source!r} is not a relative URI"])
     path = (base / rel).resolve()
-    if path != base and base not in path.parents:
+    if contained and path != base and base not in path.parents:
         raise SspError([f"{what} {source!r} points outside the system "
                         f"folder {base}"])
     return path
@@ -415,7 +485,7 @@ def _schema(name):
     return _SCHEMAS[name]
 
 
-def _load_xml(path, schema_name, problems, validate=True):
+def _load_xml(path, schema_name, problems, validate=True, warn=None):
     """Parse `path`, validate it; None if it cannot be parsed."""
     try:
         tree = etree.parse(str(path))
@@ -427,17 +497,18 @@ def _load_xml(path, schema_name, problems, validate=True):
         return None
     root = tree.getroot()
     if validate:
-        _validate_element(root, schema_name, str(path), problems)
+        _validate_element(root, schema_name, str(path), problems,
+                          warn or _Ignored(path.name))
     return root
 
 
-def _validate_element(element, schema_name, where, problems):
+def _validate_element(element, schema_name, where, problems, ignored):
+    """Schema-validate `element`; an SSP 2.x element warns once per file."""
     version = element.get("version", "")
     v2 = version.startswith("2.")
     if v2:
-        warnings.warn(f"{where}: SSP version {version!r} read as SSP 1.0; "
-                      "features beyond SSP 1.0 are ignored", CosimWarning,
-                      stacklevel=3)
+        ignored.once("version", f"{where}: SSP version {version!r} read as "
+                     "SSP 1.0; features beyond SSP 1.0 are ignored")
         element = _copy_with_version(element)
     schema = _schema(schema_name)
     if schema.validate(element):
@@ -472,60 +543,222 @@ class _Ignored:
         self.seen = set()
 
     def __call__(self, what):
-        if what not in self.seen:
-            self.seen.add(what)
-            warnings.warn(f"{self.where}: {what} is ignored", CosimWarning,
-                          stacklevel=4)
+        self.once(what, f"{self.where}: {what} is ignored")
+
+    def once(self, key, message):
+        """Warn `message` unless a warning with `key` was given already."""
+        if key not in self.seen:
+            self.seen.add(key)
+            warnings.warn(message, CosimWarning, stacklevel=4)
 
 
 # -- SSD ---------------------------------------------------------------------
 
-def _parse_ssd(path):
-    problems = []
-    root = _load_xml(path, "SystemStructureDescription.xsd", problems)
+class _Context:
+    """What the parse of one SSD shares: its file, problems, warnings, rules."""
+
+    def __init__(self, path, contained):
+        self.path = path
+        self.problems = []
+        self.ignored = _Ignored(path.name)
+        self.contained = contained
+        self.bindings = 0       # ParameterBindings seen so far (document order)
+
+    def where(self, el):
+        return f"{self.path} (line {el.sourceline})"
+
+
+def _parse_ssd(path, contained=True):
+    ctx = _Context(path, contained)
+    problems = ctx.problems
+    root = _load_xml(path, "SystemStructureDescription.xsd", problems,
+                     warn=ctx.ignored)
     if root is None:
         return None, problems
     if root.tag != _q("ssd", "SystemStructureDescription"):
         return None, [f"{path}: root element is {_local(root.tag)}, expected "
                       "SystemStructureDescription"]
-    ignored = _Ignored(path.name)
     system = root.find(_q("ssd", "System"))
     if system is None:
         return None, problems + [f"{path}: no System element"]
     ssd = SystemStructure(
         name=root.get("name", ""), version=root.get("version", ""),
         filename=path, system_name=system.get("name", ""))
-    ssd.units = _parse_units(root.find(_q("ssd", "Units")))
-    _parse_system(system, ssd, path, problems, ignored)
-    ssd.default_experiment = _parse_experiment(root, problems, path, ignored)
+    ssd.units = _parse_units(root.find(_q("ssd", "Units")), str(path),
+                             problems)
+    flat = _Flat()
+    ssd.tree = _parse_system(system, "", 0, flat, ctx)
+    ssd.stepping_order = _parse_stepping(system, ctx)
+    ssd.default_experiment = _parse_experiment(root, ctx)
     _ignore_children(root, ("System", "Units", "DefaultExperiment",
-                            "Annotations", "Enumerations"), ignored)
-    _check_structure(ssd, problems)
+                            "Annotations", "Enumerations"), ctx.ignored)
+    ssd.components, ssd.bindings = flat.components, flat.bindings
+    ssd.system_connectors = flat.connectors
+    ssd.connectors = list(ssd.tree.connectors)
+    ssd.connections, ssd.connector_targets = _flatten_connections(flat, ctx)
+    _check_units(ssd, problems)
+    _check_order(ssd, problems)
     return ssd, problems
 
 
-def _parse_system(system, ssd, path, problems, ignored):
-    ssd.connectors = _parse_connectors(system)
-    ssd.bindings = _parse_bindings(system, "", 0, path, problems, ignored)
+class _Flat:
+    """The hierarchy flattened: components, bindings, connector graph."""
+
+    def __init__(self):
+        self.components = []
+        self.bindings = []
+        self.connectors = {}        # dotted name -> Connector (systems)
+        self.edges = []             # (start key, end key, local Connection)
+
+
+def _dotted(prefix, name):
+    return f"{prefix}.{name}" if prefix else name
+
+
+def _parse_system(system, prefix, depth, flat, ctx):
+    """Parse `system` (dotted path `prefix`) into `flat`; return its node."""
+    node = SystemNode(name=system.get("name", ""), path=prefix,
+                      connectors=_parse_connectors(system, ctx),
+                      line=system.sourceline)
+    for c in node.connectors:
+        flat.connectors[_dotted(prefix, c.name)] = c
+    flat.bindings.extend(_parse_bindings(system, prefix, depth, ctx))
+    local = {}                      # local element name -> "c" or "s"
     elements = system.find(_q("ssd", "Elements"))
     for el in (elements if elements is not None else ()):
         if not isinstance(el.tag, str):
             continue
+        name = el.get("name", "")
+        if name in local:
+            ctx.problems.append(f"{ctx.where(el)}: element name {name!r} is "
+                                f"used twice in system {node.name!r}")
+        full = _dotted(prefix, name)
         if el.tag == _q("ssd", "Component"):
-            ssd.components.append(_parse_component(el, path, problems,
-                                                   ignored))
+            comp = _parse_component(el, full, depth + 1, ctx)
+            flat.components.append(comp)
+            node.components.append(comp)
+            local[name] = ("c", {c.name for c in comp.connectors})
         elif el.tag == _q("ssd", "System"):
-            problems.append(f"{path} (line {el.sourceline}): nested system "
-                            f"{el.get('name')!r} is not supported; flatten it")
+            sub = _parse_system(el, full, depth + 1, flat, ctx)
+            node.systems.append(sub)
+            local[name] = ("s", {c.name for c in sub.connectors})
+            _ignore_annotations(el, ctx)
         else:
-            ignored(f"element {_local(el.tag)}")
+            ctx.ignored(f"element {_local(el.tag)}")
+    own = {c.name for c in node.connectors}
     conns = system.find(_q("ssd", "Connections"))
     for c in (conns if conns is not None else ()):
         if isinstance(c.tag, str) and c.tag == _q("ssd", "Connection"):
-            ssd.connections.append(_parse_connection(c, ignored))
-    ssd.stepping_order = _parse_stepping(system, problems, path, ignored)
+            conn = _parse_connection(c, ctx)
+            keys = [_endpoint(prefix, local, own, e, n, conn, ctx)
+                    for e, n in ((conn.start_element, conn.start_connector),
+                                 (conn.end_element, conn.end_connector))]
+            if None not in keys:
+                flat.edges.append((keys[0], keys[1], conn))
     _ignore_children(system, ("Connectors", "ParameterBindings", "Elements",
-                              "Connections", "Annotations"), ignored)
+                              "Connections", "Annotations"), ctx.ignored)
+    return node
+
+
+def _endpoint(prefix, local, own, element, connector, conn, ctx):
+    """The global key of one end of a connection inside system `prefix`.
+
+    ``("c", component, connector)`` or ``("s", system path, connector)``;
+    None (and a problem) if the end names nothing.
+    """
+    where = f"{ctx.path.name} (line {conn.line}): connection {conn.label}"
+    if not element:
+        if connector not in own:
+            ctx.problems.append(f"{where}: the system has no connector "
+                                f"{connector!r}")
+            return None
+        return ("s", prefix, connector)
+    if element not in local:
+        ctx.problems.append(f"{where} names unknown component {element!r}")
+        return None
+    kind, names = local[element]
+    if connector not in names:
+        what = "component" if kind == "c" else "system"
+        ctx.problems.append(f"{where}: {what} {element!r} has no connector "
+                            f"{connector!r}")
+        return None
+    return (kind, _dotted(prefix, element), connector)
+
+
+def _key_name(key):
+    return _dotted(key[1], key[2])
+
+
+def _flatten_connections(flat, ctx):
+    """Component-to-component connections, traced through system connectors.
+
+    Returns ``(connections, connector_targets)``: the flat connections in
+    document order of their last piece, and for each system connector the
+    component connectors it feeds (for parameter values given to it).
+    """
+    incoming, outgoing = {}, {}
+    for start, end, conn in flat.edges:
+        if end in incoming:
+            first = incoming[end][1]
+            ctx.problems.append(
+                f"{ctx.path.name} (line {conn.line}): input "
+                f"{_key_name(end)} has a second source ({conn.label}; the "
+                f"first is line {first.line})")
+            continue
+        incoming[end] = (start, conn)
+        outgoing.setdefault(start, []).append((end, conn))
+    connections = []
+    for start, end, conn in flat.edges:
+        if end[0] != "c" or incoming.get(end, (None, None))[1] is not conn:
+            continue
+        source, via = _trace_back(start, incoming, flat)
+        if source is None:
+            continue
+        connections.append(Connection(
+            start_element=source[1], start_connector=source[2],
+            end_element=end[1], end_connector=end[2],
+            transformation=conn.transformation,
+            suppress_unit_conversion=conn.suppress_unit_conversion,
+            line=conn.line, via=via))
+    targets = {}
+    for name in flat.connectors:
+        key = ("s",) + _split_connector(name)
+        targets[name] = _trace_forward(key, outgoing)
+    return connections, targets
+
+
+def _split_connector(name):
+    path, _, conn = name.rpartition(".")
+    return path, conn
+
+
+def _trace_back(key, incoming, flat):
+    """The component output feeding `key`, and the hops on the way."""
+    via, seen = [], set()
+    while key[0] == "s" and key not in seen:
+        seen.add(key)
+        if key not in incoming:
+            return None, via        # a system connector nobody feeds
+        start, conn = incoming[key]
+        via.insert(0, Hop(_key_name(key), flat.connectors[_key_name(key)].unit,
+                          conn.transformation, conn.suppress_unit_conversion))
+        key = start
+    return (key if key[0] == "c" else None), via
+
+
+def _trace_forward(key, outgoing, seen=None):
+    """Component connectors reached from system connector `key`: (comp, conn, transformations)."""
+    seen = seen or set()
+    out = []
+    for end, conn in outgoing.get(key, ()):
+        ts = [conn.transformation] if conn.transformation else []
+        if end[0] == "c":
+            out.append((end[1], end[2], ts))
+        elif end not in seen:
+            seen.add(end)
+            out.extend((c, n, ts + more)
+                       for c, n, more in _trace_forward(end, outgoing, seen))
+    return out
 
 
 def _ignore_children(element, used, ignored):
@@ -534,41 +767,63 @@ def _ignore_children(element, used, ignored):
             ignored(f"element {_local(child.tag)}")
 
 
-def _parse_component(el, path, problems, ignored):
-    name = el.get("name", "")
+def _ignore_annotations(el, ctx):
+    anns = el.find(_q("ssd", "Annotations"))
+    for a in (anns if anns is not None else ()):
+        if isinstance(a.tag, str):
+            ctx.ignored(f"annotation {a.get('type')!r}")
+
+
+def _parse_component(el, full_name, level, ctx):
     comp = Component(
-        name=name, source=el.get("source", ""),
+        name=full_name, source=el.get("source", ""),
         type=el.get("type", _FMU_TYPE),
         implementation=el.get("implementation", "any"),
-        connectors=_parse_connectors(el), line=el.sourceline)
+        connectors=_parse_connectors(el, ctx), line=el.sourceline)
+    where = ctx.where(el)
     if comp.type != _FMU_TYPE:
-        problems.append(f"{path} (line {el.sourceline}): component {name!r} "
-                        f"has type {comp.type!r}; only FMUs are supported")
+        ctx.problems.append(f"{where}: component {full_name!r} has type "
+                            f"{comp.type!r}; only FMUs are supported")
     if comp.implementation == "ModelExchange":
-        problems.append(f"{path} (line {el.sourceline}): component {name!r} "
-                        "asks for ModelExchange; only CoSimulation is "
-                        "supported")
-    comp.bindings = _parse_bindings(el, name, 1, path, problems, ignored)
-    _ignore_children(el, ("Connectors", "ParameterBindings"), ignored)
+        ctx.problems.append(f"{where}: component {full_name!r} asks for "
+                            "ModelExchange; only CoSimulation is supported")
+    if not comp.source:
+        ctx.problems.append(f"{ctx.path.name} (line {el.sourceline}): "
+                            f"component {full_name!r} has no source")
+    comp.bindings = _parse_bindings(el, full_name, level, ctx)
+    _ignore_children(el, ("Connectors", "ParameterBindings"), ctx.ignored)
     return comp
 
 
-def _parse_connectors(el):
-    out = []
+def _parse_connectors(el, ctx):
+    out, names = [], set()
     conns = el.find(_q("ssd", "Connectors"))
     for c in (conns if conns is not None else ()):
         if not isinstance(c.tag, str):
             continue
         typ, unit = None, None
         for t in c:
-            if isinstance(t.tag, str) and _local(t.tag) in _TYPES:
+            if not isinstance(t.tag, str):
+                continue
+            if _local(t.tag) in _TYPES:
                 typ, unit = _local(t.tag), t.get("unit")
-        out.append(Connector(name=c.get("name", ""), kind=c.get("kind", ""),
-                             type=typ, unit=unit, line=c.sourceline))
+            else:
+                ctx.ignored(f"element {_local(t.tag)}")
+        con = Connector(name=c.get("name", ""), kind=c.get("kind", ""),
+                        type=typ, unit=unit, line=c.sourceline)
+        if con.kind not in _KINDS:
+            ctx.problems.append(f"{ctx.path.name} (line {c.sourceline}): "
+                                f"connector {con.name!r} has unknown kind "
+                                f"{con.kind!r}")
+        if con.name in names:
+            ctx.problems.append(f"{ctx.path.name} (line {c.sourceline}): "
+                                f"connector name {con.name!r} is used twice")
+        names.add(con.name)
+        out.append(con)
     return out
 
 
-def _parse_connection(c, ignored):
+def _parse_connection(c, ctx):
     conn = Connection(
         start_element=c.get("startElement", ""),
         start_connector=c.get("startConnector", ""),
@@ -577,127 +832,115 @@ def _parse_connection(c, ignored):
         suppress_unit_conversion=c.get("suppressUnitConversion") == "true",
         line=c.sourceline)
     for t in c:
-        if isinstance(t.tag, str) and t.tag.startswith(f"{{{NS['ssc']}}}"):
-            conn.transformation = _parse_transformation(t)
-        elif isinstance(t.tag, str):
-            ignored(f"element {_local(t.tag)}")
+        if not isinstance(t.tag, str):
+            continue
+        if _local(t.tag) in _TRANSFORMATIONS:
+            conn.transformation = _parse_transformation(t, ctx.path.name,
+                                                        ctx.problems)
+        else:
+            ctx.ignored(f"element {_local(t.tag)}")
     return conn
 
 
-def _parse_transformation(t):
-    kind = _local(t.tag)
-    if kind == "LinearTransformation":
-        return Transformation("linear", float(t.get("factor", "1")),
-                              float(t.get("offset", "0")))
-    conv = {"BooleanMappingTransformation": ("boolean", _bool),
-            "IntegerMappingTransformation": ("integer", int),
-            "EnumerationMappingTransformation": ("enumeration", str)}
-    name, fn = conv[kind]
-    mapping = {fn(e.get("source")): fn(e.get("target"))
-               for e in t.findall(_q("ssc", "MapEntry"))}
-    return Transformation(name, mapping=mapping)
-
-
-def _parse_units(units_el):
-    units = {}
-    for u in (units_el if units_el is not None else ()):
-        if not isinstance(u.tag, str):
-            continue
-        b = u.find(_q("ssc", "BaseUnit"))
-        b = b if b is not None else {}
-        units[u.get("name")] = Unit(
-            name=u.get("name"),
-            exponents={k: int(b.get(k)) for k in _BASE_UNITS
-                       if b.get(k) not in (None, "0")},
-            factor=float(b.get("factor", "1")),
-            offset=float(b.get("offset", "0")))
-    return units
-
-
-def _parse_experiment(root, problems, path, ignored):
+def _parse_experiment(root, ctx):
     exp = DefaultExperiment()
     de = root.find(_q("ssd", "DefaultExperiment"))
     if de is not None:
-        exp.start_time = _float_or_none(de.get("startTime"))
-        exp.stop_time = _float_or_none(de.get("stopTime"))
-        exp.step_size = _annotation_step(de, ignored)
+        where = ctx.where(de)
+        exp.start_time = _number(de, "startTime", float, where, ctx.problems)
+        exp.stop_time = _number(de, "stopTime", float, where, ctx.problems)
+        exp.step_size = _annotation_step(de, ctx)
     return exp
 
 
-def _annotation_step(de, ignored):
+def _annotation_step(de, ctx):
     anns = de.find(_q("ssd", "Annotations"))
     step = None
     for a in (anns if anns is not None else ()):
         if not isinstance(a.tag, str):
             continue
         typ = a.get("type", "")
-        if typ == EXPERIMENT_ANNOTATION:
-            for e in a.iter():
-                if step is None and e.get("stepSize") is not None:
-                    step = float(e.get("stepSize"))
-        elif typ == _OSP_ANNOTATION:
-            for e in a.iter():
-                if (_local(e.tag) == "FixedStepAlgorithm"
-                        and e.get("baseStepSize") and step is None):
-                    step = float(e.get("baseStepSize"))
-        else:
-            ignored(f"annotation {typ!r}")
+        if typ not in _STEP_ATTRIBUTES:
+            ctx.ignored(f"annotation {typ!r}")
+            continue
+        element, attr = _STEP_ATTRIBUTES[typ]
+        for e in a.iter():
+            if (step is None and e.get(attr) is not None
+                    and element in (None, _local(e.tag))):
+                step = _number(e, attr, float, ctx.where(e), ctx.problems)
     return step
 
 
-def _parse_stepping(system, problems, path, ignored):
+def _parse_stepping(system, ctx):
     anns = system.find(_q("ssd", "Annotations"))
     order = None
     for a in (anns if anns is not None else ()):
         if not isinstance(a.tag, str):
             continue
         if a.get("type") != STEPPING_ANNOTATION:
-            ignored(f"annotation {a.get('type')!r}")
+            ctx.ignored(f"annotation {a.get('type')!r}")
             continue
         for e in a.iter():
             if e is not a and e.get("order") is not None:
                 order = e.get("order").split()
         if order is None:
-            problems.append(f"{path} (line {a.sourceline}): annotation "
-                            f"{STEPPING_ANNOTATION!r} has no 'order' "
-                            "attribute")
+            ctx.problems.append(f"{ctx.where(a)}: annotation "
+                                f"{STEPPING_ANNOTATION!r} has no 'order' "
+                                "attribute")
     return order
 
 
-def _float_or_none(s):
-    return None if s is None else float(s)
+def _number(el, attr, conv, where, problems, default=None):
+    """Attribute `attr` of `el` converted by `conv`; a problem if malformed."""
+    raw = el.get(attr)
+    if raw is None:
+        return default
+    try:
+        return conv(raw)
+    except (TypeError, ValueError):
+        problems.append(f"{where}: attribute {attr}={raw!r} is not a valid "
+                        f"{'number' if conv in (int, float) else 'value'}")
+        return default
 
 
 # -- ParameterBindings, SSV, SSM --------------------------------------------
 
-def _parse_bindings(el, owner, level, path, problems, ignored):
+def _parse_bindings(el, owner, level, ctx):
     out = []
     pbs = el.find(_q("ssd", "ParameterBindings"))
     for i, pb in enumerate(pbs if pbs is not None else ()):
         if not isinstance(pb.tag, str):
             continue
-        where = f"{path} (line {pb.sourceline})"
+        where = ctx.where(pb)
+        ctx.bindings += 1
         b = ParameterBinding(owner=owner, level=level, order=i,
                              prefix=pb.get("prefix", ""),
-                             source=pb.get("source"))
+                             source=pb.get("source"), sequence=ctx.bindings)
         if pb.get("sourceBase", "SSD") == "component":
-            problems.append(f"{where}: sourceBase=\"component\" is not "
-                            "supported")
-        b.parameters, b.units = _binding_values(pb, path, where, problems)
-        b.mapping = _binding_mapping(pb, path, where, problems)
+            ctx.problems.append(f"{where}: sourceBase=\"component\" is not "
+                                "supported")
+        b.parameters, b.units = _binding_values(pb, where, ctx)
+        b.mapping = _binding_mapping(pb, where, ctx)
         out.append(b)
     return out
 
 
-def _binding_values(pb, path, where, problems):
+def _binding_file(pb, what, where, ctx):
+    """The file named by `pb`'s source attribute, or None (a problem)."""
+    try:
+        return resolve_source(ctx.path.parent, pb.get("source"), what=what,
+                              contained=ctx.contained)
+    except SspError as e:
+        ctx.problems.extend(f"{where}: {p}" for p in e.problems)
+        return None
+
+
+def _binding_values(pb, where, ctx):
+    problems = ctx.problems
     if pb.get("source"):
-        try:
-            f = resolve_source(path.parent, pb.get("source"),
-                               what="parameter source")
-        except SspError as e:
-            problems.extend(f"{where}: {p}" for p in e.problems)
-            return [], {}
-        root = _load_xml(f, "SystemStructureParameterValues.xsd", problems)
+        f = _binding_file(pb, "parameter source", where, ctx)
+        root = None if f is None else _load_xml(
+            f, "SystemStructureParameterValues.xsd", problems)
         if root is None:
             return [], {}
         return _parse_parameter_set(root, f.name, problems)
@@ -708,22 +951,19 @@ def _binding_values(pb, path, where, problems):
                         "an inline ssv:ParameterSet")
         return [], {}
     _validate_element(ps, "SystemStructureParameterValues.xsd", where,
-                      problems)
+                      problems, ctx.ignored)
     return _parse_parameter_set(ps, where, problems)
 
 
-def _binding_mapping(pb, path, where, problems):
+def _binding_mapping(pb, where, ctx):
+    problems = ctx.problems
     pm = pb.find(_q("ssd", "ParameterMapping"))
     if pm is None:
         return None
     if pm.get("source"):
-        try:
-            f = resolve_source(path.parent, pm.get("source"),
-                               what="parameter mapping source")
-        except SspError as e:
-            problems.extend(f"{where}: {p}" for p in e.problems)
-            return []
-        root = _load_xml(f, "SystemStructureParameterMapping.xsd", problems)
+        f = _binding_file(pm, "parameter mapping source", where, ctx)
+        root = None if f is None else _load_xml(
+            f, "SystemStructureParameterMapping.xsd", problems)
         return [] if root is None else _parse_mapping(root, f.name, problems)
     inline = pm.find(_q("ssm", "ParameterMapping"))
     if inline is None:
@@ -731,7 +971,7 @@ def _binding_mapping(pb, path, where, problems):
                         "an inline ssm:ParameterMapping")
         return []
     _validate_element(inline, "SystemStructureParameterMapping.xsd", where,
-                      problems)
+                      problems, ctx.ignored)
     return _parse_mapping(inline, where, problems)
 
 
@@ -747,7 +987,7 @@ def _parse_parameter_set(ps, where, problems):
             param = _parameter(p.get("name", ""), v, where, problems)
             if param is not None:
                 params.append(param)
-    units = _parse_units(ps.find(_q("ssv", "Units")))
+    units = _parse_units(ps.find(_q("ssv", "Units")), where, problems)
     return params, units
 
 
@@ -774,15 +1014,55 @@ def _parse_mapping(root, where, problems):
     for e in root.findall(_q("ssm", "MappingEntry")):
         t = None
         for child in e:
-            if isinstance(child.tag, str) and child.tag.startswith(
-                    f"{{{NS['ssc']}}}"):
-                t = _parse_transformation(child)
+            if isinstance(child.tag, str) and _local(child.tag) in \
+                    _TRANSFORMATIONS:
+                t = _parse_transformation(child, where, problems)
         entries.append(MappingEntry(
             source=e.get("source", ""), target=e.get("target", ""),
             transformation=t,
             suppress_unit_conversion=e.get("suppressUnitConversion")
             == "true"))
     return entries
+
+
+def _parse_transformation(t, where, problems):
+    """A Transformation from one of :data:`_TRANSFORMATIONS`; None if malformed."""
+    kind = _local(t.tag)
+    at = f"{where} (line {t.sourceline})"
+    if kind == "LinearTransformation":
+        return Transformation(
+            "linear", _number(t, "factor", float, at, problems, 1.0),
+            _number(t, "offset", float, at, problems, 0.0))
+    name, fn = {"BooleanMappingTransformation": ("boolean", _bool),
+                "IntegerMappingTransformation": ("integer", int),
+                "EnumerationMappingTransformation": ("enumeration", str)}[kind]
+    mapping = {}
+    for e in t.findall(_q("ssc", "MapEntry")):
+        try:
+            mapping[fn(e.get("source"))] = fn(e.get("target"))
+        except (TypeError, ValueError):
+            problems.append(f"{where} (line {e.sourceline}): MapEntry "
+                            f"source={e.get('source')!r} target="
+                            f"{e.get('target')!r} is not a valid {name} "
+                            "mapping")
+    return Transformation(name, mapping=mapping)
+
+
+def _parse_units(units_el, where, problems):
+    units = {}
+    for u in (units_el if units_el is not None else ()):
+        if not isinstance(u.tag, str):
+            continue
+        b = u.find(_q("ssc", "BaseUnit"))
+        b = b if b is not None else etree.Element("none")
+        at = f"{where} (line {b.sourceline or u.sourceline})"
+        exps = {k: _number(b, k, int, at, problems, 0) for k in _BASE_UNITS}
+        units[u.get("name")] = Unit(
+            name=u.get("name"),
+            exponents={k: v for k, v in exps.items() if v},
+            factor=_number(b, "factor", float, at, problems, 1.0),
+            offset=_number(b, "offset", float, at, problems, 0.0))
+    return units
 
 
 def _bool(s):
@@ -795,55 +1075,15 @@ def _bool(s):
 
 # -- structural checks -------------------------------------------------------
 
-def _check_structure(ssd, problems):
+def _check_units(ssd, problems):
     where = ssd.filename.name
-    names = [c.name for c in ssd.components]
-    for n in sorted({n for n in names if names.count(n) > 1}):
-        problems.append(f"{where}: component name {n!r} is used twice")
-    for comp in ssd.components:
-        if not comp.source:
-            problems.append(f"{where} (line {comp.line}): component "
-                            f"{comp.name!r} has no source")
-        for c in comp.connectors:
-            if c.kind not in _KINDS:
-                problems.append(f"{where} (line {c.line}): connector "
-                                f"{comp.name}.{c.name} has unknown kind "
-                                f"{c.kind!r}")
-            if c.unit and c.unit not in ssd.units:
-                problems.append(f"{where} (line {c.line}): connector "
-                                f"{comp.name}.{c.name} uses unit {c.unit!r}, "
-                                "which the SSD's Units do not define")
-    _check_connections(ssd, problems)
-    _check_order(ssd, problems)
-
-
-def _check_connections(ssd, problems):
-    where = ssd.filename.name
-    seen = {}
-    for conn in ssd.connections:
-        for elem, con in ((conn.start_element, conn.start_connector),
-                          (conn.end_element, conn.end_connector)):
-            if not elem:
-                problems.append(f"{where} (line {conn.line}): connection "
-                                f"{conn.label} uses a system connector; "
-                                "only connections between components are "
-                                "supported")
-                break
-            comp = ssd.component(elem)
-            if comp is None:
-                problems.append(f"{where} (line {conn.line}): connection "
-                                f"{conn.label} names unknown component "
-                                f"{elem!r}")
-            elif comp.connector(con) is None:
-                problems.append(f"{where} (line {conn.line}): connection "
-                                f"{conn.label}: component {elem!r} has no "
-                                f"connector {con!r}")
-        key = (conn.end_element, conn.end_connector)
-        if key in seen:
-            problems.append(f"{where} (line {conn.line}): input "
-                            f"{key[0]}.{key[1]} has a second source "
-                            f"({conn.label}; the first is line {seen[key]})")
-        seen.setdefault(key, conn.line)
+    named = [(f"{c.name}.{con.name}", con) for c in ssd.components
+             for con in c.connectors]
+    for label, con in named + list(ssd.system_connectors.items()):
+        if con.unit and con.unit not in ssd.units:
+            problems.append(f"{where} (line {con.line}): connector {label} "
+                            f"uses unit {con.unit!r}, which the SSD's Units "
+                            "do not define")
 
 
 def _check_order(ssd, problems):

@@ -48,15 +48,13 @@ from ctypes import POINTER, byref, c_double, c_int, c_uint
 import numpy as np
 from fmpy.fmi2 import fmi2FMUstate
 
-from .errors import CosimError, StepError
+from .errors import StepError
+from .loops import LoopSolver
 
-__all__ = ["Runner", "MAX_HALVINGS", "MAX_INIT_ITERATIONS", "CHUNK_ROWS"]
+__all__ = ["Runner", "MAX_HALVINGS", "CHUNK_ROWS"]
 
 #: Retries of a discarded step by halving (2**MAX_HALVINGS sub-steps at most).
 MAX_HALVINGS = 4
-#: Fixed-point iterations of an initialization loop.
-MAX_INIT_ITERATIONS = 100
-_INIT_TOL = 1e-12
 _memmove = ctypes.memmove
 #: Rows of the recording block handed to the writer at once.
 CHUNK_ROWS = 1024
@@ -421,6 +419,14 @@ class Runner:
         self.recorder = _Recorder(instances, columns, slots, self._xbuf)
         self.time = None
         self.steps = 0
+        self.solvers = {}
+        # broken loop links read a copy of their source taken after each step
+        self._delay = None
+        if plan.delays:
+            dst, src, start = zip(*plan.delays)
+            self._delay = (np.array(dst, dtype=np.intp),
+                           np.array(src, dtype=np.intp))
+            self.buf[self._delay[0]] = start
 
     def initialize(self, start, stop):
         """The FMI 2.0 initialization sequence and the initial exchange."""
@@ -442,7 +448,12 @@ class Runner:
         for name in plan.instances:
             self.instances[name].exit_initialization_mode(start)
         self._refresh_all(start)
+        self._copy_delays()
         self.time = start
+
+    def _copy_delays(self):
+        if self._delay is not None:
+            self.buf[self._delay[0]] = self.buf[self._delay[1]]
 
     def _make_ports(self):
         for name in self.plan.instances:
@@ -452,11 +463,33 @@ class Runner:
                                      self.buf, self.other, itf_state,
                                      self._extra.get(name))
         self._order = [self.ports[n] for n in self.plan.order]
-        self._refresh = {n: [self.ports[m] for m in self.plan.refresh[n]]
-                         for n in self.plan.instances}
+        plan = self.plan
+        for group, cycle in zip(plan.algebraic_loops, plan.loop_cycles):
+            rollback = all(self.ports[n].save_state for n in group)
+            solver = self._solver(group, cycle, rollback)
+            self.solvers.update((n, solver) for n in group)
+        self._refresh = {n: self._updaters(plan.refresh[n])
+                         for n in plan.instances}
         self._gs = [(self._refresh[n], self.ports[n])
                     for n in self.plan.order]
-        self._ft = [self.ports[n] for n in self.plan.feedthrough_order]
+        self._ft = self._updaters(self.plan.feedthrough_order)
+
+    def _solver(self, group, label, rollback=False):
+        ex = self.plan.exchanges
+        slots = [k for n in group for k in range(
+            ex[n].out_start, ex[n].out_start + len(ex[n].out_vrs))]
+        return LoopSolver([self.ports[n] for n in group], slots, label,
+                          self.plan.loop_tolerance,
+                          self.plan.max_loop_iterations, rollback)
+
+    def _updaters(self, names):
+        """Ports, or the loop's solver for loop members, each once, in order."""
+        out = []
+        for n in names:
+            u = self.solvers.get(n, self.ports[n])
+            if u not in out:
+                out.append(u)
+        return out
 
     def _init_group(self, group, t):
         ports = [self.ports[n] for n in group]
@@ -464,15 +497,10 @@ class Runner:
             ports[0].set_inputs(t)
             ports[0].get_outputs(t)
             return
-        for _ in range(MAX_INIT_ITERATIONS):
-            before = self.buf.copy()
-            for p in ports:
-                p.set_inputs(t)
-                p.get_outputs(t)
-            if np.allclose(self.buf, before, rtol=_INIT_TOL, atol=_INIT_TOL):
-                return
-        raise CosimError(f"initialization of the loop {', '.join(group)} did "
-                         f"not converge in {MAX_INIT_ITERATIONS} iterations")
+        cycle = next((c for g, c in zip(self.plan.algebraic_loops,
+                                        self.plan.loop_cycles)
+                      if set(g) == set(group)), ", ".join(group))
+        self._solver(group, f"{cycle} (initialization)").refresh(t)
 
     def _self_loops(self):
         return {lk.source for lk in self.plan.links if lk.source == lk.target}
@@ -481,6 +509,9 @@ class Runner:
         for p in self.plan.order:
             port = self.ports[p]
             for r in self._refresh[p]:
+                if isinstance(r, LoopSolver):
+                    r.refresh(t)
+                    continue
                 r.set_inputs(t)
                 r.get_outputs(t)
             port.set_inputs(t)
@@ -509,6 +540,8 @@ class Runner:
                 p.set_inputs(t)
                 p.do_step(t, h)
                 p.get_outputs(th)
+        if self._delay is not None:
+            self._copy_delays()
 
     def run(self, start, h, n_steps, writer, every=1, progress=None,
             pace=None, initial_row=True):
@@ -540,9 +573,11 @@ class Runner:
             rec.flush()
 
     def close(self):
-        """Free the saved FMU states (call before the instances are freed)."""
-        for port in self.ports.values():
+        """Free the saved FMU states, the ports' and the loop solvers' (call
+        before the instances are freed)."""
+        for holder in [*dict.fromkeys(self.solvers.values()),
+                       *self.ports.values()]:
             try:
-                port.free_state()
+                holder.free_state()
             except Exception:  # the instance is being torn down anyway
                 pass

@@ -70,11 +70,30 @@ def component(name, source, connectors, bindings=()):
 
 
 def connection(start, end, transformation="", suppress=False):
+    """``"elem.conn"``; ``".conn"`` is a connector of the enclosing system."""
     se, sc = start.split(".", 1)
     ee, ec = end.split(".", 1)
     s = ' suppressUnitConversion="true"' if suppress else ""
-    return (f'<ssd:Connection startElement={a(se)} startConnector={a(sc)} '
-            f'endElement={a(ee)} endConnector={a(ec)}{s}>{transformation}</ssd:Connection>')
+    se = f"startElement={a(se)} " if se else ""
+    ee = f"endElement={a(ee)} " if ee else ""
+    return (f'<ssd:Connection {se}startConnector={a(sc)} '
+            f'{ee}endConnector={a(ec)}{s}>{transformation}</ssd:Connection>')
+
+
+def system(name, elements, connections=(), connectors=(), bindings=()):
+    """A nested ssd:System element (to put among another system's elements)."""
+    return _system_body(name, elements, connections, connectors, bindings)
+
+
+def _system_body(name, elements, connections, connectors, bindings, ann=""):
+    cons = "".join(connector(*c) for c in connectors)
+    cons = f"<ssd:Connectors>{cons}</ssd:Connectors>" if cons else ""
+    pbs = "".join(bindings)
+    pbs = f"<ssd:ParameterBindings>{pbs}</ssd:ParameterBindings>" if pbs else ""
+    conns = "".join(connections)
+    conns = f"<ssd:Connections>{conns}</ssd:Connections>" if conns else ""
+    return (f'<ssd:System name={a(name)}>{cons}{pbs}<ssd:Elements>'
+            f'{"".join(elements)}</ssd:Elements>{conns}{ann}</ssd:System>')
 
 
 def linear(factor, offset=0.0):
@@ -92,12 +111,7 @@ UNITS = {
 
 def ssd(components, connections=(), *, units=(), start=None, stop=None,
         step=None, system_bindings=(), order=None, version="1.0",
-        name="test"):
-    comps = "".join(components)
-    conns = "".join(connections)
-    conns = f"<ssd:Connections>{conns}</ssd:Connections>" if conns else ""
-    pbs = "".join(system_bindings)
-    pbs = f"<ssd:ParameterBindings>{pbs}</ssd:ParameterBindings>" if pbs else ""
+        name="test", system_connectors=()):
     ann = ""
     if order is not None:
         ann = ('<ssd:Annotations><ssc:Annotation type="org.prosthesis-rig.stepping">'
@@ -123,7 +137,8 @@ def ssd(components, connections=(), *, units=(), start=None, stop=None,
         de = f"<ssd:DefaultExperiment{attrs}>{inner}</ssd:DefaultExperiment>"
     return (f'<?xml version="1.0" encoding="UTF-8"?>\n'
             f'<ssd:SystemStructureDescription {SSD_NS} version={a(version)} name={a(name)}>'
-            f'<ssd:System name="root">{pbs}<ssd:Elements>{comps}</ssd:Elements>{conns}{ann}</ssd:System>'
+            + _system_body("root", components, connections, system_connectors,
+                           system_bindings, ann) +
             f'{us}{de}</ssd:SystemStructureDescription>\n')
 
 

@@ -130,27 +130,65 @@ def test_feedthrough_recursive_chain(tmp_path):
     assert plan.refresh["a"] == ["b", "c"], "c depends on b: refresh b first"
 
 
-def test_algebraic_loop_is_reported(tmp_path):
+def _loop(tmp_path, declared, **kw):
     comps = [w.component(n, f"r/{n}.fmu", [("u", "input"), ("y", "output")])
              for n in ("a", "b")]
     itfs = {n: _itf(n.upper(), inputs=("u",), outputs=("y",),
                     deps={"y": ("u",)}) for n in ("a", "b")}
+    for n in ("a", "b"):
+        if n not in declared:
+            itfs[n].dependencies = {"y": None}
     conns = [w.connection("a.y", "b.u"), w.connection("b.y", "a.u")]
-    with pytest.raises(SspError, match="algebraic loop through direct "
-                       "feedthrough: .*a.y.*b.y|algebraic loop.*b.y.*a.y"):
-        _plan(tmp_path, comps, conns, itfs)
+    return _plan(tmp_path, comps, conns, itfs, **kw)
 
 
-def test_missing_dependencies_attribute_means_all_inputs(tmp_path):
+def test_declared_algebraic_loop_is_iterated_not_refused(tmp_path):
+    plan = _loop(tmp_path, declared="ab")
+    assert plan.algebraic_loops == [["a", "b"]]
+    assert plan.loop_cycles == ["a.y -> b.u, b.y -> a.u"], "the real cycle"
+    assert plan.breaks == [] and plan.delays == []
+    assert plan.refresh["a"] == ["a", "b"], "solved before the first steps"
+    assert plan.refresh["b"] == [], "b takes what a handed on (Gauss-Seidel)"
+    assert plan.feedthrough_order == ["a", "b"]
+
+
+def test_loop_through_assumed_dependencies_is_broken_with_one_warning(tmp_path):
+    f = tmp_path / "s.ssd"
     comps = [w.component(n, f"r/{n}.fmu", [("u", "input"), ("y", "output")])
              for n in ("a", "b")]
+    f.write_text(w.ssd(comps, [w.connection("a.y", "b.u"),
+                               w.connection("b.y", "a.u")]))
     itfs = {n: _itf(n.upper(), inputs=("u",), outputs=("y",))
             for n in ("a", "b")}
-    itfs["a"].dependencies = {"y": None}
-    itfs["b"].dependencies = {"y": None}
-    conns = [w.connection("a.y", "b.u"), w.connection("b.y", "a.u")]
-    with pytest.raises(SspError, match="algebraic loop"):
-        _plan(tmp_path, comps, conns, itfs)
+    for itf in itfs.values():
+        itf.dependencies = {"y": None}      # FMI 2.0: every input
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        plan = make_plan(read_ssd(f), itfs)
+    msgs = [str(c.message) for c in caught if "feedback loop" in str(c.message)]
+    assert msgs == ["feedback loop a, b is algebraic only because a, b declare "
+                    "no output dependencies (FMI 2.0 then assumes every "
+                    "input); broken at b.y -> a.u, which passes the previous "
+                    "step's value"]
+    assert plan.algebraic_loops == [] and plan.breaks == ["b.y -> a.u"]
+    assert plan.refresh == {"a": [], "b": ["a"]}
+    (slot, source, start), = plan.delays
+    assert plan.slots[source] == ("b", "y")
+    assert plan.exchanges["a"].in_slots == (slot,), "a reads the delayed copy"
+    assert plan.exchanges["b"].in_slots == (plan.slots.index(("a", "y")),)
+
+
+def test_mixed_loop_breaks_at_the_assumed_link(tmp_path):
+    plan = _loop(tmp_path, declared="a")
+    assert plan.breaks == ["a.y -> b.u"], "only b's dependency is assumed"
+    assert plan.algebraic_loops == []
+
+
+def test_loop_options_are_checked(tmp_path):
+    with pytest.raises(SspError, match="loop tolerance must be positive"):
+        _loop(tmp_path, declared="ab", loop_tolerance=0.0)
+    with pytest.raises(SspError, match="max loop iterations must be at least"):
+        _loop(tmp_path, declared="ab", max_loop_iterations=0)
 
 
 def test_unit_conversion_degC_to_K():
