@@ -24,7 +24,10 @@ from __future__ import annotations
 
 import logging
 import ctypes
+import zipfile
 from pathlib import Path
+
+from lxml import etree
 
 from fmpy import calloc, free, read_model_description
 from fmpy import platform as fmpy_platform, sharedLibraryExtension
@@ -56,18 +59,30 @@ def load_model_description(fmu_path, where=""):
     SspError
         If the file is unreadable, not FMI 2.0 or has no CoSimulation.
     """
+    version = _fmi_version(fmu_path)
+    if version is not None and version != "2.0":
+        raise SspError([f"{where}{fmu_path}: is an FMI {version} FMU; only "
+                        "FMI 2.0 co-simulation is supported"])
     try:
         md = read_model_description(str(fmu_path), validate=False)
     except Exception as e:  # fmpy raises bare Exceptions
         raise SspError([f"{where}{fmu_path}: cannot read the model "
                         f"description ({e})"]) from None
-    if md.fmiVersion != "2.0":
-        raise SspError([f"{where}{fmu_path}: is an FMI {md.fmiVersion} FMU; "
-                        "only FMI 2.0 co-simulation is supported"])
-    if md.coSimulation is None:
+    if md.fmiVersion != "2.0" or md.coSimulation is None:
         raise SspError([f"{where}{fmu_path}: not an FMI 2.0 co-simulation "
                         "FMU"])
     return md
+
+
+def _fmi_version(fmu_path):
+    """The fmiVersion attribute of the FMU's modelDescription.xml, or None."""
+    try:
+        with zipfile.ZipFile(fmu_path) as zf, zf.open("modelDescription.xml") as f:
+            for _, element in etree.iterparse(f, events=("start",)):
+                return element.get("fmiVersion")
+    except (OSError, KeyError, zipfile.BadZipFile, etree.XMLSyntaxError):
+        return None
+    return None
 
 
 def read_interface(md):

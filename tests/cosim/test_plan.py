@@ -338,3 +338,36 @@ def test_select_columns_glob():
     with pytest.raises(SspError, match="record pattern 'x.*' matches no "
                        "variable"):
         select_columns(itfs, ["x.*"])
+
+
+def test_unit_message_names_only_the_missing_unit(tmp_path):
+    comps = [w.component("a", "r/a.fmu", [], [w.binding([("k", "Real", 1.0,
+                                                            "[m]")])])]
+    itfs = {"a": _itf("A", params=("k",), units={"k": "m"})}
+    itfs["a"].units = {"m": Unit("m", {"m": 1})}
+    with pytest.raises(SspError, match=r"unit '\[m\]' is not defined$"):
+        _plan(tmp_path, comps, [], itfs)
+
+
+def test_input_set_by_a_binding_is_not_reported_as_keeping_its_start(tmp_path):
+    comps = [w.component("b", "r/b.fmu", [("u", "input"), ("v", "input")],
+                         [w.binding([("u", "Real", 2.0)])])]
+    f = tmp_path / "s.ssd"
+    f.write_text(w.ssd(comps))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        plan = make_plan(read_ssd(f), {"b": _itf("B", inputs=("u", "v"))})
+    msgs = [str(c.message) for c in caught]
+    assert msgs == ["input b.v is not connected; it keeps its start value 0.0"]
+    assert plan.unconnected == [("b", "u"), ("b", "v")]
+
+
+def test_system_binding_may_name_a_system_connector(tmp_path):
+    f = tmp_path / "s.ssd"
+    comps = [w.component("a", "r/a.fmu", [("k", "parameter")])]
+    f.write_text(w.ssd(comps, [w.connection(".gain", "a.k",
+                                            w.linear(2.0, 1.0))],
+                       system_connectors=[("gain", "parameter")],
+                       system_bindings=[w.binding([("gain", "Real", 3.0)])]))
+    plan = make_plan(read_ssd(f), {"a": _itf("A", params=("k",))})
+    assert [(a.variable, a.value) for a in plan.assignments] == [("k", 7.0)]

@@ -90,3 +90,52 @@ def test_zip_bomb_cap(tmp_path):
     (tmp_path / "out").mkdir()
     with pytest.raises(SspError, match="exceeds the limit of 100 bytes"):
         extract_ssp(p, tmp_path / "out", max_size=100)
+
+
+def test_connector_geometry_is_warned_not_dropped(tmp_path):
+    text = _simple().replace(
+        '<ssc:Real/></ssd:Connector>',
+        '<ssc:Real/><ssd:ConnectorGeometry x="0" y="0.5"/></ssd:Connector>', 1)
+    with pytest.warns(CosimWarning, match="element ConnectorGeometry is ignored"):
+        read_ssd(_write(tmp_path, text))
+
+
+def test_ssp2_odd_content_gives_clean_problems(tmp_path):
+    """No KeyError/TypeError: a MapEntry without source and an unknown ssc
+    element inside a connection of a 2.0 file (schema errors are warnings)."""
+    text = _simple(version="2.0").replace(
+        '</ssd:Connection>',
+        '<ssc:IntegerMappingTransformation><ssc:MapEntry target="1"/>'
+        '</ssc:IntegerMappingTransformation><ssc:Description text="x"/>'
+        '</ssd:Connection>')
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        problems = validate_ssd(_write(tmp_path, text))
+    assert problems == ["s.ssd (line 2): MapEntry source=None target='1' is "
+                        "not a valid integer mapping"]
+    msgs = [str(c.message) for c in caught]
+    assert sum("SSP version '2.0'" in m for m in msgs) == 1
+    assert "s.ssd: element Description is ignored" in msgs
+
+
+def test_nested_system_connection_errors_name_the_system_level(tmp_path):
+    sub = w.system("Sub", [w.component("b", "r/b.fmu", [("u", "input")])],
+                   [w.connection(".in", "b.u"), w.connection(".nope", "b.u")],
+                   connectors=[("in", "input")])
+    text = w.ssd([w.component("a", "r/a.fmu", [("y", "output")]), sub],
+                 [w.connection("a.y", "Sub.in")])
+    problems = validate_ssd(_write(tmp_path, text))
+    assert problems == ["s.ssd (line 2): connection nope -> b.u: the system "
+                        "has no connector 'nope'"]
+    s = read_ssd(_write(tmp_path, text.replace(
+        '<ssd:Connection startConnector="nope" endElement="b" '
+        'endConnector="u"></ssd:Connection>', "")))
+    assert [c.name for c in s.components] == ["a", "Sub.b"]
+    assert [c.label for c in s.connections] == ["a.y -> Sub.in -> Sub.b.u"]
+
+
+def test_proxy_scheme_is_not_called_absolute(tmp_path):
+    with pytest.raises(SspError, match="uses the URI scheme 'proxyfmu'"):
+        resolve_source(tmp_path, "proxyfmu://localhost?file=x.fmu")
+    assert resolve_source(tmp_path, "../x.fmu", contained=False) == (
+        tmp_path.parent / "x.fmu").resolve()

@@ -208,7 +208,8 @@ CASES = [
      "component 'gain': FMU 'resources/Nope.fmu' not found"),
     ("model-exchange-only", lambda t, f: _with_gain_variant(t, f, md=_model_exchange_only),
      "component 'gain': "),
-    ("fmi-1.0", lambda t, f: _with_gain_variant(t, f, md=_fmi1), "component 'gain': "),
+    ("fmi-1.0", lambda t, f: _with_gain_variant(t, f, md=_fmi1),
+     "is an FMI 1.0 FMU; only FMI 2.0 co-simulation is supported"),
     ("no-platform-binary",
      lambda t, f: _with_gain_variant(t, f, drop_prefix="binaries/linux64"),
      "component 'gain'"),
@@ -216,6 +217,9 @@ CASES = [
      "component 'gain' source '/tmp/CosimTestGain.fmu' is absolute"),
     ("file-uri-source", lambda t, f: _source(t, f, "file:///tmp/CosimTestGain.fmu"),
      "component 'gain' source 'file:///tmp/CosimTestGain.fmu' is absolute"),
+    ("other-uri-scheme", lambda t, f: _source(t, f, "proxyfmu://localhost?file=g.fmu"),
+     "component 'gain' source 'proxyfmu://localhost?file=g.fmu' uses the URI scheme "
+     "'proxyfmu'"),
     ("dotdot-source", lambda t, f: _source(t, f, "../../CosimTestGain.fmu"),
      "component 'gain' source '../../CosimTestGain.fmu' points outside"),
     ("zip-slip", _zip_slip, "member '../../escaped.txt' would be extracted outside"),
@@ -232,8 +236,6 @@ CASES = [
     ("type-mismatch", lambda t, f: _conn(t, f, ("src.n", "gain.u")), "src.n"),
     ("incompatible-units", lambda t, f: _conn(t, f, ("mass.x", "gain.u")), "mass.x"),
     ("kind-vs-causality", _kind_mismatch, "gain.y"),
-    ("binding-unknown-name", lambda t, f: _binding(t, f, [("nope", "Real", 1.0)]),
-     "gain.nope"),
     ("binding-wrong-type", lambda t, f: _binding(t, f, [("k", "Boolean", True)]),
      "gain.k: a Boolean value True does not fit the Real variable"),
     ("set-nan", _with(["--set", "gain.k=nan"]), "gain.k: value nan is not finite"),
@@ -272,6 +274,16 @@ def test_bad_input_exit_2_one_line(tmp_path, fmus, cli, builder, text):
     assert "Traceback" not in err, err
     assert text in errors[0], f"{text!r} not in {errors[0]!r}"
     assert cli.leftovers() == [], "temporary folders left behind"
+
+
+def test_binding_name_matching_nothing_is_ignored_with_a_warning(tmp_path, fmus, cli):
+    """SSP 1.0 (ParameterBinding): names matching no variable are ignored."""
+    path = _binding(tmp_path, fmus, [("nope", "Real", 1.0), ("k", "Real", 2.0)])
+    rc, out, err = cli("run", path, "--output-dir", tmp_path / "out", "--quiet")
+    assert rc == 0, err
+    warned = [ln for ln in err.splitlines() if "'nope' matches no variable" in ln]
+    assert len(warned) == 1 and warned[0].startswith("cosim: warning: "), err
+    assert "of component gain; ignored" in warned[0]
 
 
 def test_battery_size():
