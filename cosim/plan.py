@@ -21,15 +21,20 @@ What the plan resolves
   it with ``suppressUnitConversion="true"`` (SSP 1.0, 5.3.5).  Both fold into
   one factor and one offset per Real connection.  Boolean, Integer and
   Enumeration mapping transformations become value maps.
-* Parameter values, in order of increasing precedence: the FMU start values
-  (left in the FMU), the components' ParameterBindings in document order
-  (prefix prepended, .ssm mapping applied with its transformations), the
-  system's ParameterBindings (a higher hierarchy level wins), then the
-  overrides (``--set``).  Each value is checked against the FMU variable: the
-  name must exist (the message lists the FMU's variables), the type must fit,
-  Real values must be finite and inside ``[min, max]``, and the variable must
-  be settable.  Variables with causality input are set in Initialization Mode,
-  all others before ``fmi2EnterInitializationMode``.
+* Parameter values, in order of increasing precedence (SSP 1.0, 5.3.6):
+  the FMU start values (left in the FMU), then the ParameterBindings of
+  every component and system, deepest level first and within a level in
+  document order (prefix prepended, .ssm mapping applied with its
+  transformations), then the overrides (``--set``).  A name of a system's
+  binding is hierarchical relative to that system (``Inner.g2.k``); a name
+  of a system connector sets every component connector it feeds (through
+  the connections' transformations).  A binding name that matches nothing
+  is ignored with a warning (as SSP 1.0 says); an override that matches
+  nothing is an error.  Each value is checked against the FMU variable:
+  the type must fit, Real values must be finite and inside ``[min, max]``,
+  and the variable must be settable.  Variables with causality input are
+  set in Initialization Mode, all others before
+  ``fmi2EnterInitializationMode``.
 
 The stepping order (the lead's decision)
 ----------------------------------------
@@ -51,12 +56,29 @@ voltage the controller computed at ``t_k``, and the controller samples the
 reference and the measured state at the same instant.
 
 *Direct feedthrough.*  An output whose ModelStructure lists input
-dependencies is algebraic.  Before a value is read from such an output the
+dependencies is algebraic; so is, by FMI 2.0's default, an output listed
+without a ``dependencies`` attribute (it may depend on every input: an
+*assumed* dependency).  Before a value is read from such an output the
 master refreshes its instance: it sets that instance's inputs from their
 sources (refreshing those first if they are algebraic too, recursively) and
 then gets the outputs.  :attr:`Plan.refresh` holds, per instance, the
-instances to refresh before its inputs are set.  A cycle of such edges is an
-algebraic loop; the plan reports it as an error.
+instances to refresh before its inputs are set.
+
+*Loops of feedthrough.*  A cycle of such edges that runs through an assumed
+dependency is broken, as established masters do (libcosim's fixed-step
+algorithm steps all simulators in parallel and transfers values after the
+step, fmpy's SSP runner likewise; neither refreshes an output, so every
+loop of theirs passes previous values): the
+master picks a Real connection of the loop that carries only assumed
+dependencies, farthest back in the stepping order, and that connection
+passes the value its source had at the end of the previous macro step (its
+start value before the first); one warning names the loop, the FMUs that
+declare nothing and the connection.  A cycle of declared dependencies is an
+algebraic loop: the members form a group that :class:`cosim.loops.LoopSolver`
+iterates to a fixed point whenever one of them is refreshed (Gauss-Seidel:
+before the first member steps; the others then take what the members that
+stepped hand on), and it is an error only when the iteration does not
+converge, naming the cycle (:attr:`Plan.loop_cycles`).
 
 *Jacobi* (option).  At ``t_k`` all algebraic outputs are refreshed (in
 dependency order), then all inputs are set from the outputs at ``t_k``, then

@@ -7,19 +7,33 @@ defined, ...).  Problems are collected, not raised one by one: the public
 ``validate_*`` functions return a list of problem strings, and ``read_*``
 raise :class:`~cosim.errors.SspError` with all of them.
 
+Hierarchy (SSP 1.0, 5.3): systems may contain systems to any depth.  The
+reader flattens them: a component is named by its dotted path
+(``Sub.Inner.pump``), and a connection running through system connectors
+(inputs, outputs, in either direction through any number of levels) becomes
+one component-to-component :class:`Connection` whose ``via`` keeps the
+pieces, so that units and transformations of each piece still apply.  The
+ParameterBindings of every system are kept with their level (the root is 0):
+their names are hierarchical relative to their system (``Inner.g2.k``,
+``kin`` for a system connector), resolved by :mod:`cosim.plan`.  Only the
+root's DefaultExperiment and stepping annotation are read.
+
 Tolerated and ignored content:
 
-* ``version="2.0"`` (or any 2.x): accepted with a :class:`CosimWarning`;
-  schema violations of such a file are reported as warnings, since the SSP 1.0
-  schemas do not describe 2.0 files.
-* Elements the master does not use (geometry, signal dictionaries, nested
-  systems, unknown annotations, ...) give one warning per element kind.
+* ``version="2.0"`` (or any 2.x): accepted with one :class:`CosimWarning`
+  per file (inline parameter sets included); schema violations of such a
+  file are reported as warnings, since the SSP 1.0 schemas do not describe
+  2.0 files, and content the reader cannot interpret is a clean problem.
+* Elements the master does not use (geometry, signal dictionaries, unknown
+  annotations, ...) give one warning per element kind and file.
 
 Archives: :func:`extract_ssp` unpacks an ``.ssp`` into a plain folder,
 refusing absolute member names, ``..`` escapes (Zip Slip), members landing
 outside the folder and archives larger than :data:`MAX_UNCOMPRESSED_SIZE`
 uncompressed (zip bombs).  :func:`resolve_source` maps a component's
-``source`` URI into that folder with the same rules.
+``source`` URI into that folder with the same rules; for a loose SSD on the
+user's disk (``contained=False``) relative sources resolve normally, ``..``
+included.  Absolute paths and URI schemes stay refused everywhere.
 
 Step size annotation: the SSD's ``DefaultExperiment`` has no step size in SSP
 1.0, so the reader takes it from (first match wins)
