@@ -10,10 +10,10 @@ no exchanged value by more than the tolerance (relative and absolute, as
 ``k1``, ``k2`` in a loop: when ``|k1 k2| < 1``).  No ``fmi2DoStep`` is
 repeated, so the time does not move.
 
-Where every member can get and set its FMU state, each sweep after the first
-starts from the state saved before the first (rolled back), so that an FMU
-whose inputs have side effects (event logic reacting to a set) sees only the
-final iterate.  A sweep limit reached raises
+Each member that can get and set its FMU state starts each sweep after the
+first from the state saved before the first (it is rolled back), so that an
+FMU whose inputs have side effects (event logic reacting to a set) keeps
+only those of the final iterate.  A sweep limit reached raises
 :class:`~cosim.errors.CosimError` naming the cycle, the time and the largest
 change of the last sweep.
 
@@ -48,7 +48,8 @@ class LoopSolver:
     tolerance : float
     max_iterations : int
     rollback : bool
-        Restore the members' saved state before each sweep but the first.
+        Restore the saved state of the members that can get and set it
+        before each sweep but the first.
     """
 
     def __init__(self, ports, slots, label, tolerance, max_iterations,
@@ -62,17 +63,16 @@ class LoopSolver:
         self.label = label
         self.tolerance = tolerance
         self.max_iterations = max_iterations
-        self.states = ([fmi2FMUstate() for _ in self.ports] if rollback
-                       else None)
+        self.saved = [(p, fmi2FMUstate()) for p in self.ports
+                      if rollback and p.save_state]
         self.sweeps = 0          # sweeps of the last solve
 
     def refresh(self, t):
         """Solve the loop at time `t` (the runner's refresh of its members)."""
-        if self.states is not None:
-            self._states("fmi2GetFMUstate", t)
+        self._states("fmi2GetFMUstate", t)
         before = self.buf[self.idx]
         for k in range(self.max_iterations):
-            if k and self.states is not None:
+            if k:
                 self._states("fmi2SetFMUstate", t)
             others = [self.other.get(key) for key in self.other_keys]
             for p in self.ports:
@@ -92,7 +92,7 @@ class LoopSolver:
                          f"{change:.3g})")
 
     def _states(self, function, t):
-        for p, state in zip(self.ports, self.states):
+        for p, state in self.saved:
             functions = p.inst.fmu._functions
             if function == "fmi2GetFMUstate" and state.value is not None:
                 # pythonfmu 0.7.0 replaces rather than updates a given state
@@ -106,7 +106,7 @@ class LoopSolver:
 
     def free_state(self):
         """Free the saved states (before the instances are freed)."""
-        for p, state in zip(self.ports, self.states or ()):
+        for p, state in self.saved:
             if state.value is not None:
                 p.inst.fmu._functions["fmi2FreeFMUstate"](p.c, byref(state))
                 state.value = None

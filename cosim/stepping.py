@@ -465,8 +465,7 @@ class Runner:
         self._order = [self.ports[n] for n in self.plan.order]
         plan = self.plan
         for group, cycle in zip(plan.algebraic_loops, plan.loop_cycles):
-            rollback = all(self.ports[n].save_state for n in group)
-            solver = self._solver(group, cycle, rollback)
+            solver = self._solver(group, cycle, rollback=True)
             self.solvers.update((n, solver) for n in group)
         self._refresh = {n: self._updaters(plan.refresh[n])
                          for n in plan.instances}

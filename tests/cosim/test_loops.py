@@ -96,7 +96,7 @@ def test_declared_loop_of_two_gains_reaches_the_closed_form(tmp_path, fmus,
     assert r.plan.algebraic_loops == [["a", "b"]]
 
 
-def _spring_loop(tmp_path, fmus, k, g):
+def _spring_loop(tmp_path, fmus, k, g, gain="CosimTestGain"):
     """counter.y -> spring.xb; spring.fa -> gain.u; gain.y -> spring.xa."""
     comps = [w.component("src", "resources/c.fmu", [("y", "output")]),
              w.component("spring", "resources/s.fmu",
@@ -110,7 +110,7 @@ def _spring_loop(tmp_path, fmus, k, g):
              w.connection("gain.y", "spring.xa", suppress=True)]
     files = {"resources/c.fmu": fmus["CosimTestCounter"],
              "resources/s.fmu": fmus["CosimTestSpring"],
-             "resources/g.fmu": fmus["CosimTestGain"]}
+             "resources/g.fmu": fmus[gain]}
     # N -> 1 and 1/s -> m are no unit conversions: suppressed
     return w.write_ssp(tmp_path / "spring.ssp",
                        w.ssd(comps, conns, start=0, stop=2.0, step=0.5),
@@ -142,3 +142,21 @@ def test_loop_that_is_no_contraction_fails_naming_the_cycle(tmp_path, fmus,
         "algebraic loop spring.fa -> gain.u, gain.y -> spring.xa did not "
         "converge to 1e-12 in 30 iterations at t = "), r.message
     assert r.steps <= 1, "initialization (all zero) converges, the step fails"
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_loop_members_with_fmu_state_are_rolled_back_between_sweeps(
+        tmp_path, fmus, algorithm):
+    """Every step needs ~30 sweeps (contraction 0.4, tolerance 1e-13); the
+    counting gain keeps only the evaluations of the last one."""
+    k, g = 0.5, 0.8
+    path = _spring_loop(tmp_path, fmus, k, g, gain="CosimTestCountingGain")
+    r = _run(path, tmp_path, algorithm, loop_tolerance=1e-13)
+    assert r.success, r.message
+    xb = r.data["src.y"]
+    if algorithm == "jacobi":
+        xb = np.concatenate(([0.0], xb[:-1]))
+    np.testing.assert_allclose(r.data["spring.fa"], k * xb / (1 + k * g),
+                               rtol=1e-11, atol=1e-13)
+    evaluations = r.data["gain.evaluations"]
+    assert evaluations[-1] <= 3 * r.steps, evaluations
