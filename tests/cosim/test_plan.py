@@ -130,27 +130,65 @@ def test_feedthrough_recursive_chain(tmp_path):
     assert plan.refresh["a"] == ["b", "c"], "c depends on b: refresh b first"
 
 
-def test_algebraic_loop_is_reported(tmp_path):
+def _loop(tmp_path, declared, **kw):
     comps = [w.component(n, f"r/{n}.fmu", [("u", "input"), ("y", "output")])
              for n in ("a", "b")]
     itfs = {n: _itf(n.upper(), inputs=("u",), outputs=("y",),
                     deps={"y": ("u",)}) for n in ("a", "b")}
+    for n in ("a", "b"):
+        if n not in declared:
+            itfs[n].dependencies = {"y": None}
     conns = [w.connection("a.y", "b.u"), w.connection("b.y", "a.u")]
-    with pytest.raises(SspError, match="algebraic loop through direct "
-                       "feedthrough: .*a.y.*b.y|algebraic loop.*b.y.*a.y"):
-        _plan(tmp_path, comps, conns, itfs)
+    return _plan(tmp_path, comps, conns, itfs, **kw)
 
 
-def test_missing_dependencies_attribute_means_all_inputs(tmp_path):
+def test_declared_algebraic_loop_is_iterated_not_refused(tmp_path):
+    plan = _loop(tmp_path, declared="ab")
+    assert plan.algebraic_loops == [["a", "b"]]
+    assert plan.loop_cycles == ["a.y -> b.u, b.y -> a.u"], "the real cycle"
+    assert plan.breaks == [] and plan.delays == []
+    assert plan.refresh["a"] == ["a", "b"], "solved before the first steps"
+    assert plan.refresh["b"] == [], "b takes what a handed on (Gauss-Seidel)"
+    assert plan.feedthrough_order == ["a", "b"]
+
+
+def test_loop_through_assumed_dependencies_is_broken_with_one_warning(tmp_path):
+    f = tmp_path / "s.ssd"
     comps = [w.component(n, f"r/{n}.fmu", [("u", "input"), ("y", "output")])
              for n in ("a", "b")]
+    f.write_text(w.ssd(comps, [w.connection("a.y", "b.u"),
+                               w.connection("b.y", "a.u")]))
     itfs = {n: _itf(n.upper(), inputs=("u",), outputs=("y",))
             for n in ("a", "b")}
-    itfs["a"].dependencies = {"y": None}
-    itfs["b"].dependencies = {"y": None}
-    conns = [w.connection("a.y", "b.u"), w.connection("b.y", "a.u")]
-    with pytest.raises(SspError, match="algebraic loop"):
-        _plan(tmp_path, comps, conns, itfs)
+    for itf in itfs.values():
+        itf.dependencies = {"y": None}      # FMI 2.0: every input
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        plan = make_plan(read_ssd(f), itfs)
+    msgs = [str(c.message) for c in caught if "feedback loop" in str(c.message)]
+    assert msgs == ["feedback loop a, b is algebraic only because a, b declare "
+                    "no output dependencies (FMI 2.0 then assumes every "
+                    "input); broken at b.y -> a.u, which passes the previous "
+                    "step's value"]
+    assert plan.algebraic_loops == [] and plan.breaks == ["b.y -> a.u"]
+    assert plan.refresh == {"a": [], "b": ["a"]}
+    (slot, source, start), = plan.delays
+    assert plan.slots[source] == ("b", "y")
+    assert plan.exchanges["a"].in_slots == (slot,), "a reads the delayed copy"
+    assert plan.exchanges["b"].in_slots == (plan.slots.index(("a", "y")),)
+
+
+def test_mixed_loop_breaks_at_the_assumed_link(tmp_path):
+    plan = _loop(tmp_path, declared="a")
+    assert plan.breaks == ["a.y -> b.u"], "only b's dependency is assumed"
+    assert plan.algebraic_loops == []
+
+
+def test_loop_options_are_checked(tmp_path):
+    with pytest.raises(SspError, match="loop tolerance must be positive"):
+        _loop(tmp_path, declared="ab", loop_tolerance=0.0)
+    with pytest.raises(SspError, match="max loop iterations must be at least"):
+        _loop(tmp_path, declared="ab", max_loop_iterations=0)
 
 
 def test_unit_conversion_degC_to_K():
@@ -300,3 +338,36 @@ def test_select_columns_glob():
     with pytest.raises(SspError, match="record pattern 'x.*' matches no "
                        "variable"):
         select_columns(itfs, ["x.*"])
+
+
+def test_unit_message_names_only_the_missing_unit(tmp_path):
+    comps = [w.component("a", "r/a.fmu", [], [w.binding([("k", "Real", 1.0,
+                                                            "[m]")])])]
+    itfs = {"a": _itf("A", params=("k",), units={"k": "m"})}
+    itfs["a"].units = {"m": Unit("m", {"m": 1})}
+    with pytest.raises(SspError, match=r"unit '\[m\]' is not defined$"):
+        _plan(tmp_path, comps, [], itfs)
+
+
+def test_input_set_by_a_binding_is_not_reported_as_keeping_its_start(tmp_path):
+    comps = [w.component("b", "r/b.fmu", [("u", "input"), ("v", "input")],
+                         [w.binding([("u", "Real", 2.0)])])]
+    f = tmp_path / "s.ssd"
+    f.write_text(w.ssd(comps))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        plan = make_plan(read_ssd(f), {"b": _itf("B", inputs=("u", "v"))})
+    msgs = [str(c.message) for c in caught]
+    assert msgs == ["input b.v is not connected; it keeps its start value 0.0"]
+    assert plan.unconnected == [("b", "u"), ("b", "v")]
+
+
+def test_system_binding_may_name_a_system_connector(tmp_path):
+    f = tmp_path / "s.ssd"
+    comps = [w.component("a", "r/a.fmu", [("k", "parameter")])]
+    f.write_text(w.ssd(comps, [w.connection(".gain", "a.k",
+                                            w.linear(2.0, 1.0))],
+                       system_connectors=[("gain", "parameter")],
+                       system_bindings=[w.binding([("gain", "Real", 3.0)])]))
+    plan = make_plan(read_ssd(f), {"a": _itf("A", params=("k",))})
+    assert [(a.variable, a.value) for a in plan.assignments] == [("k", 7.0)]
