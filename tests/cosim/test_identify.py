@@ -1,20 +1,22 @@
 """Tests of ``cosim identify``: estimator recovery, CSV errors, linearization, rig end to end."""
 
 import dataclasses
+import json
 import math
 import sys
-from argparse import Namespace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from cosim.rig.identify import (CHANNELS, Recording, estimate, fit_percent, identification_plant,
-                            identify_recording, linearized_check, read_recording, run_identify,
-                            validate)
+                                identify_recording, interval_velocity, linearized_check,
+                                read_recording, validate)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "fmus"))
 from prosthesis_rig_excitation import multisine_table, prbs_bits  # noqa: E402
+
+from cosim.cli import main  # noqa: E402
 
 H = 5e-4
 
@@ -120,12 +122,11 @@ def test_read_recording_rejects_bad_files(tmp_path, mutate, message):
     assert str(path) in str(info.value), "the message names the file"
 
 
-def test_cli_handler_reports_bad_file_as_one_line(tmp_path, capsys):
+def test_cli_reports_a_bad_file_as_one_line_with_exit_2(tmp_path, capsys):
     path = tmp_path / "empty.csv"
     path.write_text("")
-    args = Namespace(data=path, channel="hip", output_dir=tmp_path, coulomb=False,
-                     no_plots=True, stop_time=None)
-    assert run_identify(args) == 1
+    assert main(["identify", "--data", str(path), "--channel", "hip", "--no-plots",
+                 "--output-dir", str(tmp_path)]) == 2
     assert capsys.readouterr().err.strip() == f"cosim: error: {path}: the file is empty; " \
         "expected a header with time, voltage, position"
 
@@ -161,10 +162,7 @@ def test_prbs_is_balanced_and_seeded():
 
 
 def test_identify_simulated_rig_end_to_end(tmp_path):
-    args = Namespace(data=None, channel="both", output_dir=tmp_path, coulomb=False,
-                     no_plots=False, stop_time=3.0)
-    assert run_identify(args) == 0
-    import json
+    assert main(["identify", "--stop-time", "3", "--output-dir", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "identify.json").read_text())
     for channel in ("hip", "thigh"):
         entry = report[channel]
@@ -172,3 +170,130 @@ def test_identify_simulated_rig_end_to_end(tmp_path):
         assert abs(entry["error_percent"]["k"]) < 15.0, f"{channel} k/J within 15 % of the paper"
         assert entry["fit"] >= 90.0, f"{channel} validation fit"
         assert all(Path(p).is_file() for p in entry["plots"])
+
+
+# ---------------------------------------------------------------------------
+# `cosim identify --data` through the command line: units, noise, fit warning, mass
+# ---------------------------------------------------------------------------
+
+HIP = dict(channel="hip", b=44.4, k=1610.0, offset=2400.0, gravity=0.0, amplitude=1.0)
+THIGH = dict(channel="thigh", b=6.5, k=10.0, offset=0.0, gravity=12.8, amplitude=0.3)
+
+
+def _record(case, *, seconds=8.0, seed=3, position_noise=0.0, disturbance=0.0):
+    """A synthetic record of ``case`` with seeded white noise on the position (SI units)."""
+    spec = CHANNELS[case["channel"]]
+    rec = _synthetic(case["b"], case["k"], offset=case["offset"], gravity=case["gravity"],
+                     scale=spec.scale, amplitude=case["amplitude"], seconds=seconds,
+                     noise=disturbance, seed=seed)
+    noise = np.random.default_rng(seed + 1000).standard_normal(len(rec.time)) * position_noise
+    return rec.time, rec.voltage, rec.position / spec.scale + noise
+
+
+def _write_units(path, header, time, voltage, position, factors=(1.0, 1.0, 1.0)):
+    """CSV with ``header`` and each column divided by its unit's factor to SI."""
+    columns = [np.asarray(c) / f for c, f in zip((time, voltage, position), factors)]
+    lines = [",".join(header)] + [",".join(repr(float(x)) for x in row) for row in zip(*columns)]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _identify(tmp_path, csv_path, channel, *extra):
+    out = tmp_path / "out"
+    code = main(["identify", "--data", str(csv_path), "--channel", channel, "--no-plots",
+                 "--output-dir", str(out), *extra])
+    report = json.loads((out / "identify.json").read_text()) if code == 0 else None
+    return code, report
+
+
+@pytest.mark.parametrize("case, header, factors", [
+    (HIP, ("time [ms]", "voltage [V]", "position [mm]"), (1e-3, 1.0, 1e-3)),
+    (HIP, ("time (s)", "voltage (mV)", "position (um)"), (1.0, 1e-3, 1e-6)),
+    (THIGH, ("time [ms]", "voltage", "position [deg]"), (1e-3, 1.0, math.pi / 180)),
+], ids=["hip-ms-mm", "hip-parentheses-mV-um", "thigh-ms-deg"])
+def test_identify_data_honours_unit_headers(tmp_path, case, header, factors):
+    t, u, x = _record(case)
+    path = _write_units(tmp_path / "rec.csv", header, t, u, x, factors)
+    code, report = _identify(tmp_path, path, case["channel"])
+    assert code == 0
+    entry = report[case["channel"]]
+    assert entry["b"] == pytest.approx(case["b"], rel=0.01), "b/J in 1/s whatever the time unit"
+    assert entry["k"] == pytest.approx(case["k"], rel=0.01), "k/J in the paper's theta unit"
+
+
+@pytest.mark.parametrize("channel, header, message", [
+    ("hip", ("time", "voltage", "position [deg]"),
+     "column 'position': unit 'deg' does not fit the hip channel (an angle where a length is "
+     "needed); expected one of m, mm, um"),
+    ("thigh", ("time", "voltage", "position [mm]"),
+     "column 'position': unit 'mm' does not fit the thigh channel (a length where an angle is "
+     "needed); expected one of rad, mrad, deg"),
+    ("hip", ("time [min]", "voltage", "position"),
+     "column 'time': unit 'min' does not fit the hip channel (not a time unit); expected one "
+     "of s, ms, us"),
+    ("hip", ("time ms", "voltage", "position"), "cannot read the unit of column 'time ms'"),
+], ids=["hip-deg", "thigh-mm", "minutes", "unbracketed"])
+def test_identify_data_rejects_a_unit_by_name(tmp_path, capsys, channel, header, message):
+    t, u, x = _record(HIP, seconds=1.0)
+    path = _write_units(tmp_path / "rec.csv", header, t, u, x)
+    code, _ = _identify(tmp_path, path, channel)
+    err = capsys.readouterr().err
+    assert code == 2, "bad input"
+    assert err.count("\n") == 1 and err.startswith(f"cosim: error: {path}: "), err
+    assert message in err
+
+
+@pytest.mark.parametrize("case, noise", [(HIP, 1e-6), (THIGH, math.radians(0.01))],
+                         ids=["hip-1um", "thigh-0.01deg"])
+def test_identify_data_stays_within_10_percent_with_position_noise(tmp_path, case, noise):
+    t, u, x = _record(case, position_noise=noise)
+    path = _write_units(tmp_path / "rec.csv", ("time", "voltage", "position"), t, u, x)
+    code, report = _identify(tmp_path, path, case["channel"])
+    assert code == 0
+    entry = report[case["channel"]]
+    assert entry["b"] == pytest.approx(case["b"], rel=0.10)
+    assert entry["k"] == pytest.approx(case["k"], rel=0.10)
+    # the same data through the equation error on plainly differenced positions
+    raw = Recording(t, u, x * CHANNELS[case["channel"]].scale, interval_velocity(
+        t, x * CHANNELS[case["channel"]].scale))
+    try:
+        biased = estimate(raw, case["channel"]).b
+    except ValueError:  # the noise even makes alpha leave (0, 1)
+        biased = math.inf
+    assert abs(biased / case["b"] - 1) > 0.5, "what the noise does without the robust estimate"
+
+
+def test_identify_data_warns_below_90_percent_fit(tmp_path, capsys):
+    clean = _write_units(tmp_path / "clean.csv", ("time", "voltage", "position"),
+                         *_record(THIGH, disturbance=0.01))
+    code, report = _identify(tmp_path, clean, "thigh")
+    assert code == 0 and report["thigh"]["fit"] >= 90.0
+    assert report["thigh"]["warnings"] == [] and "warning" not in capsys.readouterr().err
+    # a strong unmodelled disturbance torque: the model explains little of the record
+    poor = _write_units(tmp_path / "poor.csv", ("time", "voltage", "position"),
+                        *_record(THIGH, disturbance=3.0))
+    code, report = _identify(tmp_path, poor, "thigh")
+    err = capsys.readouterr().err
+    assert code == 0, "a warning, not an error"
+    assert report["thigh"]["fit"] < 90.0
+    assert f"cosim: warning: thigh: validation fit {report['thigh']['fit']:.1f} % is below 90 %" \
+        in err
+    assert len(report["thigh"]["warnings"]) == 1
+
+
+def test_identify_data_reports_mass_dependent_values_only_with_the_mass(tmp_path, capsys):
+    path = _write_units(tmp_path / "rec.csv", ("time", "voltage", "position"), *_record(HIP))
+    code, report = _identify(tmp_path, path, "hip")
+    assert code == 0
+    assert set(report["hip"]["si"]) == {"b_over_J", "k_over_J"}, "no K_a without the mass"
+    assert "K_a" not in report["hip"]["paper_si"]
+    code, report = _identify(tmp_path, path, "hip", "--mass", "98.8")
+    assert code == 0
+    si = report["hip"]["si"]
+    assert si["K_a"] == pytest.approx(si["k_over_J"] * 98.8, rel=1e-12), "K_a = M k/J in N/V"
+    assert si["b_viscous"] == pytest.approx(si["b_over_J"] * 98.8, rel=1e-12)
+    assert report["hip"]["si_units"]["K_a"] == "N/V"
+    capsys.readouterr()
+    assert _identify(tmp_path, path, "hip", "--inertia", "0.5")[0] == 2
+    assert "--inertia is for the thigh channel; the hip takes --mass" in capsys.readouterr().err
+    assert _identify(tmp_path, path, "hip", "--mass", "-1")[0] == 2
