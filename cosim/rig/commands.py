@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import gc
 import signal
 import sys
 import threading
@@ -48,10 +49,9 @@ class Interrupted(KeyboardInterrupt):
         self.signal_name = signal_name
 
 
-def raise_if_interrupted(result) -> None:
-    """Raise :class:`Interrupted` when a master run (``RunResult``) was stopped by a signal."""
-    message = getattr(result, "message", "") or ""
-    if not result.success and message.startswith(_INTERRUPTED_RUN):
+def raise_if_interrupted(message: str) -> None:
+    """Raise :class:`Interrupted` when a master run's ``message`` says a signal stopped it."""
+    if (message or "").startswith(_INTERRUPTED_RUN):
         raise Interrupted(message[len(_INTERRUPTED_RUN):].split()[0])
 
 
@@ -74,10 +74,13 @@ def interruptible(what: str):
                 return handler(args)
             except KeyboardInterrupt as e:
                 name = getattr(e, "signal_name", "SIGINT")
-                print(f"cosim: error: interrupted by {name}; {what}", file=sys.stderr, flush=True)
-                return EXIT_INTERRUPTED
             finally:
                 if main:
                     signal.signal(signal.SIGTERM, previous)
+            # the interrupted frames are gone now: collect what they held (worker
+            # pools and their semaphores) before ``cosim`` leaves with os._exit
+            gc.collect()
+            print(f"cosim: error: interrupted by {name}; {what}", file=sys.stderr, flush=True)
+            return EXIT_INTERRUPTED
         return run
     return decorate

@@ -35,6 +35,7 @@ import numpy as np
 
 from cosim.errors import CosimError
 
+from .commands import raise_if_interrupted
 from .identify_signals import CHANNELS, Recording
 
 __all__ = ["KNEE_LOCK_DAMPING", "BELT_CLEAR", "NOMINAL_INERTIA", "LinearizedCheck",
@@ -248,6 +249,7 @@ def simulate_channel(archive: Path | str, channel: str, signal: str, *,
                           output_dir=output_dir or tmp, keep_data=True,
                           name=f"identify_{channel}_{signal}", metrics=False)
     if not result.success:
+        raise_if_interrupted(result.message)
         raise CosimError(f"identification run {channel}/{signal} failed: {result.message}")
     data = result.data
     return Recording(np.asarray(result.time, float), np.asarray(data[spec.voltage], float),

@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.rig import metrics as _metrics
+from cosim.rig.commands import HelpFormatter, interruptible, raise_if_interrupted
 
 __all__ = ["PAPER_TABLE1", "PERTURBED_PARAMETERS", "draw_plant_perturbations",
            "evaluate_targets", "table1_markdown", "run_report", "register"]
@@ -137,6 +138,9 @@ def _run_one(job: dict) -> dict:
     except Exception as e:  # reported, not lost
         return {"name": job["name"], "success": False, "message": f"{type(e).__name__}: {e}",
                 "wall_time_s": _time.perf_counter() - began}
+    except KeyboardInterrupt:  # Ctrl-C reaches the workers too: the report stops
+        return {"name": job["name"], "success": False, "message": "run interrupted by SIGINT",
+                "wall_time_s": _time.perf_counter() - began}
 
 
 def _run_checked(job: dict, began: float) -> dict:
@@ -183,10 +187,15 @@ def _scenario_hip_offset(name):
 
 
 def _execute(jobs, workers, progress):
-    """Run the jobs, ``workers`` processes, one fresh process per run."""
+    """Run the jobs, ``workers`` processes, one fresh process per run.
+
+    A run stopped by SIGINT or SIGTERM stops them all (``Interrupted``): its
+    draw is neither stable nor unstable, and the report would be incomplete.
+    """
     results, began = {}, _time.perf_counter()
     with multiprocessing.get_context("spawn").Pool(workers, maxtasksperchild=1) as pool:
         for k, entry in enumerate(pool.imap_unordered(_run_one, jobs), 1):
+            raise_if_interrupted(entry["message"])
             results[entry["name"]] = entry
             m = entry.get("metrics", {})
             progress(f"[{k}/{len(jobs)}] {entry['name']}: {entry['message']} in "
@@ -562,10 +571,23 @@ def run_report(output_dir, *, draws: int = 20, stop_time: float | None = None, s
                          "per_run_s": {n: e["wall_time_s"] for n, e in results.items()}}}
     report["figures"] = _figures(results, out)
     report["timing"]["total_s"] = _time.perf_counter() - began
-    (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    (out / "report.md").write_text(_markdown(report))
+    _write_together({out / "report.json": json.dumps(report, indent=2) + "\n",
+                     out / "report.md": _markdown(report)})
     progress(f"cosim report: wrote {out / 'report.md'} in {report['timing']['total_s']:.0f} s")
     return report
+
+
+def _write_together(texts: dict) -> None:
+    """Write each file beside its target, then rename them all into place.
+
+    An interruption while writing leaves the previous report (if any) as it was.
+    """
+    import os
+
+    for path, text in texts.items():
+        path.with_name(path.name + ".part").write_text(text)
+    for path in texts:
+        os.replace(path.with_name(path.name + ".part"), path)
 
 
 def register(subparsers) -> None:
@@ -575,18 +597,20 @@ def register(subparsers) -> None:
         description="Run the six scenarios and the +-50 % perturbed-plant experiment "
                     "(2 worker processes) and write report.json, report.md and the figures.",
         epilog="examples:\n  cosim report --output-dir results/report\n"
-               "  cosim report --draws 5 --stop-time 6",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+               "  cosim report --draws 5 --stop-time 6\n\n"
+               "Ctrl-C or SIGTERM stops every run: no report is written, exit 130.",
+        formatter_class=HelpFormatter)
     parser.add_argument("--output-dir", type=Path, default=Path("results/report"),
-                        help="output folder (default: results/report)")
-    parser.add_argument("--draws", type=int, default=20, help="perturbed-plant draws (default 20)")
+                        help="output folder")
+    parser.add_argument("--draws", type=int, default=20, help="perturbed-plant draws (0: none)")
     parser.add_argument("--seed", type=int, default=2014, help="seed of the draws")
     parser.add_argument("--stop-time", type=float, default=None,
-                        help="simulated time per run, s (default: the SSD's)")
-    parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+                        help="simulated time per run, s (default: the SSD's 10 s)")
+    parser.add_argument("--workers", type=int, default=2, help="worker processes")
     parser.set_defaults(handler=_run)
 
 
+@interruptible("no report written")
 def _run(args) -> int:
     if args.draws < 0:
         raise ValueError(f"--draws must be >= 0; got {args.draws}")

@@ -177,3 +177,45 @@ def test_calibrate_real_system_hits_target_on_short_runs(tmp_path):
     assert peaks == sorted(peaks), "ideal drives: peak force rises with the hip offset"
     assert abs(cal.relative_error) <= 0.02
     assert 0.064 < cal.hip_offset < 0.076
+
+
+@pytest.mark.parametrize("sig, whole_group", [("SIGINT", True), ("SIGTERM", False)],
+                         ids=["ctrl-c-to-the-group", "sigterm-to-the-command"])
+def test_report_interrupted_writes_no_report_and_exits_130(tmp_path, sig, whole_group):
+    """A real ``cosim report`` process, signalled while its runs are under way."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    out = tmp_path / "report"
+    root = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "report", "--draws", "2",
+                             "--stop-time", "4", "--output-dir", str(out)],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True,
+                            env=dict(os.environ, PYTHONPATH=str(root)))
+    lines = []
+    for line in proc.stderr:  # wait until the worker runs have started
+        lines.append(line)
+        if "runs on 2 workers" in line:
+            break
+    time.sleep(2.0)
+    number = getattr(signal, sig)
+    if whole_group:
+        os.killpg(proc.pid, number)   # what Ctrl-C in a terminal does
+    else:
+        proc.send_signal(number)
+    rest = proc.communicate(timeout=120)[1]
+    lines += rest.splitlines(keepends=True)
+    assert proc.returncode == 130, "".join(lines)
+    assert lines[-1] == f"cosim: error: interrupted by {sig}; no report written\n", lines[-1]
+    assert not any("Traceback" in line for line in lines)
+    assert not (out / "report.md").exists() and not (out / "report.json").exists()
+    time.sleep(1.0)
+    listed = subprocess.run(["ps", "-o", "stat=,pid=,args=", "-g", str(proc.pid)],
+                            capture_output=True, text=True).stdout.splitlines()
+    running = [p for p in listed if not p.startswith("Z")]  # zombies wait for init to reap
+    assert running == [], f"worker processes left behind: {running}"
