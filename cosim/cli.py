@@ -241,21 +241,11 @@ class _Progress:
 
 
 def _plot(csv_path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from .results import read_csv
-    time, cols = read_csv(csv_path)
-    fig, axes = plt.subplots(max(len(cols), 1), 1, sharex=True,
-                             figsize=(8, 1.6 * max(len(cols), 1) + 1),
-                             squeeze=False)
-    for ax, (name, values) in zip(axes[:, 0], cols.items()):
-        ax.plot(time, values)
-        ax.set_ylabel(name, fontsize=7)
-    axes[-1, 0].set_xlabel("time [s]")
+    """The PNG beside the CSV: a plugin's figure for a system it knows, else the quick look."""
+    from .plotting import quick_look
     png = Path(csv_path).with_suffix(".png")
-    fig.savefig(png, dpi=100)
-    plt.close(fig)
+    if not any(plot(Path(csv_path), png) for plot in plugins.hooks("plot")):
+        quick_look(csv_path, png)
     print(f"wrote {png}")
 
 

@@ -13,7 +13,13 @@ A plugin is an object (usually a module) named by an entry point in the group
     streaming analysers (:class:`cosim.analysers.Analyser`) for a run of that
     system; an empty list when the plugin has nothing to say about it;
 ``summary_lines(metrics: dict) -> list[str]``
-    lines that ``cosim run`` prints after a successful run.
+    lines that ``cosim run`` prints after a successful run;
+``plot(csv_path: Path, png_path: Path) -> bool``
+    draw the figure of ``cosim run --plot`` for the results CSV at
+    ``csv_path`` into ``png_path`` and return True, or return False (drawing
+    nothing) for a system the plugin does not know; the first plugin that
+    returns True wins, otherwise the master draws its quick look
+    (:func:`cosim.plotting.quick_look`).
 
 The master knows nothing of what a plugin does; a plugin that fails to load is
 reported as a warning and skipped, so a broken extension never stops a run.

@@ -3,18 +3,18 @@
 It adds the rig's commands to ``cosim``, builds our FMUs and scenario archives
 before ``cosim run`` / ``cosim info`` when they are missing or stale, and
 contributes the Sec. 5 metrics to runs of systems with a gait reference and a
-plant.
+plant, and draws the paper's panels for ``cosim run --plot`` of such runs.
 """
 
 from __future__ import annotations
 
 import importlib
 
-__all__ = ["COMMAND_MODULES", "register", "prepare", "summary_lines"]
+__all__ = ["COMMAND_MODULES", "register", "prepare", "summary_lines", "plot"]
 
 #: The rig's command modules, each with ``register(subparsers)``.
 COMMAND_MODULES = ("artefacts", "calibrate", "interop", "identify", "report", "bench",
-                   "crosscheck")
+                   "crosscheck", "plot")
 
 
 def register(subparsers) -> None:
@@ -34,6 +34,12 @@ def summary_lines(metrics: dict) -> list:
     from .metrics import summary_line
     line = summary_line(metrics)
     return [line] if line else []
+
+
+def plot(csv_path, png_path) -> bool:
+    """The paper's panels (:mod:`cosim.rig.plot`) for ``cosim run --plot`` of a rig run."""
+    from .plot import plot as paper_panels
+    return paper_panels(csv_path, png_path)
 
 
 def _register_metrics():
