@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 
 from . import systems
+from .commands import HelpFormatter, interruptible
 from .build import build_all
 from .crosscheck import write_cross_check
 
@@ -40,7 +41,7 @@ def register(subparsers) -> None:
                     "artefacts are rebuilt unless --force is given.",
         epilog="examples:\n  cosim build\n  cosim build --force --fmu-dir /tmp/fmus\n"
                "  cosim build --cross-check /tmp/cross-check",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+        formatter_class=HelpFormatter)
     parser.add_argument("--fmu-dir", type=Path, default=None,
                         help="output folder for the FMUs (default: build/fmus)")
     parser.add_argument("--force", action="store_true", help="rebuild everything")
@@ -48,10 +49,11 @@ def register(subparsers) -> None:
                         help="build the FMUs but not the SSP archives")
     parser.add_argument("--cross-check", type=Path, default=None, metavar="DIR",
                         help="also write the FMUs in the FMI Cross-Check layout under DIR "
-                             "(with reference results, see `cosim crosscheck`)")
+                             "(with reference results, see `cosim crosscheck`; default: not written)")
     parser.set_defaults(handler=_run_build)
 
 
+@interruptible("artefacts built so far are kept")
 def _run_build(args) -> int:
     fmus = build_all(args.fmu_dir, force=args.force)
     if args.cross_check is not None:

@@ -37,6 +37,11 @@ Ratios in ``bench.json``: ``vs_fmpy`` = master wall / fmpy wall,
 / floor_refresh loop, ``vs_monolithic`` = master loop / monolithic loop,
 ``real_time_factor`` = simulated time / master wall.
 
+``goals`` in ``bench.json`` lists the project's targets (``GOALS``): each with
+what it means, the measured value and ``met`` (true, false, or null when not
+measured); they are design targets, and the FMI floor of pythonfmu FMUs keeps
+the real-time factor well below 10 (README, Speed).
+
 ``--soak`` adds a 600 s run checking flat memory (RSS sampled during the run)
 and no drift of the knee range and peak ground force over the strides.
 """
@@ -57,6 +62,8 @@ from ctypes import POINTER, c_double, c_uint, cast
 from pathlib import Path
 
 import numpy as np
+
+from cosim.rig.commands import HelpFormatter, interruptible
 
 __all__ = ["register", "run_bench", "floor_run", "stride_stats", "rss_mb",
            "peak_rss_mb", "FLOOR_ORDER", "DEFAULT_SSP"]
@@ -488,14 +495,32 @@ def _soak_figures(s):
             "peak_fe_last_fifth": float(pf[-k:].mean()) if len(pf) else None}
 
 
+#: The project's speed and memory targets: (figure in bench.json, comparison, limit, meaning).
+GOALS = (
+    ("real_time_factor", ">=", 10.0,
+     "simulated time / master wall time: the master runs the rig at least 10x faster than "
+     "real time"),
+    ("vs_fmpy", "<=", 0.5, "master wall / FMPy simulate_ssp wall: at most half of FMPy's time"),
+    ("vs_floor", "<=", 1.2,
+     "master loop / minimal raw-ctypes loop: at most 20 % overhead over the FMI floor"),
+    ("memory_growth_mb_10s_to_60s", "<", 5.0,
+     "peak RSS of a 60 s run minus a 10 s run, MB: memory stays flat"),
+)
+
+
 def _goals(b):
-    def ok(v, test):
-        return None if v is None else bool(test(v))
-    growth = b.get("memory_growth_mb_10s_to_60s")
-    return {"real_time_factor>=10": ok(b.get("real_time_factor"), lambda v: v >= 10),
-            "vs_fmpy<=0.5": ok(b.get("vs_fmpy"), lambda v: v <= 0.5),
-            "vs_floor<=1.2": ok(b.get("vs_floor"), lambda v: v <= 1.2),
-            "flat_memory(<5MB)": ok(growth, lambda v: v < 5.0)}
+    """Each target of ``GOALS`` with its measured value and whether it is met.
+
+    ``met`` is None when the figure was not measured (e.g. ``--no-fmpy``).
+    """
+    compare = {">=": lambda v, lim: v >= lim, "<=": lambda v, lim: v <= lim,
+               "<": lambda v, lim: v < lim}
+    rows = []
+    for figure, op, limit, meaning in GOALS:
+        value = b.get(figure)
+        rows.append({"goal": f"{figure} {op} {limit:g}", "meaning": meaning, "value": value,
+                     "met": None if value is None else bool(compare[op](value, limit))})
+    return rows
 
 
 # -- CLI -------------------------------------------------------------------------------
@@ -508,20 +533,21 @@ def register(subparsers):
                     "FMI loop (the floor) and the same loop without FMI; write bench.json.",
         epilog="examples:\n  cosim bench\n  cosim bench --duration 2 --repeats 1 "
                "--no-memory --output-dir /tmp/bench\n  cosim bench --soak",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+        formatter_class=HelpFormatter)
     p.add_argument("ssp", nargs="?", type=Path, default=DEFAULT_SSP,
                    help="archive (default: ssp/rpbc_backlash.ssp)")
     p.add_argument("--output-dir", type=Path, default=None,
                    help="where bench.json goes (default: results/bench)")
-    p.add_argument("--duration", type=float, default=10.0, help="simulated seconds (10)")
-    p.add_argument("--step-size", type=float, default=5e-4, help="communication step (5e-4)")
-    p.add_argument("--repeats", type=int, default=3, help="runs per figure (3; median)")
+    p.add_argument("--duration", type=float, default=10.0, help="simulated time, s")
+    p.add_argument("--step-size", type=float, default=5e-4, help="communication step, s")
+    p.add_argument("--repeats", type=int, default=3, help="runs per figure (their median)")
     p.add_argument("--no-memory", action="store_true", help="skip the 10 s / 60 s memory runs")
     p.add_argument("--no-fmpy", action="store_true", help="skip the FMPy comparison")
     p.add_argument("--soak", action="store_true", help="add a 600 s soak run")
     p.set_defaults(handler=_handler)
 
 
+@interruptible("bench.json not written")
 def _handler(args):
     from cosim.errors import ExperimentError
 

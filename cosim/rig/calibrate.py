@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .commands import HelpFormatter, interruptible
+
 __all__ = ["Calibration", "peak_force", "calibrate", "write_hip_offsets", "snapshot", "register",
            "DEFAULT_TARGET"]
 
@@ -229,14 +231,15 @@ def register(subparsers) -> None:
                     "calibrated (2 worker processes).",
         epilog="examples:\n  cosim calibrate ssp/rpbc_nominal.ssp\n"
                "  cosim calibrate --target 1000 --write",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("ssp", nargs="*", type=Path, help="system archives (default: all six)")
+        formatter_class=HelpFormatter)
+    parser.add_argument("ssp", nargs="*", type=Path,
+                        help="system archives (default: the six scenarios)")
     parser.add_argument("--target", type=float, default=DEFAULT_TARGET, help="peak force, N")
     parser.add_argument("--start", type=float, default=0.044, help="scan start, m")
     parser.add_argument("--duration", type=float, default=6.0, help="run length, s")
     parser.add_argument("--workers", type=int, default=2, help="worker processes")
     parser.add_argument("--write", action="store_true",
-                        help="write the values into ssp/scenarios.json")
+                        help="write the values into ssp/scenarios.json (default: print only)")
     parser.set_defaults(handler=_run)
 
 
@@ -268,6 +271,7 @@ def snapshot(paths, folder) -> list[Path]:
     return copies
 
 
+@interruptible("nothing written")
 def _run(args) -> int:
     from cosim.rig.systems import load_scenarios, ssp_dir
 

@@ -34,6 +34,8 @@ import sys
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
+from .commands import HelpFormatter, interruptible
+
 import numpy as np
 
 __all__ = [
@@ -282,13 +284,14 @@ def register(subparsers) -> None:
                     "_ref.opt and README.md for each FMU (reference runs through fmpy).",
         epilog="examples:\n  cosim crosscheck build/cross-check\n"
                "  cosim crosscheck /tmp/cc --fmu-dir /tmp/fmus",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+        formatter_class=HelpFormatter)
     parser.add_argument("dir", type=Path, help="root folder of the Cross-Check tree")
     parser.add_argument("--fmu-dir", type=Path, default=None,
                         help="where the FMUs are built (default: build/fmus)")
     parser.set_defaults(handler=run_crosscheck_command)
 
 
+@interruptible("the tree may be incomplete")
 def run_crosscheck_command(args) -> int:
     """Handler of ``cosim crosscheck``: build, write, list the model folders."""
     from cosim.rig.build import build_all

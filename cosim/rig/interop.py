@@ -34,6 +34,8 @@ import sysconfig
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .commands import HelpFormatter
+
 __all__ = [
     "HostEnvironment",
     "find_shared_libpython",
@@ -239,12 +241,17 @@ def shell_exports(env: HostEnvironment) -> str:
 
 
 def run_with_environment(command: list[str], env: HostEnvironment) -> int:
-    """Run ``command`` with the host environment and return its exit status."""
+    """Run ``command`` with the host environment and return its exit status.
+
+    Raises
+    ------
+    ValueError
+        The tool is not found (bad input: exit 2 like every command).
+    """
     try:
         return subprocess.run(command, env=env.apply(), check=False).returncode
     except FileNotFoundError:
-        print(f"cosim: error: {command[0]}: command not found", file=sys.stderr)
-        return 127
+        raise ValueError(f"{command[0]}: command not found") from None
 
 
 # ---------------------------------------------------------------------------
@@ -262,7 +269,7 @@ def register(subparsers) -> None:
         epilog="examples:\n  eval \"$(cosim env)\"\n"
                "  cosim env -- fmusim --interface-type cs build/fmus/Plant.fmu\n"
                "  cosim env --check",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+        formatter_class=HelpFormatter)
     parser.add_argument("--check", action="store_true",
                         help="print nothing; exit 1 if this Python cannot serve a C host")
     parser.add_argument("command", nargs=argparse.REMAINDER,

@@ -68,9 +68,9 @@ def test_double_dash_runs_the_tool_with_the_environment_and_its_status(usable_en
     assert args.handler(args) == 7
 
 
-def test_missing_tool_is_one_line_error(usable_env, capsys):
-    args = parse(["env", "--", "no-such-tool-cosim-test"])
-    assert args.handler(args) == 127
+def test_missing_tool_is_one_line_error_with_exit_2(usable_env, capsys):
+    from cosim.cli import main
+    assert main(["env", "--", "no-such-tool-cosim-test"]) == 2, "bad input"
     assert capsys.readouterr().err == "cosim: error: no-such-tool-cosim-test: command not found\n"
 
 
