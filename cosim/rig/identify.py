@@ -212,11 +212,14 @@ def identify_recording(path: Path | str, channel: str, output_dir: Path | str, *
 
 def identify_simulated(channels: tuple[str, ...], output_dir: Path | str, *,
                        stop_time: float | None = None, coulomb: bool = False,
-                       plots: bool = True, method: str = "output-error") -> dict:
+                       plots: bool = True, method: str = "equation-error") -> dict:
     """Identify ``channels`` on the simulated rig (FMUs + master); write identify.json.
 
     Estimation on a multisine record, validation on a chirp record (both
-    ``stop_time`` long; None: the SSDs' 8 s).
+    ``stop_time`` long; None: the SSDs' 8 s).  The default estimator is the
+    equation error: the plant's velocities are exact, and on the hip (slide
+    friction, centring loop) it is closer to the paper than the output error,
+    which weights the low frequencies of the positions.
     """
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
@@ -281,9 +284,11 @@ def register(subparsers) -> None:
                         help="channel to identify (--data needs hip or thigh)")
     parser.add_argument("--data", type=Path, default=None,
                         help="CSV record instead of the simulated rig (default: the simulated rig)")
-    parser.add_argument("--method", choices=METHODS, default="output-error",
+    parser.add_argument("--method", choices=METHODS, default=None,
                         help="estimator: output error on the positions (robust to position "
-                             "noise) or equation error on the velocity")
+                             "noise) or equation error on the velocity (default: output-error "
+                             "for --data, equation-error for the simulated rig, whose "
+                             "velocities are exact)")
     parser.add_argument("--mass", type=float, default=None, metavar="KG",
                         help="moving mass of the hip slide M_eq, kg: adds K_a (N/V) and "
                              "b_viscous (N.s/m) for --data (default: not reported)")
@@ -305,7 +310,8 @@ def run_identify(args) -> int:
     Bad input raises ``ValueError`` (exit 2), a failed simulated run
     ``CosimError`` (exit 1).
     """
-    method = getattr(args, "method", "output-error")
+    method = getattr(args, "method", None) or ("output-error" if args.data is not None
+                                               else "equation-error")
     if args.data is not None:
         if args.channel == "both":
             raise ValueError("--data needs --channel hip or --channel thigh")
