@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 
 from . import systems
+from .commands import HelpFormatter, interruptible
 from .build import build_all
 from .crosscheck import write_cross_check
 from .locations import CACHE_NAME, locations
@@ -48,7 +49,7 @@ def register(subparsers) -> None:
                     f"Here: FMUs to {here.fmu_dir},\n      archives to {here.archive_dir}.",
         epilog="examples:\n  cosim build\n  cosim build --force --fmu-dir /tmp/fmus\n"
                "  cosim build --cross-check /tmp/cross-check",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+        formatter_class=HelpFormatter)
     parser.add_argument("--fmu-dir", type=Path, default=None,
                         help=f"output folder for the FMUs (default: {here.fmu_dir})")
     parser.add_argument("--force", action="store_true", help="rebuild everything")
@@ -56,10 +57,11 @@ def register(subparsers) -> None:
                         help="build the FMUs but not the SSP archives")
     parser.add_argument("--cross-check", type=Path, default=None, metavar="DIR",
                         help="also write the FMUs in the FMI Cross-Check layout under DIR "
-                             "(with reference results, see `cosim crosscheck`)")
+                             "(with reference results, see `cosim crosscheck`; default: not written)")
     parser.set_defaults(handler=_run_build)
 
 
+@interruptible("artefacts built so far are kept")
 def _run_build(args) -> int:
     fmus = build_all(args.fmu_dir, force=args.force)
     if args.cross_check is not None:

@@ -34,6 +34,8 @@ import sysconfig
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .commands import HelpFormatter
+
 __all__ = [
     "HostEnvironment",
     "find_shared_libpython",
@@ -244,12 +246,16 @@ def run_with_environment(command: list[str], env: HostEnvironment) -> int:
     A tool killed by signal N gives ``128 + N``, as a POSIX shell reports it
     (134 for SIGABRT), not subprocess's ``-N`` (which an exit status would
     wrap to ``256 - N``).
+
+    Raises
+    ------
+    ValueError
+        The tool is not found (bad input: exit 2 like every command).
     """
     try:
         status = subprocess.run(command, env=env.apply(), check=False).returncode
     except FileNotFoundError:
-        print(f"cosim: error: {command[0]}: command not found", file=sys.stderr)
-        return 127
+        raise ValueError(f"{command[0]}: command not found") from None
     return 128 - status if status < 0 else status
 
 
@@ -268,7 +274,7 @@ def register(subparsers) -> None:
         epilog="examples:\n  eval \"$(cosim env)\"\n"
                "  cosim env -- fmusim --interface-type cs build/fmus/Plant.fmu\n"
                "  cosim env --check",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+        formatter_class=HelpFormatter)
     parser.add_argument("--check", action="store_true",
                         help="print nothing; exit 1 if this Python cannot serve a C host")
     parser.add_argument("command", nargs=argparse.REMAINDER,

@@ -75,9 +75,9 @@ def test_a_tool_killed_by_a_signal_exits_128_plus_the_signal_as_in_a_shell(usabl
     assert shell.returncode == 134
 
 
-def test_missing_tool_is_one_line_error(usable_env, capsys):
-    args = parse(["env", "--", "no-such-tool-cosim-test"])
-    assert args.handler(args) == 127
+def test_missing_tool_is_one_line_error_with_exit_2(usable_env, capsys):
+    from cosim.cli import main
+    assert main(["env", "--", "no-such-tool-cosim-test"]) == 2, "bad input"
     assert capsys.readouterr().err == "cosim: error: no-such-tool-cosim-test: command not found\n"
 
 
