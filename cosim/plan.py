@@ -43,7 +43,7 @@ connection from an output of ``S`` to an input of ``X``.  Its strongly
 connected components (SCCs) are ordered topologically, sources first (ties
 broken by declaration order in the SSD).  Inside an SCC (a feedback loop) the
 components step in the SSD's declaration order, unless the system carries the
-annotation ``org.prosthesis-rig.stepping`` whose ``order`` attribute lists
+annotation ``org.cosim.stepping`` whose ``order`` attribute lists
 component names: listed components then come first, in the listed order.
 Before each ``doStep`` of a component ``X`` all inputs of ``X`` are set from
 the current outputs of their sources, so a source that has already stepped in

@@ -38,13 +38,13 @@ included.  Absolute paths and URI schemes stay refused everywhere.
 Step size annotation: the SSD's ``DefaultExperiment`` has no step size in SSP
 1.0, so the reader takes it from (first match wins)
 
-* ``<ssc:Annotation type="org.prosthesis-rig.experiment">
+* ``<ssc:Annotation type="org.cosim.experiment">
   <rig:Experiment stepSize="5e-4"/></ssc:Annotation>``,
 * OSP's ``<osp:FixedStepAlgorithm baseStepSize="..."/>`` annotation
   (type ``com.opensimulationplatform``).
 
 Stepping order annotation (read by :mod:`cosim.plan`) on the system:
-``<ssc:Annotation type="org.prosthesis-rig.stepping">
+``<ssc:Annotation type="org.cosim.stepping">
 <rig:Stepping order="hip_drive thigh_drive plant controller"/>
 </ssc:Annotation>``.
 """
@@ -99,11 +99,11 @@ NS = {
 }
 
 #: Annotation type of our experiment settings (``stepSize``).
-EXPERIMENT_ANNOTATION = "org.prosthesis-rig.experiment"
+EXPERIMENT_ANNOTATION = "org.cosim.experiment"
 #: Annotation type of the stepping order inside feedback loops.
-STEPPING_ANNOTATION = "org.prosthesis-rig.stepping"
+STEPPING_ANNOTATION = "org.cosim.stepping"
 #: Annotation type (SSD root) of the stepping a system's findings need (``cosim info``).
-FINDINGS_ANNOTATION = "org.prosthesis-rig.findings"
+FINDINGS_ANNOTATION = "org.cosim.findings"
 _OSP_ANNOTATION = "com.opensimulationplatform"
 #: Annotation type -> (element name or None for any, step size attribute).
 _STEP_ATTRIBUTES = {EXPERIMENT_ANNOTATION: (None, "stepSize"),

@@ -51,7 +51,7 @@ _NS = {
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
     "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
-    "rig": "urn:org.prosthesis-rig",
+    "cosim": "urn:org.cosim",
 }
 for _prefix, _uri in _NS.items():
     ET.register_namespace(_prefix, _uri)
@@ -195,7 +195,7 @@ def _annotate_stepping(root: ET.Element, stepping: dict) -> None:
     annotations = ET.SubElement(root, f"{{{_NS['ssd']}}}Annotations")
     annotation = ET.SubElement(annotations, f"{{{_NS['ssc']}}}Annotation",
                                {"type": FINDINGS_ANNOTATION})
-    ET.SubElement(annotation, f"{{{_NS['rig']}}}Findings",
+    ET.SubElement(annotation, f"{{{_NS['cosim']}}}Findings",
                   {"algorithm": stepping["algorithm"], "reason": stepping["reason"]})
 
 

@@ -114,8 +114,8 @@ def ssd(components, connections=(), *, units=(), start=None, stop=None,
         name="test", system_connectors=()):
     ann = ""
     if order is not None:
-        ann = ('<ssd:Annotations><ssc:Annotation type="org.prosthesis-rig.stepping">'
-               f'<rig:Stepping xmlns:rig="urn:org.prosthesis-rig" order={a(" ".join(order))}/>'
+        ann = ('<ssd:Annotations><ssc:Annotation type="org.cosim.stepping">'
+               f'<rig:Stepping xmlns:rig="urn:org.cosim" order={a(" ".join(order))}/>'
                '</ssc:Annotation></ssd:Annotations>')
     us = ""
     if units:
@@ -131,8 +131,8 @@ def ssd(components, connections=(), *, units=(), start=None, stop=None,
             attrs += f" stopTime={a(stop)}"
         inner = ""
         if step is not None:
-            inner = ('<ssd:Annotations><ssc:Annotation type="org.prosthesis-rig.experiment">'
-                     f'<rig:Experiment xmlns:rig="urn:org.prosthesis-rig" stepSize={a(step)}/>'
+            inner = ('<ssd:Annotations><ssc:Annotation type="org.cosim.experiment">'
+                     f'<rig:Experiment xmlns:rig="urn:org.cosim" stepSize={a(step)}/>'
                      '</ssc:Annotation></ssd:Annotations>')
         de = f"<ssd:DefaultExperiment{attrs}>{inner}</ssd:DefaultExperiment>"
     return (f'<?xml version="1.0" encoding="UTF-8"?>\n'
