@@ -1,0 +1,16 @@
+"""A generic FMI 2.0 / SSP 1.0 co-simulation master.
+
+>>> import cosim
+>>> result = cosim.simulate("system.ssp", stop_time=2.0)   # doctest: +SKIP
+>>> result.time, result["plant.q1"], result.metrics          # doctest: +SKIP
+
+See :func:`cosim.master.simulate`, :class:`cosim.master.Result` and the
+streaming analysers of :mod:`cosim.analysers`.
+"""
+
+from .analysers import AnalysisContext, Analyser, SystemView
+from .master import Result, simulate
+from .results import read_csv
+
+__all__ = ["simulate", "Result", "Analyser", "AnalysisContext", "SystemView",
+           "read_csv"]

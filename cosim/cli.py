@@ -146,33 +146,29 @@ def _overrides(items):
     return dict(parse_override(s) for s in items)
 
 
-def _prepare(path):
-    """Let the plugins prepare the system at `path` (e.g. build it); the path to load."""
-    for prepare in plugins.hooks("prepare"):
-        path = Path(prepare(path, lambda m: print(m, file=sys.stderr)))
-    return path
+def _report(text):
+    print(text, file=sys.stderr)
 
 
 def _run(args):
     from .master import simulate
-    path = _prepare(args.ssp)
     stop = args.stop_time
     if args.duration is not None:
         stop = (args.start_time or 0.0) + args.duration
     progress = None
     if not args.quiet and sys.stderr.isatty():
         progress = _Progress()
-    out_dir = args.output_dir or Path("results") / path.stem
-    result = simulate(path, start_time=args.start_time, stop_time=stop,
+    out_dir = args.output_dir or Path("results") / args.ssp.stem
+    result = simulate(args.ssp, start_time=args.start_time, stop_time=stop,
                       step_size=args.step_size, algorithm=args.algorithm,
-                      overrides=_overrides(args.set), record=args.record,
+                      set=_overrides(args.set), record=args.record,
                       output_interval=args.output_interval,
                       output_dir=out_dir, progress=progress,
-                      real_time=args.real_time)
+                      real_time=args.real_time, report=_report)
     if progress:
         progress.done()
     if args.plot and result.csv_path is not None:
-        _plot(result.csv_path)
+        _plot(result)
     if not result.success:
         print(f"cosim: error: {result.message} (results so far in "
               f"{result.csv_path})", file=sys.stderr)
@@ -181,7 +177,7 @@ def _run(args):
         print(f"wrote {result.csv_path} ({result.summary['rows']} rows) and "
               f"{result.summary_path}")
         for lines in plugins.hooks("summary_lines"):
-            for line in lines(result.summary.get("metrics") or {}):
+            for line in lines(result.metrics):
                 print(line)
     return 0
 
@@ -189,11 +185,11 @@ def _run(args):
 def _info(args):
     import tempfile
     import shutil
-    from .master import load_system
+    from .master import load_system, prepare
     from .plan import make_plan
     work = Path(tempfile.mkdtemp(prefix="cosim-"))
     try:
-        system = load_system(_prepare(args.ssp), work)
+        system = load_system(prepare(args.ssp, _report), work)
         plan = make_plan(system.ssd, system.interfaces,
                          algorithm=args.algorithm)
     finally:
@@ -240,20 +236,19 @@ class _Progress:
         sys.stderr.write("\n")
 
 
-def _plot(csv_path):
+def _plot(result):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from .results import read_csv
-    time, cols = read_csv(csv_path)
+    cols = {n: v for n, v in result.data.items() if v.dtype != object}
     fig, axes = plt.subplots(max(len(cols), 1), 1, sharex=True,
                              figsize=(8, 1.6 * max(len(cols), 1) + 1),
                              squeeze=False)
     for ax, (name, values) in zip(axes[:, 0], cols.items()):
-        ax.plot(time, values)
+        ax.plot(result.time, values)
         ax.set_ylabel(name, fontsize=7)
     axes[-1, 0].set_xlabel("time [s]")
-    png = Path(csv_path).with_suffix(".png")
+    png = Path(result.csv_path).with_suffix(".png")
     fig.savefig(png, dpi=100)
     plt.close(fig)
     print(f"wrote {png}")

@@ -1,25 +1,23 @@
-"""The public entry point of the master: :func:`simulate`.
+"""The public entry point of the master: :func:`simulate`, returning a :class:`Result`.
 
-``simulate`` loads an ``.ssp`` archive, an ``.ssd`` file or an unpacked
-folder, extracts archives into a plain temporary folder (always removed, on
-error and Ctrl-C too), validates the system, plans the exchange
-(:mod:`cosim.plan`), runs the FMI 2.0 initialization sequence and the loop
-(:mod:`cosim.stepping`), streams the results (:mod:`cosim.results`) and
-terminates and frees every instance on every path.
+``simulate`` lets the plugins prepare the system (e.g. build a missing
+archive), loads an ``.ssp`` archive, an ``.ssd`` file or an unpacked folder,
+extracts archives into a plain temporary folder (always removed, on error and
+Ctrl-C too), validates the system, plans the exchange (:mod:`cosim.plan`),
+runs the FMI 2.0 initialization sequence and the loop (:mod:`cosim.stepping`),
+streams the results to a CSV (or keeps them in memory,
+:mod:`cosim.results`), feeds the streaming analysers at every communication
+step (:mod:`cosim.analysers`) and terminates and frees every instance on
+every path.
 
 Experiment settings, first given wins: the arguments, the SSD
 (``DefaultExperiment`` plus the step size annotation, see :mod:`cosim.ssp`),
 the FMUs' ``DefaultExperiment`` (the smallest step, the largest stop time).
-
-Analysis hook: after a run, every function in :data:`METRIC_PROVIDERS` is
-called as ``f(columns, time, context) -> dict`` with the recorded data (read
-back from the CSV) and a :class:`MetricContext`; the dicts are merged into the
-summary's ``metrics``.
 """
 
 from __future__ import annotations
 
-import fnmatch
+import logging
 import math
 import os
 import shutil
@@ -28,57 +26,108 @@ import tempfile
 import threading
 import time as _time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from . import plugins
-from .errors import CosimError, ExperimentError, InterruptedRun, SspError
+from .analysers import AnalysisContext, SystemView, VariableInfo
+from .errors import CosimError, CosimWarning, ExperimentError, InterruptedRun, SspError
 from .instances import Instance, check_binary, load_model_description, read_interface
 from .plan import make_plan, select_columns
-from .results import CsvWriter, package_versions, read_csv, write_summary
+from .results import (CsvWriter, MemoryStore, package_versions, read_csv,
+                      summary_json, write_summary)
 from .ssp import extract_ssp, read_ssd, resolve_source
 from .stepping import Runner
 
-__all__ = ["simulate", "RunResult", "MetricContext", "METRIC_PROVIDERS",
-           "load_system", "TEMP_PREFIX"]
+__all__ = ["simulate", "Result", "prepare", "load_system", "TEMP_PREFIX"]
 
-#: Metric functions ``f(columns, time, context) -> dict`` run after each run.
-METRIC_PROVIDERS = []
 #: Prefix of the master's temporary folders.
 TEMP_PREFIX = "cosim-"
 
-
-@dataclass
-class MetricContext:
-    """What a metric provider may need besides the data."""
-
-    ssp: str
-    parameters: dict
-    step_size: float
-    start_time: float
-    stop_time: float
+_log = logging.getLogger("cosim")
 
 
-@dataclass
-class RunResult:
+class Result:
     """The outcome of :func:`simulate`.
 
-    ``success`` is False when the run stopped early (``message`` says why);
-    ``time`` and ``data`` (``{instance.variable: array}``) are filled when
-    ``keep_data`` was asked for.
+    Attributes
+    ----------
+    success : bool
+        False when the run stopped early (``message`` says why).
+    message : str
+    summary : dict
+        Exactly what the JSON summary holds (also without an output folder).
+    metrics : dict
+        The analysers' metrics (``summary["metrics"]``).
+    csv_path, summary_path : Path or None
+        The files written; None without an output folder.
+    plan : Plan
+        The exchange plan of the run.
+    names : list of str
+        The recorded ``instance.variable`` names, in column order.
+
+    ``result.time`` and ``result["instance.variable"]`` are numpy arrays of
+    the recorded rows (float for Reals, int64 for Integers and Enumerations,
+    bool for Booleans, object arrays of str for Strings); with an output
+    folder they are read from the CSV on first use.
     """
 
-    success: bool
-    message: str
-    csv_path: Path | None
-    summary_path: Path | None
-    steps: int
-    stop_time_reached: float | None
-    wall_time: float
-    summary: dict = field(default_factory=dict)
-    time: object = None
-    data: dict | None = None
-    plan: object = None
+    def __init__(self, summary, columns, csv_path, summary_path, plan,
+                 data=None):
+        self.summary = summary
+        self.columns = list(columns)
+        self.csv_path, self.summary_path, self.plan = csv_path, summary_path, plan
+        self._data = data
+
+    @property
+    def success(self) -> bool:
+        """True if the run completed."""
+        return bool(self.summary["success"])
+
+    @property
+    def message(self) -> str:
+        """"run complete" or why the run stopped."""
+        return self.summary["message"]
+
+    @property
+    def metrics(self) -> dict:
+        """The analysers' metrics of the run."""
+        return self.summary["metrics"]
+
+    @property
+    def names(self) -> list:
+        """The recorded ``instance.variable`` names, in column order."""
+        return [c.name for c in self.columns]
+
+    @property
+    def time(self):
+        """Times of the recorded rows, s."""
+        return self._loaded()[0]
+
+    @property
+    def data(self) -> dict:
+        """``{instance.variable: array}`` of every recorded column."""
+        return self._loaded()[1]
+
+    def __getitem__(self, name):
+        data = self._loaded()[1]
+        if name not in data:
+            raise KeyError(f"{name!r} was not recorded; recorded: "
+                           f"{', '.join(data) or 'nothing'}")
+        return data[name]
+
+    def __contains__(self, name):
+        return name in self.names
+
+    def _loaded(self):
+        if self._data is None:
+            self._data = read_csv(self.csv_path,
+                                  types={c.name: c.type for c in self.columns})
+        return self._data
+
+    def __repr__(self):
+        return (f"Result(success={self.success}, message={self.message!r}, "
+                f"rows={self.summary['rows']}, columns={len(self.columns)})")
 
 
 @dataclass
@@ -172,74 +221,156 @@ def _load_system(path, workdir, root):
     return _System(ssd, interfaces, dirs, models)
 
 
-def simulate(ssp_path, *, start_time=None, stop_time=None, step_size=None,
-             algorithm="gauss-seidel", overrides=None, record=None,
-             output_interval=None, output_dir=None, progress=None,
-             real_time=False, keep_data=False, metrics=True, name=None):
+def prepare(path, report=None):
+    """Let the plugins prepare the system at `path` (e.g. build it); the path to load.
+
+    ``report(text)`` receives their progress messages (default: the
+    ``cosim`` log at INFO level).
+    """
+    report = report or _log.info
+    path = Path(path)
+    for hook in plugins.hooks("prepare"):
+        path = Path(hook(path, report))
+    return path
+
+
+def simulate(system, *, start_time=None, stop_time=None, step_size=None,
+             algorithm="gauss-seidel", set=None, record=None,
+             output_interval=None, output_dir=None, analysers=None,
+             progress=None, real_time=False, name=None,
+             default_analysers=True, report=None) -> Result:
     """Run a co-simulation of an SSP system.
 
     Parameters
     ----------
-    ssp_path : str or Path
+    system : str or Path
         ``.ssp`` archive, ``.ssd`` file or a folder with
         ``SystemStructure.ssd``.
     start_time, stop_time, step_size : float, optional
-        None: from the SSD, else from the FMUs (start 0).
+        s; None: from the SSD, else from the FMUs (start 0).
     algorithm : {"gauss-seidel", "jacobi"}, optional
-    overrides : dict, optional
-        ``"instance.variable"`` -> value or text (applied last).
+    set : dict, optional
+        ``"instance.variable"`` -> value or text, applied after the SSD's
+        parameter bindings.
     record : list of str, optional
         Glob patterns of ``instance.variable`` to record; None: all outputs.
     output_interval : float, optional
-        Integer multiple of the step; None: every step.
+        s, an integer multiple of the step; None: every step.
     output_dir : str or Path, optional
-        Where ``<name>.csv`` and ``<name>.json`` go; None: ``./results/<stem>``.
+        Where ``<name>.csv`` (streamed) and ``<name>.json`` go; None: nothing
+        is written, the rows are kept in memory.
+    analysers : list of Analyser, optional
+        Streaming analysers (:mod:`cosim.analysers`) fed at every step, in
+        addition to the plugins' ones for this system.
     progress : callable, optional
         ``progress(step, n_steps)`` after each step.
     real_time : bool, optional
         Pace the run to the wall clock.
-    keep_data : bool, optional
-        Keep the recorded data in memory (``RunResult.time``/``data``).
-    metrics : bool, optional
-        Run :data:`METRIC_PROVIDERS` (default True).
     name : str, optional
         Stem of the result files (default: the system's file stem).
+    default_analysers : bool, optional
+        Also run the analysers the plugins contribute (default True), e.g.
+        the rig's Sec. 5 metrics for a system with a gait reference and a
+        plant.
+    report : callable, optional
+        ``report(text)`` for the plugins' preparation messages (default: the
+        ``cosim`` log).
 
     Returns
     -------
-    RunResult
+    Result
         Also when the run fails after it started (``success`` False).
 
     Raises
     ------
     SspError, ExperimentError
         Invalid input (before any FMU is instantiated).
-    InterruptedRun
-        Never: an interruption is reported in the result.
     """
-    ssp_path = Path(ssp_path)
-    plugins.plugins()
-    stem = name or ssp_path.stem
-    out_dir = Path(output_dir) if output_dir else Path("results") / stem
+    path = prepare(system, report)
+    stem = name or path.stem
+    out_dir = Path(output_dir) if output_dir is not None else None
     workdir = Path(tempfile.mkdtemp(prefix=TEMP_PREFIX))
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            system = load_system(ssp_path, workdir)
-            plan = make_plan(system.ssd, system.interfaces,
-                             algorithm=algorithm, overrides=overrides)
+            loaded = load_system(path, workdir)
+            plan = make_plan(loaded.ssd, loaded.interfaces,
+                             algorithm=algorithm, overrides=set)
         for wmsg in caught:
             warnings.warn_explicit(wmsg.message, wmsg.category, wmsg.filename,
                                    wmsg.lineno)
-        start, stop, h = _experiment(system, start_time, stop_time, step_size)
+        start, stop, h = _experiment(loaded, start_time, stop_time, step_size)
         n_steps = _n_steps(start, stop, h)
         every = _every(output_interval, h)
-        columns = select_columns(system.interfaces, record)
-        run = _Run(ssp_path, system, plan, columns, out_dir, stem,
-                   (start, stop, h, n_steps, every), keep_data)
-        return run.execute(progress, real_time, metrics)
+        columns = select_columns(loaded.interfaces, record)
+        view, everything = _view(path, loaded, plan,
+                                 (start, stop, h, n_steps, start + n_steps * h))
+        chosen = (_plugin_analysers(view) if default_analysers else []) + list(
+            analysers or ())
+        feeds = [_Feed(a, view, everything) for a in chosen]
+        run = _Run(path, loaded, plan, columns, out_dir, stem,
+                   (start, stop, h, n_steps, every), feeds)
+        return run.execute(progress, real_time)
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
+
+
+def _view(path, loaded, plan, experiment):
+    """The :class:`SystemView` of a run and ``{name: Column}`` of every variable."""
+    everything = {c.name: c for c in select_columns(loaded.interfaces, ["*"])}
+    variables = {n: VariableInfo(c.type, loaded.interfaces[c.instance]
+                                 .variables[c.variable].causality, c.unit)
+                 for n, c in everything.items()}
+    parameters = {f"{a.instance}.{a.variable}": a.value
+                  for a in plan.assignments}
+    return SystemView(path, variables, parameters, *experiment), everything
+
+
+def _plugin_analysers(view):
+    found = []
+    for hook in plugins.hooks("analysers"):
+        try:
+            found.extend(hook(view))
+        except Exception as e:  # a broken extension must not stop the run
+            warnings.warn(f"analysers of a plugin failed for {view.path}: "
+                          f"{type(e).__name__}: {e}", CosimWarning, stacklevel=3)
+    return found
+
+
+class _Feed:
+    """One analyser in a run: its columns, and its failures kept, not raised."""
+
+    def __init__(self, analyser, view, everything):
+        self.analyser = analyser
+        self.view = view
+        names = view.resolve(list(analyser.variables))
+        self.columns = [everything[n] for n in names]
+        self.error = None
+
+    def start(self):
+        cols = self.columns
+        ctx = AnalysisContext(tuple(c.name for c in cols),
+                              tuple(c.unit for c in cols),
+                              tuple(c.type for c in cols), self.view)
+        self._guard(self.analyser.start, ctx)
+
+    def update(self, t, values):
+        if self.error is None:
+            self._guard(self.analyser.update, t, values)
+
+    def finish(self):
+        if self.error is None:
+            out = self._guard(self.analyser.finish)
+            if self.error is None:
+                return dict(out or {})
+        return {f"error:{self.analyser.name}": self.error}
+
+    def _guard(self, method, *args):
+        try:
+            return method(*args)
+        except Exception as e:  # a broken analyser must not lose the run
+            self.error = f"{type(e).__name__}: {e}"
+            return None
 
 
 def _experiment(system, start, stop, h):
@@ -299,48 +430,62 @@ def _every(interval, h):
 
 
 class _Run:
-    """One run: instances, results, summary; cleans up on every path."""
+    """One run: instances, results, analysers, summary; cleans up on every path."""
 
     def __init__(self, ssp_path, system, plan, columns, out_dir, stem,
-                 experiment, keep):
+                 experiment, feeds):
         self.ssp_path, self.system, self.plan = ssp_path, system, plan
         self.columns, self.out_dir, self.stem = columns, out_dir, stem
         self.start, self.stop, self.h, self.n_steps, self.every = experiment
-        self.keep = keep
+        self.feeds = feeds
         self.instances = {}
         self.runner = None
 
-    def execute(self, progress, real_time, metrics):
-        csv_path = self.out_dir / f"{self.stem}.csv"
-        writer = CsvWriter(csv_path, self.columns, keep=self.keep)
+    def execute(self, progress, real_time):
+        if self.out_dir is None:
+            csv_path, writer = None, MemoryStore(self.columns)
+        else:
+            csv_path = self.out_dir / f"{self.stem}.csv"
+            writer = CsvWriter(csv_path, self.columns)
         wall0 = _time.perf_counter()
         success, message, complete = True, "run complete", True
         old = _install_sigterm()
         try:
-            self._instantiate()
-            self.runner = Runner(self.plan, self.instances, self.columns)
-            self.runner.initialize(self.start, self.stop)
-            pace = _pacer(self.start) if real_time else None
-            self.runner.run(self.start, self.h, self.n_steps, writer,
-                            self.every, _checking_signals(progress), pace)
-        except CosimError as e:
-            success, complete, message = False, False, str(e)
-        except KeyboardInterrupt as e:
-            sig = getattr(e, "signal_name", "SIGINT")
-            t = self.runner.time if self.runner else self.start
-            success, complete = False, False
-            message = str(InterruptedRun(t if t is not None else self.start,
-                                         sig))
+            try:
+                self._instantiate()
+                self.runner = Runner(self.plan, self.instances, self.columns,
+                                     [(f.columns, f.update) for f in self.feeds])
+                self.runner.initialize(self.start, self.stop)
+                for feed in self.feeds:
+                    feed.start()
+                pace = _pacer(self.start) if real_time else None
+                self.runner.run(self.start, self.h, self.n_steps, writer,
+                                self.every, _checking_signals(progress), pace)
+            except CosimError as e:
+                success, complete, message = False, False, str(e)
+            except KeyboardInterrupt as e:
+                sig = getattr(e, "signal_name", "SIGINT")
+                t = self.runner.time if self.runner else self.start
+                success, complete = False, False
+                message = str(InterruptedRun(t if t is not None else self.start,
+                                             sig))
+            finally:
+                if self.runner is not None:
+                    self.runner.close()
+                for inst in self.instances.values():
+                    inst.close()
+                writer.close()
+            # still under the run's signal handlers: a second Ctrl-C cannot
+            # lose the metrics or the summary
+            metrics = {}
+            if self.runner is not None and self.runner.time is not None:
+                for feed in self.feeds:
+                    metrics.update(feed.finish())
+            wall = _time.perf_counter() - wall0
+            return self._finish(writer, csv_path, success, complete, message,
+                                wall, metrics)
         finally:
             _restore_sigterm(old)
-            if self.runner is not None:
-                self.runner.close()
-            for inst in self.instances.values():
-                inst.close()
-            writer.close()
-        wall = _time.perf_counter() - wall0
-        return self._finish(writer, csv_path, success, complete, message,
-                            wall, metrics)
 
     def _instantiate(self):
         for name in self.plan.instances:
@@ -354,9 +499,10 @@ class _Run:
         steps = self.runner.steps if self.runner else 0
         reached = self.runner.time if self.runner else None
         sim = (reached - self.start) if reached is not None else 0.0
-        summary = {
+        summary = summary_json({
             "success": success, "complete": complete, "message": message,
-            "ssp": str(self.ssp_path), "csv": csv_path.name,
+            "ssp": str(self.ssp_path),
+            "csv": csv_path.name if csv_path is not None else None,
             "algorithm": self.plan.algorithm,
             "experiment": {"start_time": self.start, "stop_time": self.stop,
                            "step_size": self.h,
@@ -371,30 +517,15 @@ class _Run:
             "steps": steps, "time_reached": reached, "rows": writer.rows,
             "wall_time": wall,
             "real_time_factor": (sim / wall) if wall > 0 else None,
-            "versions": package_versions(), "metrics": {},
-        }
-        time, data = (writer.data() or (None, None))
-        if metrics and METRIC_PROVIDERS and writer.rows:
-            summary["metrics"] = self._metrics(csv_path, time, data)
-        summary_path = self.out_dir / f"{self.stem}.json"
-        write_summary(summary_path, summary)
-        return RunResult(success, message, csv_path, summary_path, steps,
-                         reached, wall, summary, time, data, self.plan)
-
-    def _metrics(self, csv_path, time, data):
-        if data is None:
-            time, data = read_csv(csv_path)
-        ctx = MetricContext(str(self.ssp_path),
-                            {f"{a.instance}.{a.variable}": a.value
-                             for a in self.plan.assignments},
-                            self.h, self.start, self.stop)
-        out = {}
-        for f in METRIC_PROVIDERS:
-            try:
-                out.update(f(data, time, ctx))
-            except Exception as e:  # a broken metric must not lose the run
-                out[f"error:{getattr(f, '__name__', f)}"] = str(e)
-        return out
+            "versions": package_versions(), "metrics": metrics,
+        })
+        summary_path = None
+        data = writer.data() if csv_path is None else None
+        if self.out_dir is not None:
+            summary_path = self.out_dir / f"{self.stem}.json"
+            write_summary(summary_path, summary)
+        return Result(summary, self.columns, csv_path, summary_path,
+                      self.plan, data)
 
 
 class _Interrupted(KeyboardInterrupt):
@@ -447,7 +578,3 @@ def _pacer(start):
         if ahead > 0:
             _time.sleep(ahead)
     return pace
-
-
-def _matches(name, patterns):
-    return any(fnmatch.fnmatchcase(name, p) for p in patterns)

@@ -1,31 +1,45 @@
-"""Results: a CSV streamed to disk and a JSON summary beside it.
+"""Results: a CSV streamed to disk (or kept in memory) and a JSON summary.
 
-CSV format (FMI Cross-Check style): comma separated, first column ``time``,
-then one column per recorded variable named ``"instance.variable [unit]"``
-(quoted; ``[unit]`` only when the variable has one), Booleans as 0/1, Reals
-written with ``repr`` (shortest round-trip form), so identical runs give
-byte-identical files; no time stamps inside.  Rows are written as they come,
-in blocks (:meth:`CsvWriter.write_block`, formatted column by column with C
-loops: ``map(repr, ...)`` over each column, then one join), so memory stays
-flat; :class:`CsvWriter` can also keep them in memory when asked
-(``keep=True``).
+CSV format, after the FMI Cross-Check rules (Appendix B, "CSV Rules"):
+comma separated, no separator at the end of a line, first line the column
+names quoted with ``"``, first column ``time``, then one column per recorded
+variable; numbers unquoted; Booleans as ``0``/``1``; Integers and
+Enumerations as integer literals (never labels); Reals written with ``repr``
+(the shortest text that reads back to the same double), so identical runs
+give byte-identical files.  Strings, which the rules do not cover, are quoted
+with ``"`` and an inner ``"`` doubled (RFC 4180), so the ``csv`` module reads
+them back; quoted means text, unquoted means a number.  One deliberate
+departure: a column name carries the variable's unit, ``"instance.variable
+[unit]"``, when it has one.  No time stamps inside.
+
+Rows are written as they come, in blocks (:meth:`CsvWriter.write_block`,
+formatted column by column with C loops: ``map(repr, ...)`` over each
+column, then one join), so memory stays flat; :class:`MemoryStore` keeps the
+blocks instead when nothing is to be written.  :func:`read_csv` is the one
+reader of such files (and of any CSV with a header line of names).
 
 The JSON summary (``<stem>.json``) holds ``success``, ``complete``,
 ``message``, the system, the experiment, the parameters applied, package
-versions, steps, wall time, the real-time factor and a ``metrics`` dict that
-other tools fill (see ``cosim.master.METRIC_PROVIDERS``).
+versions, steps, wall time, the real-time factor and the ``metrics`` of the
+run's analysers (:mod:`cosim.analysers`).
 """
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["CsvWriter", "header_name", "format_value", "write_summary",
-           "read_csv", "package_versions"]
+__all__ = ["CsvWriter", "MemoryStore", "header_name", "format_value",
+           "typed_array", "write_summary", "read_csv", "read_columns", "package_versions",
+           "summary_json"]
+
+#: numpy dtype of each FMI type in results held in memory.
+DTYPES = {"Real": np.float64, "Integer": np.int64, "Enumeration": np.int64,
+          "Boolean": np.bool_, "String": object}
 
 
 def header_name(column):
@@ -44,6 +58,15 @@ def format_value(value):
     return str(value)
 
 
+def typed_array(type_, values):
+    """`values` as a numpy array of the FMI type's dtype (see :data:`DTYPES`)."""
+    if type_ == "String":
+        out = np.empty(len(values), dtype=object)
+        out[:] = list(values)
+        return out
+    return np.asarray(values).astype(DTYPES[type_])
+
+
 class CsvWriter:
     """Write rows to a CSV file as they come.
 
@@ -53,17 +76,13 @@ class CsvWriter:
         The CSV file (its folder is created).
     columns : list of Column
         The recorded variables, in order.
-    keep : bool, optional
-        Also keep the rows in memory (:meth:`data`).  Default False.
     """
 
-    def __init__(self, path, columns, keep=False):
+    def __init__(self, path, columns):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.columns = list(columns)
         self.rows = 0
-        self._keep = keep
-        self._kept = []
         self._file = open(self.path, "w", newline="\n", encoding="utf-8")
         head = ['"time"'] + [format_value(header_name(c))
                              for c in self.columns]
@@ -92,12 +111,6 @@ class CsvWriter:
             text.append(_format_column(col.type, values))
         self._file.write("\n".join(map(",".join, zip(*text))) + "\n")
         self.rows += n
-        if self._keep:
-            self._kept.append((np.array(times, dtype=float),
-                               [np.array(v, dtype=object)
-                                if c.type == "String" else
-                                np.array(v, dtype=float)
-                                for c, v in zip(self.columns, columns)]))
 
     def flush(self):
         """Flush the file."""
@@ -108,19 +121,42 @@ class CsvWriter:
         if not self._file.closed:
             self._file.close()
 
+
+class MemoryStore:
+    """Keep the rows in memory instead of writing them (same interface as
+    :class:`CsvWriter`); :meth:`data` gives them as typed arrays."""
+
+    def __init__(self, columns):
+        self.columns = list(columns)
+        self.rows = 0
+        self.path = None
+        self._blocks = []
+
+    def write_block(self, times, columns):
+        """Keep a copy of the rows at `times` (see :meth:`CsvWriter.write_block`)."""
+        if not len(times):
+            return
+        self._blocks.append((np.array(times, dtype=float),
+                             [typed_array(c.type, v)
+                              for c, v in zip(self.columns, columns)]))
+        self.rows += len(times)
+
+    def flush(self):
+        """Nothing to flush."""
+
+    def close(self):
+        """Nothing to close."""
+
     def data(self):
-        """The kept rows: ``(time, {name: array})``; None if not kept."""
-        if not self._keep:
-            return None
-        time = (np.concatenate([t for t, _ in self._kept]) if self._kept
-                else np.zeros(0))
-        cols = {}
-        for i, c in enumerate(self.columns):
-            parts = [block[i] for _, block in self._kept]
-            kind = object if c.type == "String" else float
-            cols[c.name] = (np.concatenate(parts).astype(kind) if parts
-                            else np.zeros(0, dtype=kind))
+        """``(time, {instance.variable: array})`` of the rows kept."""
+        time = np.concatenate([t for t, _ in self._blocks] or [np.zeros(0)])
+        cols = {c.name: _concatenate(c.type, [b[i] for _, b in self._blocks])
+                for i, c in enumerate(self.columns)}
         return time, cols
+
+
+def _concatenate(type_, parts):
+    return np.concatenate(parts) if parts else typed_array(type_, [])
 
 
 def _floats(values):
@@ -141,15 +177,81 @@ def _format_column(type_, values):
     return [format_value(v) for v in values]
 
 
-def read_csv(path):
-    """Read a results CSV back: ``(time, {instance.variable: array})``."""
-    with open(path, encoding="utf-8") as f:
-        head = f.readline().rstrip("\n").split(",")
-        names = [h.strip('"').split(" [")[0] for h in head]
-        rows = [line.rstrip("\n").split(",") for line in f if line.strip()]
-    arr = np.array([[float(x) for x in r] for r in rows], dtype=float)
-    arr = arr.reshape(len(rows), len(names))
-    return arr[:, 0], {n: arr[:, i] for i, n in enumerate(names) if i}
+def read_csv(path, types=None):
+    """Read a results CSV back: ``(time, {instance.variable: array})``.
+
+    The first column is the time, whatever its name; see :func:`read_columns`
+    for the format, `types` and the errors.
+    """
+    columns = read_columns(path, types)
+    first = next(iter(columns))
+    return columns.pop(first), columns
+
+
+def read_columns(path, types=None):
+    """Read a CSV with a header line of names: ``{name: array}`` in file order.
+
+    The one reader of the CSV files of :class:`CsvWriter` (and of any CSV
+    in that format, e.g. FMI Cross-Check files or a user's measurements).
+    Names lose a trailing ``" [unit]"``; quoted cells are text, unquoted cells
+    numbers; empty lines are skipped.
+
+    Parameters
+    ----------
+    path : str or Path
+    types : dict, optional
+        ``name -> FMI type`` ("Real", "Integer", "Boolean", "String", ...):
+        those columns get the dtype of :data:`DTYPES`; the others are float
+        arrays, or object arrays of str for columns of text.
+
+    Raises
+    ------
+    ValueError
+        One line naming the file (and the line): empty file, a row of the
+        wrong length, a cell that is not a number in a numeric column.
+    """
+    path = Path(path)
+    with path.open(newline="", encoding="utf-8") as f:
+        header = next(csv.reader(f), None)
+        if not header:
+            raise ValueError(f"{path}: the file is empty; expected a header "
+                             "line of column names")
+        names = [_strip_unit(h) for h in header]
+        reader = csv.reader(f, quoting=csv.QUOTE_NONNUMERIC)
+        rows = []
+        try:
+            rows.extend(r for r in reader if r)
+        except ValueError as e:
+            raise ValueError(f"{path}: line {1 + reader.line_num}: {e}") \
+                from None
+    for k, row in enumerate(rows):
+        if len(row) != len(names):
+            raise ValueError(f"{path}: data row {k + 1} has {len(row)} cells; "
+                             f"expected {len(names)} like the header")
+    types = types or {}
+    return {name: _column(path, name, [r[j] for r in rows], types.get(name))
+            for j, name in enumerate(names)}
+
+
+def _strip_unit(name):
+    """``"plant.q1 [m]"`` -> ``"plant.q1"``."""
+    name = name.strip()
+    if name.endswith("]") and " [" in name:
+        return name[:name.rindex(" [")]
+    return name
+
+
+def _column(path, name, cells, type_):
+    kinds = set(map(type, cells))
+    if kinds == {str}:
+        return typed_array("String", cells)
+    if str in kinds:
+        bad = next(k for k, c in enumerate(cells) if isinstance(c, str))
+        raise ValueError(f"{path}: column {name!r}, data row {bad + 1}: "
+                         f"{cells[bad]!r} is not a number")
+    if type_ in (None, "Real", "String"):
+        return np.array(cells, dtype=float)
+    return typed_array(type_, cells)
 
 
 def package_versions():
@@ -164,6 +266,11 @@ def package_versions():
         except metadata.PackageNotFoundError:
             out[name] = None
     return out
+
+
+def summary_json(summary):
+    """The summary as JSON holds it: plain types, non-finite numbers as None."""
+    return _clean(summary)
 
 
 def write_summary(path, summary):

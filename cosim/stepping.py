@@ -26,7 +26,9 @@ refresh) and copied from that buffer, which holds what the master last read
 from the FMU; other recorded variables are read with one raw
 ``fmi2GetReal`` / ``fmi2GetInteger`` / ``fmi2GetBoolean`` per instance
 straight into the block row.  A full block (and the partial one when the run ends, on every path) is
-handed to the writer's ``write_block``, so memory stays flat.
+handed to the writer's ``write_block``, so memory stays flat.  Feeds (the
+analysers' variables, :mod:`cosim.analysers`) are read the same way, one row
+at the start time and after every step, whatever is recorded.
 
 Failures: a status above warning raises :class:`~cosim.errors.StepError`
 with the instance, the time and the status.  ``fmi2Discard`` from
@@ -367,6 +369,8 @@ class _Recorder:
 
     def read(self, t):
         """The current values in column order, as Python scalars (not recorded)."""
+        if self.n_buf == self.n:
+            return self.buf.take(self.buf_src).tolist()
         row = self.row
         self._fill(row, t)
         values = []
@@ -391,17 +395,21 @@ class Runner:
         Instance name -> :class:`~cosim.instances.Instance` (instantiated).
     columns : list of Column
         What to record.
+    feeds : list of (list of Column, callable), optional
+        Read those columns at the start time and after every step and call
+        ``callback(t, values)`` (values in column order, Python scalars);
+        see :mod:`cosim.analysers`.
     """
 
-    def __init__(self, plan, instances, columns):
+    def __init__(self, plan, instances, columns, feeds=()):
         self.plan = plan
         self.instances = instances
         n_slots = max(len(plan.slots), 1)
         slots = {key: k for k, key in enumerate(plan.slots)}
-        # recorded Real outputs that are not exchanged: read with the
-        # exchange's fmi2GetReal into the tail of one buffer
+        # Real outputs that are recorded or fed but not exchanged: read with
+        # the exchange's fmi2GetReal into the tail of one buffer
         extra, k = {}, n_slots
-        for col in columns:
+        for col in [*columns, *(c for cols, _ in feeds for c in cols)]:
             key = (col.instance, col.variable)
             if (col.type == "Real" and key not in slots
                     and col.instance in plan.exchanges
@@ -419,6 +427,8 @@ class Runner:
         self.other = {}
         self.ports = {}
         self.recorder = _Recorder(instances, columns, slots, self._xbuf)
+        self.feeds = [(_Recorder(instances, cols, slots, self._xbuf, rows=1).read,
+                       callback) for cols, callback in feeds]
         self.time = None
         self.steps = 0
 
@@ -516,22 +526,27 @@ class Runner:
 
         Rows go to ``writer.write_block(times, columns)`` in blocks (see
         :class:`~cosim.results.CsvWriter`); the rows recorded so far are
-        handed over also when a step fails.  ``initial_row``: record the row
+        handed over also when a step fails.  The feeds are called at `start`
+        and after every step.  ``initial_row``: record the row
         at `start` first.  ``progress(n, n_steps)`` and ``pace(t)`` are
         optional callables.
         """
         rec = self.recorder
         rec.sink = writer.write_block
-        step, capture = self.step, rec.capture
+        step, capture, feeds = self.step, rec.capture, self.feeds
         try:
             if initial_row:
                 capture(start)
+            for read, callback in feeds:
+                callback(start, read(start))
             for n in range(n_steps):
                 step(start + n * h, h)
                 self.steps = k = n + 1
                 self.time = t = start + k * h
                 if k % every == 0:
                     capture(t)
+                for read, callback in feeds:
+                    callback(t, read(t))
                 if progress is not None:
                     progress(k, n_steps)
                 if pace is not None:

@@ -228,7 +228,7 @@ def floor_run(ssp_path, duration, step_size, *, refresh=False, timed=False):
 # -- workers (each in a fresh subprocess) ------------------------------------------
 
 def _master_once(ssp, duration, step, out_dir):
-    from cosim.master import simulate
+    from cosim import simulate
 
     marks = []
 
@@ -238,11 +238,12 @@ def _master_once(ssp, duration, step, out_dir):
 
     t0 = time.perf_counter()
     res = simulate(ssp, stop_time=duration, step_size=step, output_dir=out_dir,
-                   progress=progress, metrics=False)
+                   progress=progress, default_analysers=False)
     wall = time.perf_counter() - t0
     if not res.success:
         raise RuntimeError(f"master run failed: {res.message}")
-    loop = (marks[-1] - marks[0]) * res.steps / max(res.steps - 1, 1)
+    steps = res.summary["steps"]
+    loop = (marks[-1] - marks[0]) * steps / max(steps - 1, 1)
     return {"wall_s": wall, "loop_s": loop, "csv": str(res.csv_path)}
 
 
@@ -306,8 +307,7 @@ def _worker_memory(a):
 
 
 def _worker_soak(a):
-    from cosim.master import simulate
-    from cosim.results import read_csv
+    from cosim import simulate
 
     samples = []
     every = max(1, int(round(10.0 / a.step)))   # RSS every 10 s simulated
@@ -319,10 +319,10 @@ def _worker_soak(a):
     out_dir = Path(a.out) / "soak"
     res = simulate(a.ssp, stop_time=a.duration, step_size=a.step, output_dir=out_dir,
                    record=["gait.phase", "plant.q3", "plant.Fe"], output_interval=2 * a.step,
-                   progress=progress, metrics=False)
-    t, cols = read_csv(res.csv_path)
+                   progress=progress, default_analysers=False)
+    t, cols = res.time, res.data
     st = stride_stats(t, cols["gait.phase"], cols["plant.q3"], cols["plant.Fe"])
-    return {"success": res.success, "message": res.message, "wall_s": res.wall_time,
+    return {"success": res.success, "message": res.message, "wall_s": res.summary["wall_time"],
             "rss_samples": samples, "peak_rss_mb": peak_rss_mb(),
             "finite": bool(np.all(np.isfinite(cols["plant.q3"]))),
             "stride_start": st["start"].tolist(), "knee_range": st["knee_range"].tolist(),

@@ -93,17 +93,16 @@ def peak_force(ssp_path, hip_offset: float, *, duration: float = 6.0,
         If the run fails.
     """
     from cosim.errors import CosimError
-    from cosim.master import simulate
+    from cosim import simulate
 
     values = dict(overrides or {})
     values["gait.hip_offset"] = float(hip_offset)
-    with tempfile.TemporaryDirectory(prefix="cosim-calibrate-") as out:
-        result = simulate(ssp_path, stop_time=duration, overrides=values, record=["plant.Fe"],
-                          output_dir=out, keep_data=True, metrics=False)
+    result = simulate(ssp_path, stop_time=duration, set=values, record=["plant.Fe"],
+                      default_analysers=False)
     if not result.success:
         raise CosimError(f"{Path(ssp_path).name}: run at hip_offset = {hip_offset!r} m "
                          f"failed: {result.message}")
-    t, fe = np.asarray(result.time), np.asarray(result.data["plant.Fe"])
+    t, fe = result.time, result["plant.Fe"]
     inside = (t >= window[0]) & (t <= window[1])
     return float(np.max(fe[inside]))
 

@@ -27,7 +27,6 @@ step (at most :data:`MAX_ROWS` rows).
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import shutil
 import sys
@@ -123,19 +122,12 @@ def _ref_outputs(md) -> list:
     return outputs[:MAX_REF_VARIABLES]
 
 
-def _format(value) -> str:
-    if isinstance(value, (bool, np.bool_)):
-        return "1" if value else "0"
-    if isinstance(value, (int, np.integer)):
-        return str(int(value))
-    return repr(float(value))
-
-
 def _write_csv(path: Path, names: list[str], columns: list[np.ndarray]) -> None:
+    from cosim.results import format_value
     with path.open("w", newline="") as file:
-        file.write(",".join(f'"{name}"' for name in names) + "\n")
-        for row in zip(*columns):
-            file.write(",".join(_format(v) for v in row) + "\n")
+        file.write(",".join(format_value(name) for name in names) + "\n")
+        for row in zip(*(np.asarray(c).tolist() for c in columns)):
+            file.write(",".join(map(format_value, row)) + "\n")
     size = path.stat().st_size
     if size > MAX_CSV_BYTES:
         raise ValueError(f"{path}: {size} bytes; the Cross-Check allows at most {MAX_CSV_BYTES}")
@@ -143,10 +135,9 @@ def _write_csv(path: Path, names: list[str], columns: list[np.ndarray]) -> None:
 
 def read_cross_check_csv(path: Path | str) -> tuple[list[str], np.ndarray]:
     """Read a Cross-Check CSV: the unquoted header names and a 2-D float array."""
-    with Path(path).open(newline="") as file:
-        rows = list(csv.reader(file))
-    names, data = rows[0], np.array([[float(x) for x in row] for row in rows[1:]])
-    return names, data
+    from cosim.results import read_columns
+    columns = read_columns(path)
+    return list(columns), np.column_stack([np.asarray(v, dtype=float) for v in columns.values()])
 
 
 def _input_array(path: Path, md) -> np.ndarray:

@@ -77,7 +77,6 @@ units) is compared with the identified one: poles and velocity gain k/b.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import tempfile
@@ -418,44 +417,42 @@ def read_recording(path: Path | str, channel: str) -> Recording:
         increasing or not evenly spaced, voltage constant or saturated
         throughout.
     """
+    from cosim.results import read_columns
     path = Path(path)
     spec = CHANNELS[channel]
     try:
-        with path.open(newline="") as handle:
-            rows = list(csv.reader(handle))
+        columns = read_columns(path)
     except OSError as exc:
         raise ValueError(f"{path}: cannot read the file ({exc.strerror})") from None
-    if not rows:
-        raise ValueError(f"{path}: the file is empty; expected a header with time, voltage, position")
-    header = [cell.strip().split(" ")[0].lower() for cell in rows[0]]
-    missing = [c for c in ("time", "voltage", "position") if c not in header]
+    except ValueError as exc:
+        if "the file is empty" in str(exc):
+            raise ValueError(f"{path}: the file is empty; expected a header with time, "
+                             "voltage, position") from None
+        raise
+    data = {name.lower(): values for name, values in columns.items()}
+    missing = [c for c in ("time", "voltage", "position") if c not in data]
     if missing:
         raise ValueError(f"{path}: missing column(s) {', '.join(missing)}; expected time, "
-                         f"voltage, position; found {', '.join(header) or 'none'}")
-    wanted = ["time", "voltage", "position"] + (["velocity"] if "velocity" in header else [])
-    data = _numeric_columns(path, rows[1:], [header.index(c) for c in wanted], wanted)
-    _check_record(path, data[0], data[1], spec.u_max)
-    position = data[2] * spec.scale
-    velocity = data[3] * spec.scale if len(wanted) == 4 else interval_velocity(data[0], position)
-    return Recording(data[0], data[1], position, velocity, source=str(path))
+                         f"voltage, position; found {', '.join(data) or 'none'}")
+    wanted = ["time", "voltage", "position"] + (["velocity"] if "velocity" in data else [])
+    time, voltage, position, *velocity = _numeric_columns(path, [data[c] for c in wanted])
+    _check_record(path, time, voltage, spec.u_max)
+    position = position * spec.scale
+    velocity = velocity[0] * spec.scale if velocity else interval_velocity(time, position)
+    return Recording(time, voltage, position, velocity, source=str(path))
 
 
-def _numeric_columns(path, rows, indices, names) -> list[np.ndarray]:
-    values = []
-    for line, row in enumerate(rows, start=2):
-        if not any(cell.strip() for cell in row):
-            continue
-        try:
-            values.append([float(row[i]) for i in indices])
-        except (ValueError, IndexError):
-            raise ValueError(f"{path}: line {line}: expected numbers in columns "
-                             f"{', '.join(names)}; got {row!r}") from None
-    if len(values) < MIN_SAMPLES:
-        raise ValueError(f"{path}: too short: {len(values)} samples; expected at least {MIN_SAMPLES}")
-    array = np.array(values)
-    if not np.all(np.isfinite(array)):
+def _numeric_columns(path, columns) -> list[np.ndarray]:
+    for values in columns:
+        if values.dtype == object:
+            raise ValueError(f"{path}: expected numbers in columns time, voltage, position; "
+                             f"found text {values[0]!r}")
+    if len(columns[0]) < MIN_SAMPLES:
+        raise ValueError(f"{path}: too short: {len(columns[0])} samples; expected at least "
+                         f"{MIN_SAMPLES}")
+    if not all(np.all(np.isfinite(values)) for values in columns):
         raise ValueError(f"{path}: contains non-finite values (nan or inf)")
-    return [array[:, j] for j in range(array.shape[1])]
+    return columns
 
 
 def _check_record(path, time, voltage, u_max) -> None:
@@ -629,7 +626,7 @@ def simulate_channel(archive: Path | str, channel: str, signal: str, *,
     stop_time : float, optional
         None: the SSD's (8 s).
     output_dir : path, optional
-        Where the master writes its CSV and JSON; None: a temporary folder.
+        Where the master writes its CSV and JSON; None: nothing is written.
     overrides : dict, optional
         Further ``instance.variable`` values.
 
@@ -638,24 +635,20 @@ def simulate_channel(archive: Path | str, channel: str, signal: str, *,
     RuntimeError
         If the run stops early (the master's message).
     """
-    from cosim.master import simulate
+    from cosim import simulate
     spec = CHANNELS[channel]
     values = {"excitation.signal": _SIGNALS[signal]}
     if stop_time is not None:
         values["excitation.duration"] = float(stop_time)
     values.update(overrides or {})
-    with tempfile.TemporaryDirectory(prefix="cosim-identify-run-") as tmp:
-        result = simulate(archive, stop_time=stop_time, step_size=5e-4, overrides=values,
-                          record=[spec.position, spec.velocity, spec.voltage, "plant.q3"],
-                          output_dir=output_dir or tmp, keep_data=True,
-                          name=f"identify_{channel}_{signal}", metrics=False)
+    result = simulate(archive, stop_time=stop_time, step_size=5e-4, set=values,
+                      record=[spec.position, spec.velocity, spec.voltage, "plant.q3"],
+                      output_dir=output_dir, name=f"identify_{channel}_{signal}",
+                      default_analysers=False)
     if not result.success:
         raise RuntimeError(f"identification run {channel}/{signal} failed: {result.message}")
-    data = result.data
-    return Recording(np.asarray(result.time, float), np.asarray(data[spec.voltage], float),
-                     np.asarray(data[spec.position], float) * spec.scale,
-                     np.asarray(data[spec.velocity], float) * spec.scale,
-                     source=f"simulated {channel} {signal}")
+    return Recording(result.time, result[spec.voltage], result[spec.position] * spec.scale,
+                     result[spec.velocity] * spec.scale, source=f"simulated {channel} {signal}")
 
 
 # ---------------------------------------------------------------------------

@@ -1,10 +1,11 @@
 """Run metrics of Sec. 5 of the paper: tracking, chattering, ground force, knee range.
 
 Every function takes SI arrays (m, rad, V, N, s) and returns the metric in the
-unit its name states (mm, deg, V, N, 1).  :func:`gait_metrics` is the summary
-provider of ``cosim run`` (registered in ``cosim.master.METRIC_PROVIDERS``
-when the master defines that list): it fills the run summary's ``"metrics"``
-for any system that records a gait reference and a plant.
+unit its name states (mm, deg, V, N, 1).  :class:`GaitMetrics` is the streaming
+analyser (:mod:`cosim.analysers`) that the rig's plugin adds to every run of a
+system with a gait reference and a plant: fed the exchanged values at every
+communication step, it fills the run summary's ``"metrics"`` whatever is
+recorded.  :func:`gait_metrics` computes the same metrics from recorded arrays.
 
 Definitions
 -----------
@@ -13,7 +14,8 @@ Window
     ``t_w = min(WINDOW_START, t_end / 2)``, ``WINDOW_START = 4 s``: the 1 s
     amplitude ramp of the reference plus about 2.6 strides (0.87 Hz) of
     settling, as in ``research/feasibility.md``.  Runs shorter than 8 s use
-    their second half.
+    their second half.  ``t_end`` is the end of the run as planned: an
+    interrupted run gives the metrics of the part of the window it reached.
 Tracking
     ``rms_q1_mm = 1e3 sqrt(mean((q1 - q1_ref)^2))`` with the plant's q1, and
     ``rms_q2_deg = (180/pi) sqrt(mean((q2 - q2_ref)^2))`` with the angle the
@@ -31,7 +33,12 @@ Chattering
 
     (the Nyquist bin, present for even N, counted once).  By Parseval this is
     the rms of the 10 Hz - 1 kHz band of ``x`` in V: a sinusoid of amplitude
-    A in the band gives A / sqrt(2) whatever N is.
+    A in the band gives A / sqrt(2) whatever N is.  A window longer than
+    ``CHATTER_SEGMENT = 10 s`` is cut into segments of that length from its
+    start (the last one shorter; one of a single sample carries no band and
+    is left out), and the chatter is the rms over the segments,
+    ``sqrt(sum_i N_i chatter_i^2 / sum_i N_i)``: so a run's memory does not
+    grow with its length, and a window of up to 10 s is one FFT as above.
 Ground force, knee
     ``peak_Fe_N = max(Fe)``; ``knee_min_deg``, ``knee_max_deg`` = extremes of
     ``plant.q3`` in deg.
@@ -43,19 +50,25 @@ Saturation
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
+from cosim.analysers import AnalysisContext, Analyser, SystemView, VariableInfo
+
 __all__ = [
-    "WINDOW_START", "CHATTER_SAMPLE", "CHATTER_BAND_LOW", "DEFAULT_LIMITS",
+    "WINDOW_START", "CHATTER_SAMPLE", "CHATTER_SEGMENT", "CHATTER_BAND_LOW", "DEFAULT_LIMITS",
+    "SIGNALS",
     "window_start", "window_mask", "rms", "rms_error", "chatter", "saturation_fraction",
-    "gait_metrics", "summary_line", "register_provider",
+    "GaitMetrics", "gait_metrics", "summary_line",
 ]
 
 #: Start of the metric window, s (ramp 1 s + about 2.6 strides).
 WINDOW_START = 4.0
 #: Sample interval of the chattering FFT, s (the paper's 5e-4 s controller rate).
 CHATTER_SAMPLE = 5e-4
+#: Longest record of one chattering FFT, s (longer windows are cut into segments).
+CHATTER_SEGMENT = 10.0
 #: Lower edge of the chattering band, Hz (upper edge: Nyquist, 1 kHz).
 CHATTER_BAND_LOW = 10.0
 #: Amplifier limits, V, used when the run does not report ``u_max``.
@@ -155,34 +168,152 @@ def saturation_fraction(u_cmd, limit: float) -> float:
     return float(np.mean(np.abs(u_cmd) >= limit * (1.0 - 1e-12)))
 
 
-def _column(columns, *names):
-    for name in names:
-        if name in columns:
-            return np.asarray(columns[name], dtype=float)
-    return None
+#: The signals of the metrics: the first four are needed, the others used when present.
+SIGNALS = ("gait.q1_ref", "gait.q2_ref", "plant.q1", "plant.q2", "thigh_drive.x_drive",
+           "plant.q3", "plant.Fe", "controller.u1", "controller.u2",
+           "hip_drive.u_applied", "thigh_drive.u_applied")
+_NEEDED = SIGNALS[:4]
+_VOLTAGES = (("u1", "hip_drive"), ("u2", "thigh_drive"))
 
 
-def _limit(context, drive: str, key: str) -> float:
-    params = getattr(context, "parameters", None)
-    if params is None and isinstance(context, dict):
-        params = context.get("parameters")
-    if params and f"{drive}.u_max" in params:
-        return float(params[f"{drive}.u_max"])
+def _limit(parameters, drive: str, key: str) -> float:
+    if parameters and f"{drive}.u_max" in parameters:
+        return float(parameters[f"{drive}.u_max"])
     return DEFAULT_LIMITS[key]
 
 
+class GaitMetrics(Analyser):
+    """The Sec. 5 metrics of a run, streamed (see the module docstring).
+
+    Memory does not grow with the run: the samples of the window are kept for
+    one chattering segment at a time (time, the three tracking errors, the two
+    applied voltages), then reduced to sums of squares and a chatter value;
+    the peak force, the knee extremes and the saturation counts are running
+    values.  The arithmetic is the one of the array functions above, so a
+    window of one segment gives, to the last digit, what they give on the
+    recorded signals.
+    """
+
+    variables = SIGNALS
+
+    def start(self, context: AnalysisContext) -> None:
+        at = context.index()
+        self._active = all(n in at for n in _NEEDED)
+        if not self._active:
+            return
+        self._window = window_start([context.end_time])
+        self._from = self._window - 1e-12
+        self._q1r, self._q2r, self._q1, self._q2 = (at[n] for n in _NEEDED)
+        self._motor = at.get("thigh_drive.x_drive", self._q2)
+        self._fe, self._q3 = at.get("plant.Fe"), at.get("plant.q3")
+        self._voltages = []
+        for key, drive in _VOLTAGES:
+            limit = _limit(context.parameters, drive, key)
+            if not limit > 0.0:
+                raise ValueError(f"{drive}.u_max must be > 0 V; got {limit!r}")
+            self._voltages.append((key, at.get(f"controller.{key}"),
+                                   at.get(f"{drive}.u_applied"), limit, limit * (1.0 - 1e-12)))
+        self._chattered = [k for k, cmd, applied, *_ in self._voltages
+                           if cmd is not None or applied is not None]
+        # rows: time, e_q1, e_q2 (motor), e_q2 (link), then the applied voltages
+        rows = max(2, int(round(CHATTER_SEGMENT / context.step_size)))
+        self._block = np.empty((4 + len(self._chattered), rows))
+        self._k = self._n = 0
+        self._squares = [0.0, 0.0, 0.0]
+        self._chatter = {k: [] for k in self._chattered}
+        self._peak = self._q3_min = self._q3_max = None
+        self._saturated = {key: 0 for key, cmd, *_ in self._voltages if cmd is not None}
+
+    def update(self, time: float, values) -> None:
+        if not self._active or time < self._from:
+            return
+        q2r = values[self._q2r]
+        row = [time, values[self._q1] - values[self._q1r], values[self._motor] - q2r,
+               values[self._q2] - q2r]
+        for key, cmd, applied, limit, threshold in self._voltages:
+            u = values[cmd] if cmd is not None else None
+            if applied is not None:
+                row.append(values[applied])
+            elif u is not None:
+                row.append(min(max(u, -limit), limit))
+            if u is not None and abs(u) >= threshold:
+                self._saturated[key] += 1
+        if self._fe is not None:
+            self._peak = _running(max, self._peak, values[self._fe])
+        if self._q3 is not None:
+            q3 = values[self._q3]
+            self._q3_min = _running(min, self._q3_min, q3)
+            self._q3_max = _running(max, self._q3_max, q3)
+        self._block[:, self._k] = row
+        self._k += 1
+        if self._k == self._block.shape[1]:
+            self._reduce()
+
+    def _reduce(self) -> None:
+        """Fold the segment kept into the sums of squares and the chatter list."""
+        k, block = self._k, self._block
+        self._k = 0
+        self._n += k
+        for j in range(3):
+            e = block[1 + j, :k]
+            self._squares[j] += float(np.sum(e * e))
+        if k < 2:
+            return
+        time = block[0, :k]
+        for j, key in enumerate(self._chattered):
+            self._chatter[key].append((k, chatter(block[4 + j, :k], time)))
+
+    def finish(self) -> dict:
+        if not self._active:
+            return {}
+        self._reduce()
+        n = self._n
+        if not n:
+            return {}
+        sq = self._squares
+        out = {"window_start_s": self._window,
+               "rms_q1_mm": 1e3 * math.sqrt(sq[0] / n),
+               "rms_q2_deg": _RAD2DEG * math.sqrt(sq[1] / n),
+               "rms_q2_link_deg": _RAD2DEG * math.sqrt(sq[2] / n)}
+        if self._peak is not None:
+            out["peak_Fe_N"] = float(self._peak)
+        if self._q3_min is not None:
+            out["knee_min_deg"] = float(self._q3_min * _RAD2DEG)
+            out["knee_max_deg"] = float(self._q3_max * _RAD2DEG)
+        for key, parts in self._chatter.items():
+            if parts:
+                out[f"chatter_{key}"] = _combined(parts)
+        for key, count in self._saturated.items():
+            out[f"sat_{key}"] = count / n
+        return out
+
+
+def _combined(parts) -> float:
+    """The chatter of segments ``[(N_i, chatter_i)]``: their rms weighted by length."""
+    if len(parts) == 1:
+        return parts[0][1]
+    total = sum(n for n, _ in parts)
+    return math.sqrt(sum(n * c * c for n, c in parts) / total)
+
+
+def _running(pick, current, x):
+    """``pick(current, x)`` that, like numpy, keeps a nan once one is seen."""
+    if current is None or x != x:
+        return x
+    return current if current != current else pick(current, x)
+
+
 def gait_metrics(columns, time, context=None) -> dict:
-    """Sec. 5 metrics of a run that records a gait reference and a plant.
+    """Sec. 5 metrics of recorded signals (what :class:`GaitMetrics` gives a run).
 
     Parameters
     ----------
     columns : dict of str to numpy.ndarray
         Recorded signals, keyed ``"instance.variable"`` (SI), each shape (n,).
         Needed: ``gait.q1_ref``, ``gait.q2_ref``, ``plant.q1``, ``plant.q2``;
-        used when present: ``thigh_drive.x_drive``, ``plant.q3``, ``plant.Fe``,
-        ``controller.u1``/``u2``, ``hip_drive.u_applied``, ``thigh_drive.u_applied``.
+        used when present: the other names of :data:`SIGNALS`.
     time : numpy.ndarray, shape (n,)
-        Sample times, s.
+        Sample times, s; the window is taken from ``time[-1]``.
     context : object or dict, optional
         May carry ``parameters`` (``"instance.variable" -> value``) with the
         drives' ``u_max``.  None: limits 8 V and 10 V.
@@ -196,40 +327,22 @@ def gait_metrics(columns, time, context=None) -> dict:
         ``chatter_u1``, ``chatter_u2`` (V), ``sat_u1``, ``sat_u2``; see the
         module docstring for the definitions.
     """
-    q1r, q2r = _column(columns, "gait.q1_ref"), _column(columns, "gait.q2_ref")
-    q1, q2 = _column(columns, "plant.q1"), _column(columns, "plant.q2")
-    if any(c is None for c in (q1r, q2r, q1, q2)):
-        return {}
     time = np.asarray(time, dtype=float)
-    mask = window_mask(time)
-    q2_motor = _column(columns, "thigh_drive.x_drive")
-    q2_motor = q2 if q2_motor is None else q2_motor
-    out = {"window_start_s": window_start(time),
-           "rms_q1_mm": rms_error(q1[mask], q1r[mask], 1e3),
-           "rms_q2_deg": rms_error(q2_motor[mask], q2r[mask], _RAD2DEG),
-           "rms_q2_link_deg": rms_error(q2[mask], q2r[mask], _RAD2DEG)}
-    fe, q3 = _column(columns, "plant.Fe"), _column(columns, "plant.q3")
-    if fe is not None:
-        out["peak_Fe_N"] = float(np.max(fe[mask]))
-    if q3 is not None:
-        out["knee_min_deg"] = float(np.min(q3[mask]) * _RAD2DEG)
-        out["knee_max_deg"] = float(np.max(q3[mask]) * _RAD2DEG)
-    for key, drive in (("u1", "hip_drive"), ("u2", "thigh_drive")):
-        out.update(_voltage_metrics(columns, time, mask, key, drive, _limit(context, drive, key)))
-    return out
-
-
-def _voltage_metrics(columns, time, mask, key, drive, limit) -> dict:
-    cmd = _column(columns, f"controller.{key}")
-    applied = _column(columns, f"{drive}.u_applied")
-    if applied is None and cmd is not None:
-        applied = np.clip(cmd, -limit, limit)
-    out = {}
-    if applied is not None:
-        out[f"chatter_{key}"] = chatter(applied[mask], time[mask])
-    if cmd is not None:
-        out[f"sat_{key}"] = saturation_fraction(cmd[mask], limit)
-    return out
+    names = [n for n in SIGNALS if n in columns]
+    params = getattr(context, "parameters", None)
+    if params is None and isinstance(context, dict):
+        params = context.get("parameters")
+    n = time.size
+    view = SystemView(Path(), {k: VariableInfo("Real", "output") for k in names}, params or {},
+                      float(time[0]) if n else 0.0, float(time[-1]) if n else 0.0,
+                      1.0, max(n - 1, 0), end_time=float(time[-1]) if n else 0.0)
+    analyser = GaitMetrics()
+    analyser.start(AnalysisContext(tuple(names), (None,) * len(names), ("Real",) * len(names), view))
+    rows = np.column_stack([np.asarray(columns[k], dtype=float) for k in names]).tolist() \
+        if names else []
+    for t, row in zip(time.tolist(), rows):
+        analyser.update(t, row)
+    return analyser.finish()
 
 
 def summary_line(metrics: dict) -> str:
@@ -241,18 +354,3 @@ def summary_line(metrics: dict) -> str:
             f"u1 {metrics['chatter_u1']:.3f} V, u2 {metrics['chatter_u2']:.3f} V; peak Fe "
             f"{metrics['peak_Fe_N']:.0f} N; knee {metrics['knee_min_deg']:.1f} .. "
             f"{metrics['knee_max_deg']:.1f} deg")
-
-
-def register_provider() -> bool:
-    """Add :func:`gait_metrics` to ``cosim.master.METRIC_PROVIDERS`` once; True if it is there."""
-    try:
-        from cosim import master
-    except ImportError:
-        return False
-    providers = getattr(master, "METRIC_PROVIDERS", None)
-    if providers is None:
-        return False
-    if gait_metrics not in providers:
-        providers.append(gait_metrics)
-    return True
-

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import importlib
 
-__all__ = ["COMMAND_MODULES", "register", "prepare", "summary_lines"]
+__all__ = ["COMMAND_MODULES", "register", "prepare", "analysers", "summary_lines"]
 
 #: The rig's command modules, each with ``register(subparsers)``.
 COMMAND_MODULES = ("artefacts", "calibrate", "interop", "identify", "report", "bench",
@@ -29,16 +29,16 @@ def prepare(path, report):
     return ensure_built(path, report=report)
 
 
+def analysers(view) -> list:
+    """The Sec. 5 metrics (:class:`~cosim.rig.metrics.GaitMetrics`) for a system
+    with a gait reference and a plant; nothing for any other."""
+    from .metrics import GaitMetrics, SIGNALS
+    return [GaitMetrics()] if view.has(*SIGNALS[:4]) else []
+
+
 def summary_lines(metrics: dict) -> list:
     """The one-line Sec. 5 metrics of a run, when it has them."""
     from .metrics import summary_line
     line = summary_line(metrics)
     return [line] if line else []
 
-
-def _register_metrics():
-    from . import metrics
-    metrics.register_provider()
-
-
-_register_metrics()

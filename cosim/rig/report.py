@@ -7,7 +7,7 @@ output folder:
 
 * ``report.json``: ``{"scenarios": {name: metrics}, "perturbed_plant": {...},
   "targets": [...], "timing": {...}}`` with the metrics of
-  :func:`cosim.rig.metrics.gait_metrics` (mm, deg, V, N, fractions);
+  :class:`cosim.rig.metrics.GaitMetrics` (mm, deg, V, N, fractions);
 * ``report.md``: Table 1 side by side with the paper, chatter ratios, the
   targets with pass/fail and the model's limits;
 * ``fig4_perturbed_plant.png``, ``fig6``-``fig11`` (tracking, voltages, knee and
@@ -140,20 +140,18 @@ def _run_one(job: dict) -> dict:
 
 
 def _run_checked(job: dict, began: float) -> dict:
-    from cosim.master import simulate
+    from cosim import simulate
 
     record = [s for s in _SIGNALS if job["rpbc"] or s != "controller.lyapunov"]
-    with tempfile.TemporaryDirectory(prefix="cosim-report-") as out:
-        result = simulate(job["ssp"], stop_time=job.get("stop_time"),
-                          overrides=job.get("overrides"), record=record, output_dir=out,
-                          keep_data=True, metrics=False, name=job["name"])
+    result = simulate(job["ssp"], stop_time=job.get("stop_time"), set=job.get("overrides"),
+                      record=record, name=job["name"])
     entry = {"name": job["name"], "success": bool(result.success), "message": result.message,
              "wall_time_s": _time.perf_counter() - began}
-    if result.time is None or len(result.time) < 4:
+    if len(result.time) < 4:
         return entry
-    time = np.asarray(result.time)
+    time = result.time
     data = {k: np.asarray(v, dtype=float) for k, v in result.data.items()}
-    entry["metrics"] = _metrics.gait_metrics(data, time)
+    entry["metrics"] = result.metrics
     mask = _metrics.window_mask(time)
     entry["max_err_q1_mm"] = float(np.max(np.abs(data["plant.q1"] - data["gait.q1_ref"])[mask]) * 1e3)
     entry["max_err_q2_deg"] = float(np.degrees(np.max(np.abs(data["plant.q2"]
