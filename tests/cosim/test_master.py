@@ -9,7 +9,7 @@ import pytest
 
 import ssd_writer as w
 from cosim.errors import ExperimentError, SspError
-from cosim.master import simulate
+from cosim import simulate
 from cosim.results import read_csv
 
 
@@ -37,7 +37,6 @@ def _timing_system(tmp_path, fmus, **kw):
 
 def _run(path, tmp_path, **kw):
     kw.setdefault("output_dir", tmp_path / "out")
-    kw.setdefault("keep_data", True)
     return simulate(path, **kw)
 
 
@@ -72,11 +71,11 @@ def test_timing_jacobi_adds_one_step_of_delay(tmp_path, fmus):
 def test_time_stamps_exact_and_initial_row(tmp_path, fmus):
     path = _timing_system(tmp_path, fmus)
     r = _run(path, tmp_path, step_size=0.1, stop_time=3.0,
-             overrides={"plant.x0": "1.5"})
+             set={"plant.x0": "1.5"})
     assert r.success, r.message
     assert r.time.tolist() == [k * 0.1 for k in range(31)], "t == k*h exactly"
-    assert r.data["plant.x"][0] == 1.5, "initial row read after init"
-    assert r.data["src.n"].tolist() == list(range(31)), "stair"
+    assert r["plant.x"][0] == 1.5, "initial row read after init"
+    assert r["src.n"].tolist() == list(range(31)), "stair"
 
 
 def test_output_interval(tmp_path, fmus):
@@ -116,7 +115,7 @@ def test_dahlquist_first_order(tmp_path, fmus, algorithm):
         r = _run(path, tmp_path, step_size=h, algorithm=algorithm,
                  record=["x.x"])
         assert r.success, r.message
-        errs.append(abs(r.data["x.x"][-1] - math.exp(-2.0)))
+        errs.append(abs(r["x.x"][-1] - math.exp(-2.0)))
     order = math.log2(errs[0] / errs[1])
     assert 0.9 < order < 1.1, f"observed order {order}"
 
@@ -159,9 +158,9 @@ def test_feedthrough_every_type(tmp_path, fmus):
     r = _run(path, tmp_path, record=["src.*_src", "ft.*_out"])
     assert r.success, r.message
     for n, _ in _TYPES:
-        assert list(r.data[f"ft.{n}_out"]) == list(r.data[f"src.{n}_src"])
-    assert list(r.data["ft.s_out"]) == ["n0", "n1", "n2", "n3", "n4"]
-    assert list(r.data["ft.b_out"]) == [0, 1, 0, 1, 0]
+        assert list(r[f"ft.{n}_out"]) == list(r[f"src.{n}_src"])
+    assert list(r["ft.s_out"]) == ["n0", "n1", "n2", "n3", "n4"]
+    assert list(r["ft.b_out"]) == [0, 1, 0, 1, 0]
 
 
 _TYPES = (("r", "Real"), ("i", "Integer"), ("b", "Boolean"), ("s", "String"))
@@ -179,9 +178,9 @@ def test_parameters_inline_ssv_and_set(tmp_path, fmus):
                             '<ssv:Parameter name="gain"><ssv:Real value="5.0"/></ssv:Parameter>', "")})
     with pytest.warns(UserWarning, match="plant.u is not connected"):
         r = _run(path, tmp_path)
-    assert r.data["plant.x"][0] == 3.0, ".ssv binding after inline wins"
-    r = _run(path, tmp_path, overrides={"plant.x0": "-1"})
-    assert r.data["plant.x"][0] == -1.0
+    assert r["plant.x"][0] == 3.0, ".ssv binding after inline wins"
+    r = _run(path, tmp_path, set={"plant.x0": "-1"})
+    assert r["plant.x"][0] == -1.0
     assert r.summary["parameters"] == {"plant.x0": -1.0}
 
 
@@ -196,8 +195,8 @@ def test_unit_conversion_with_offset(tmp_path, fmus):
                     units=("degC", "K"), start=0, stop=1, step=0.5)
     with pytest.warns(UserWarning):
         r = _run(path, tmp_path)
-    np.testing.assert_allclose(r.data["ctl.r_s"][1:],
-                               r.data["src.y"][1:] + 273.15, rtol=0,
+    np.testing.assert_allclose(r["ctl.r_s"][1:],
+                               r["src.y"][1:] + 273.15, rtol=0,
                                atol=1e-12)
 
 
@@ -211,7 +210,7 @@ def test_linear_transformation(tmp_path, fmus):
                     start=0, stop=1, step=0.5)
     with pytest.warns(UserWarning):
         r = _run(path, tmp_path)
-    assert list(r.data["ctl.r_s"]) == [0.0, 9.0, 19.0]
+    assert list(r["ctl.r_s"]) == [0.0, 9.0, 19.0]
 
 
 def _failer(tmp_path, fmus, mode):
@@ -249,7 +248,7 @@ def test_temp_folders_removed(tmp_path, fmus, monkeypatch):
     _run(_failer(tmp_path, fmus, 1), tmp_path)
     with pytest.raises(SspError):
         _run(_timing_system(tmp_path, fmus), tmp_path,
-             overrides={"plant.nope": "1"})
+             set={"plant.nope": "1"})
     assert before == set() and _temp_dirs() == before, "all removed"
 
 
@@ -258,20 +257,6 @@ def test_zip_slip_refused(tmp_path, fmus):
     with pytest.raises(SspError, match="zip slip"):
         _run(path, tmp_path)
     assert not (tmp_path.parent / "evil.txt").exists()
-
-
-def test_metric_providers(tmp_path, fmus, monkeypatch):
-    from cosim import master
-    seen = {}
-
-    def provider(columns, time, context):
-        seen["t"] = time[-1]
-        return {"x_final": float(columns["plant.x"][-1])}
-    monkeypatch.setattr(master, "METRIC_PROVIDERS", [provider])
-    r = _run(_timing_system(tmp_path, fmus), tmp_path, keep_data=False)
-    assert seen["t"] == 2.0
-    assert r.summary["metrics"] == {"x_final": r.summary["metrics"]["x_final"]}
-    assert r.summary["metrics"]["x_final"] > 0
 
 
 def _discarder(tmp_path, fmus, max_step, name="discard"):
@@ -287,9 +272,9 @@ def test_discard_rolled_back_and_retried_with_halved_steps(tmp_path, fmus):
     assert r.success, r.message
     assert r.time.tolist() == [0.0, 0.25, 0.5, 0.75, 1.0]
     # exact: the spoilt accumulator and time were restored by the rollback
-    assert r.data["d.x"].tolist() == [0.0, 0.5, 1.0, 1.5, 2.0]
-    assert r.data["d.steps"].tolist() == [0, 4, 8, 12, 16]
-    assert r.data["d.discards"].tolist() == [0, 3, 6, 9, 12]
+    assert r["d.x"].tolist() == [0.0, 0.5, 1.0, 1.5, 2.0]
+    assert r["d.steps"].tolist() == [0, 4, 8, 12, 16]
+    assert r["d.discards"].tolist() == [0, 3, 6, 9, 12]
 
 
 def test_discard_beyond_max_halvings_stops_cleanly(tmp_path, fmus):

@@ -122,10 +122,38 @@ def test_gait_metrics_without_plant_is_empty():
     assert metrics.gait_metrics(cols, t) == {}
 
 
-def test_provider_is_registered_with_the_master():
-    from cosim import master
+def test_long_window_is_cut_into_segments_with_the_same_answers():
+    # 30 s: a window of 26 s, three chattering segments (10, 10 and 6 s)
+    cols, t = _synthetic_run(30.0)
+    m = metrics.gait_metrics(cols, t, {"parameters": {"hip_drive.u_max": 8.0}})
+    assert m["window_start_s"] == 4.0
+    assert m["rms_q1_mm"] == pytest.approx(1.0, rel=1e-9)
+    assert m["rms_q2_deg"] == pytest.approx(2.0, rel=1e-9)
+    assert m["chatter_u2"] == pytest.approx(0.5 / math.sqrt(2), rel=1e-9)
+    assert m["sat_u1"] == pytest.approx(1 - 2 / math.pi * math.asin(8 / 9), abs=2e-3)
 
-    assert metrics.gait_metrics in master.METRIC_PROVIDERS
-    assert master.METRIC_PROVIDERS.count(metrics.gait_metrics) == 1
-    assert metrics.register_provider()
-    assert master.METRIC_PROVIDERS.count(metrics.gait_metrics) == 1
+
+def test_one_segment_is_the_array_arithmetic_to_the_last_digit():
+    cols, t = _synthetic_run(10.0)
+    m = metrics.gait_metrics(cols, t)
+    w = metrics.window_mask(t)
+    u2 = np.clip(cols["controller.u2"], -10.0, 10.0)
+    assert m["rms_q1_mm"] == metrics.rms_error(cols["plant.q1"][w], cols["gait.q1_ref"][w], 1e3)
+    assert m["chatter_u2"] == metrics.chatter(u2[w], t[w])
+    assert m["peak_Fe_N"] == float(np.max(cols["plant.Fe"][w]))
+    assert m["sat_u1"] == metrics.saturation_fraction(cols["controller.u1"][w], 8.0)
+
+
+def test_the_plugin_adds_the_metrics_only_to_gait_systems():
+    from pathlib import Path
+
+    from cosim.analysers import SystemView, VariableInfo
+    from cosim.rig import plugin
+
+    def view(names):
+        return SystemView(Path("s.ssp"), {n: VariableInfo("Real", "output") for n in names},
+                          {}, 0.0, 10.0, 5e-4, 20000, 10.0)
+
+    found = plugin.analysers(view(metrics.SIGNALS[:4]))
+    assert [type(a) for a in found] == [metrics.GaitMetrics]
+    assert plugin.analysers(view(metrics.SIGNALS[1:])) == [], "no plant.q1: no metrics"

@@ -77,12 +77,42 @@ def test_packaging_is_byte_reproducible(archives, tmp_path):
     assert again.read_bytes() == before
 
 
-def _run(name, out, duration):
+def _run(name, out, duration, *options):
     env = dict(os.environ, PYTHONPATH=str(project_root()))
     return subprocess.run(
         [sys.executable, "-m", "cosim.cli", "run", f"ssp/{name}.ssp", "--duration", str(duration),
-         "--output-dir", str(out), "--quiet"],
+         "--output-dir", str(out), "--quiet", *options],
         cwd=project_root(), env=env, capture_output=True, text=True, timeout=600)
+
+
+def test_metrics_do_not_depend_on_what_is_recorded(archives, tmp_path):
+    metrics = {}
+    for label, options in (("default", ()), ("record", ("--record", "plant.q1")),
+                           ("interval", ("--output-interval", "0.01"))):
+        run = _run("rpbc_backlash", tmp_path / label, 3.0, *options)
+        assert run.returncode == 0, run.stderr
+        summary = json.loads((tmp_path / label / "rpbc_backlash.json").read_text())
+        metrics[label] = summary["metrics"]
+    assert summary["rows"] == 301, "3 s every 0.01 s"
+    assert metrics["default"]["window_start_s"] == 1.5
+    assert {"rms_q1_mm", "rms_q2_deg", "peak_Fe_N", "chatter_u2", "sat_u2"} <= set(
+        metrics["default"])
+    assert metrics["record"] == metrics["default"], "the same numbers, to the last digit"
+    assert metrics["interval"] == metrics["default"]
+
+
+@pytest.mark.parametrize("pattern", ["*", "gait.*"])
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_every_variable_can_be_recorded_and_read_back(archives, tmp_path, name, pattern):
+    run = _run(name, tmp_path, 0.01, "--record", pattern)
+    assert run.returncode == 0, run.stderr
+    summary = json.loads((tmp_path / f"{name}.json").read_text())
+    time, columns = read_csv(tmp_path / f"{name}.csv")
+    assert len(time) == summary["rows"] == 21
+    assert columns["gait.profile"].dtype == object, "the String parameter, as text"
+    assert columns["gait.phase"].dtype == float
+    if pattern == "*":
+        assert columns["hip_drive.engaged"].tolist() == [1.0] * 21, "a Boolean, as 0/1"
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
