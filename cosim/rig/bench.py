@@ -9,8 +9,8 @@ memory figure starts from a clean interpreter.
 Kinds measured (default ``ssp/rpbc_backlash.ssp``, 10 s at 5e-4 s):
 
 ``master``
-    :func:`cosim.master.simulate` recording every output (the default of
-    ``cosim run``).  ``wall_s`` is the whole call (extraction, instantiation,
+    :func:`cosim.simulate` recording every output, with the plugins'
+    analysers (the Sec. 5 metrics): what ``cosim run`` does.  ``wall_s`` is the whole call (extraction, instantiation,
     initialization, loop, CSV, summary); ``loop_s`` the stepping loop alone
     (from the progress callback of the first to the last step).
 ``floor``
@@ -238,7 +238,7 @@ def _master_once(ssp, duration, step, out_dir):
 
     t0 = time.perf_counter()
     res = simulate(ssp, stop_time=duration, step_size=step, output_dir=out_dir,
-                   progress=progress, default_analysers=False)
+                   progress=progress)
     wall = time.perf_counter() - t0
     if not res.success:
         raise RuntimeError(f"master run failed: {res.message}")
@@ -319,7 +319,7 @@ def _worker_soak(a):
     out_dir = Path(a.out) / "soak"
     res = simulate(a.ssp, stop_time=a.duration, step_size=a.step, output_dir=out_dir,
                    record=["gait.phase", "plant.q3", "plant.Fe"], output_interval=2 * a.step,
-                   progress=progress, default_analysers=False)
+                   progress=progress)
     t, cols = res.time, res.data
     st = stride_stats(t, cols["gait.phase"], cols["plant.q3"], cols["plant.Fe"])
     return {"success": res.success, "message": res.message, "wall_s": res.summary["wall_time"],
