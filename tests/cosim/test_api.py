@@ -177,3 +177,23 @@ def test_read_csv_errors_name_the_file_and_the_place(tmp_path, text, message):
 def test_plain_system_gets_no_plugin_metrics(tmp_path, fmus):
     r = cosim.simulate(_timing_system(tmp_path, fmus))
     assert r.metrics == {}, "the rig's metrics need a gait reference and a plant"
+
+
+def test_the_readme_python_example_runs(capsys, monkeypatch):
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    readme = (root / "README.md").read_text()
+    section = readme.split("## Python API", 1)[1]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    monkeypatch.chdir(root)
+    scope = {}
+    exec(compile(code, "README.md", "exec"), scope)
+    result = scope["result"]
+    assert result.success, result.message
+    assert result.time[-1] == 2.0 and result.names == ["gait.q1_ref", "plant.q1"]
+    m = result.metrics
+    assert m["window_start_s"] == 1.0
+    assert m["whole_run_peak_Fe_N"] >= m["peak_Fe_N"] > 500.0, "the foot strikes the belt"
+    assert 0.0 < m["rms_q1_mm"] < 2.0
+    assert capsys.readouterr().out.startswith("True run complete\n")
