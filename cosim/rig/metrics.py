@@ -332,10 +332,11 @@ def gait_metrics(columns, time, context=None) -> dict:
     params = getattr(context, "parameters", None)
     if params is None and isinstance(context, dict):
         params = context.get("parameters")
-    n = time.size
+    if time.size < 2:
+        raise ValueError(f"gait metrics need at least 2 samples; got {time.size}")
+    start, end, steps = float(time[0]), float(time[-1]), time.size - 1
     view = SystemView(Path(), {k: VariableInfo("Real", "output") for k in names}, params or {},
-                      float(time[0]) if n else 0.0, float(time[-1]) if n else 0.0,
-                      1.0, max(n - 1, 0), end_time=float(time[-1]) if n else 0.0)
+                      start, end, (end - start) / steps, steps, end)
     analyser = GaitMetrics()
     analyser.start(AnalysisContext(tuple(names), (None,) * len(names), ("Real",) * len(names), view))
     rows = np.column_stack([np.asarray(columns[k], dtype=float) for k in names]).tolist() \
