@@ -63,6 +63,8 @@ class Result:
         The files written; None without an output folder.
     plan : Plan
         The exchange plan of the run.
+    columns : list of Column
+        The recorded variables (name, FMI type, unit), in column order.
     names : list of str
         The recorded ``instance.variable`` names, in column order.
 
@@ -343,9 +345,11 @@ class _Feed:
     def __init__(self, analyser, view, everything):
         self.analyser = analyser
         self.view = view
-        names = view.resolve(list(analyser.variables))
+        wanted = analyser.variables
+        names = view.resolve([wanted] if isinstance(wanted, str) else list(wanted))
         self.columns = [everything[n] for n in names]
         self.error = None
+        self._update = analyser.update
 
     def start(self):
         cols = self.columns
@@ -356,7 +360,10 @@ class _Feed:
 
     def update(self, t, values):
         if self.error is None:
-            self._guard(self.analyser.update, t, values)
+            try:
+                self._update(t, values)
+            except Exception as e:  # a broken analyser must not lose the run
+                self.error = f"{type(e).__name__}: {e}"
 
     def finish(self):
         if self.error is None:

@@ -7,8 +7,9 @@ A plugin is an object (usually a module) named by an entry point in the group
     add commands to the ``cosim`` command line (``run`` and ``info`` are the
     master's own);
 ``prepare(path: Path, report: Callable[[str], None]) -> Path``
-    called by ``cosim run`` and ``cosim info`` before a system is loaded, e.g.
-    to build an archive that is missing or stale; returns the path to load;
+    called by :func:`cosim.simulate` (so by ``cosim run``) and ``cosim info``
+    before a system is loaded, e.g. to build an archive that is missing or
+    stale; returns the path to load;
 ``analysers(view: SystemView) -> list``
     streaming analysers (:class:`cosim.analysers.Analyser`) for a run of that
     system; an empty list when the plugin has nothing to say about it;
