@@ -159,29 +159,25 @@ def _overrides(items):
     return dict(parse_override(s) for s in items)
 
 
-def _prepare(path):
-    """Let the plugins prepare the system at `path` (e.g. build it); the path to load."""
-    for prepare in plugins.hooks("prepare"):
-        path = Path(prepare(path, lambda m: print(m, file=sys.stderr)))
-    return path
+def _report(text):
+    print(text, file=sys.stderr)
 
 
 def _run(args):
     from .master import simulate
-    path = _prepare(args.ssp)
     progress = None
     if not args.quiet and sys.stderr.isatty():
         progress = _Progress()
-    out_dir = args.output_dir or Path("results") / path.stem
-    result = simulate(path, start_time=args.start_time,
+    out_dir = args.output_dir or Path("results") / args.ssp.stem
+    result = simulate(args.ssp, start_time=args.start_time,
                       stop_time=args.stop_time, duration=args.duration,
                       step_size=args.step_size, algorithm=args.algorithm,
                       loop_tolerance=args.loop_tolerance,
                       max_loop_iterations=args.max_loop_iterations,
-                      overrides=_overrides(args.set), record=args.record,
+                      set=_overrides(args.set), record=args.record,
                       output_interval=args.output_interval,
                       output_dir=out_dir, progress=progress,
-                      real_time=args.real_time)
+                      real_time=args.real_time, report=_report)
     if progress:
         progress.done()
     if args.plot and result.csv_path is not None:
@@ -194,7 +190,7 @@ def _run(args):
         print(f"wrote {result.csv_path} ({result.summary['rows']} rows) and "
               f"{result.summary_path}")
         for lines in plugins.hooks("summary_lines"):
-            for line in lines(result.summary.get("metrics") or {}):
+            for line in lines(result.metrics):
                 print(line)
     return 0
 
@@ -202,11 +198,11 @@ def _run(args):
 def _info(args):
     import tempfile
     import shutil
-    from .master import load_system
+    from .master import load_system, prepare
     from .plan import make_plan
     work = Path(tempfile.mkdtemp(prefix="cosim-"))
     try:
-        system = load_system(_prepare(args.ssp), work)
+        system = load_system(prepare(args.ssp, _report), work)
         findings = _findings(system.ssd.filename)
         plan = make_plan(system.ssd, system.interfaces,
                          algorithm=args.algorithm)

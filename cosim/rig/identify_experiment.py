@@ -233,7 +233,7 @@ def simulate_channel(archive: Path | str, channel: str, signal: str, *,
     stop_time : float, optional
         None: the SSD's (8 s).
     output_dir : path, optional
-        Where the master writes its CSV and JSON; None: a temporary folder.
+        Where the master writes its CSV and JSON; None: nothing is written.
     overrides : dict, optional
         Further ``instance.variable`` values.
 
@@ -242,23 +242,19 @@ def simulate_channel(archive: Path | str, channel: str, signal: str, *,
     CosimError
         If the run stops early (the master's message).
     """
-    from cosim.master import simulate
+    from cosim import simulate
     spec = CHANNELS[channel]
     values = {"excitation.signal": _SIGNALS[signal]}
     if stop_time is not None:
         values["excitation.duration"] = float(stop_time)
     values.update(overrides or {})
-    with tempfile.TemporaryDirectory(prefix="cosim-identify-run-") as tmp:
-        result = simulate(archive, stop_time=stop_time, step_size=5e-4, overrides=values,
-                          record=[spec.position, spec.velocity, spec.voltage, "plant.q3"],
-                          output_dir=output_dir or tmp, keep_data=True,
-                          name=f"identify_{channel}_{signal}", metrics=False)
+    result = simulate(archive, stop_time=stop_time, step_size=5e-4, set=values,
+                      record=[spec.position, spec.velocity, spec.voltage, "plant.q3"],
+                      output_dir=output_dir, name=f"identify_{channel}_{signal}",
+                      default_analysers=False)
     if not result.success:
         raise_if_interrupted(result.message)
         raise CosimError(f"identification run {channel}/{signal} failed: {result.message}")
-    data = result.data
-    return Recording(np.asarray(result.time, float), np.asarray(data[spec.voltage], float),
-                     np.asarray(data[spec.position], float) * spec.scale,
-                     np.asarray(data[spec.velocity], float) * spec.scale,
-                     source=f"simulated {channel} {signal}")
+    return Recording(result.time, result[spec.voltage], result[spec.position] * spec.scale,
+                     result[spec.velocity] * spec.scale, source=f"simulated {channel} {signal}")
 

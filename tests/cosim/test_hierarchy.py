@@ -73,7 +73,7 @@ def test_three_levels_bindings_precedence_and_signals(tmp_path, nested,
                                                       algorithm):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        r = simulate(nested, algorithm=algorithm, keep_data=True,
+        r = simulate(nested, algorithm=algorithm,
                      output_dir=tmp_path / algorithm)
     assert r.success, r.message
     params = {f"{a.instance}.{a.variable}": a.value for a in r.plan.assignments}
@@ -159,7 +159,7 @@ def test_loose_ssd_may_use_parent_folders(tmp_path, fmus):
     text = w.ssd(comps, [w.connection("src.y", "g.u")], start=0, stop=1,
                  step=H)
     (folder / "case.ssd").write_text(text)
-    r = simulate(folder / "case.ssd", keep_data=True,
+    r = simulate(folder / "case.ssd",
                  output_dir=tmp_path / "out")
     assert r.success, r.message
     np.testing.assert_array_equal(r.data["g.y"], 3.0 * r.data["src.y"])
@@ -180,7 +180,7 @@ def test_ssp_2_file_warns_once(tmp_path, fmus):
     path = w.write_ssp(tmp_path / "v2.ssp", text, _files(fmus))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        r = simulate(path, keep_data=True, output_dir=tmp_path / "out")
+        r = simulate(path, output_dir=tmp_path / "out")
     assert r.success, r.message
     msgs = [str(c.message) for c in caught if issubclass(c.category,
                                                          CosimWarning)]

@@ -50,7 +50,7 @@ def _gain_loop(tmp_path, fmu, k1, k2, offset, **kw):
 
 
 def _run(path, tmp_path, algorithm, **kw):
-    return simulate(path, algorithm=algorithm, keep_data=True,
+    return simulate(path, algorithm=algorithm,
                     output_dir=tmp_path / algorithm, **kw)
 
 
