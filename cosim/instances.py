@@ -2,8 +2,8 @@
 
 The initialization sequence of FMI 2.0 co-simulation, one method each:
 
-1. :meth:`Instance.instantiate` (``file:///`` resource URI, logging on, our
-   logger callback so FMU messages reach the ``cosim.fmu`` log),
+1. :meth:`Instance.instantiate` (``file:///`` resource URI, logging on, the
+   process-wide logger callback, see below),
 2. :meth:`Instance.setup_experiment`,
 3. :meth:`Instance.set_values` with the ``"instantiated"`` assignments
    (parameters and variables with initial exact/approx),
@@ -18,12 +18,26 @@ terminates and frees the instance on every path and may be called twice.
 
 :func:`read_interface` turns fmpy's ``ModelDescription`` into the pure
 :class:`~cosim.plan.FmuInterface` the planner works on.
+
+FMU messages: every instance is given the same logger callback, and each
+message is credited to the instance named by its ``instanceName`` argument
+(the ``componentEnvironment`` pointer, a per-instance id, only breaks a tie
+between live instances of the same name).  Which callback is called says
+nothing: fmpy's C formatting shim keeps one callback for the whole process,
+the one of the instance set up last.  Information and warning messages go to
+the ``cosim.fmu`` log at once.  Failure messages (status discard, error or
+fatal) are held by their instance until the master reports the failure they
+explain, so that each is printed once, inside that report; those no failure
+claimed are logged when the instance is closed.  Each instance counts the
+error and fatal messages it sent (:attr:`Instance.errors_logged`), which is
+what the discard-retry decision in :mod:`cosim.stepping` reads.
 """
 
 from __future__ import annotations
 
-import logging
 import ctypes
+import itertools
+import logging
 from pathlib import Path
 
 from fmpy import calloc, free, read_model_description
@@ -41,11 +55,14 @@ from .ssp import DefaultExperiment, Unit
 __all__ = ["Instance", "read_interface", "load_model_description"]
 
 
-#: Logger callbacks of every instance ever created (see ``_make_callbacks``).
-_KEPT_CALLBACKS: list = []
 _log = logging.getLogger("cosim.fmu")
 _LEVELS = {0: logging.DEBUG, 1: logging.WARNING, 2: logging.WARNING,
            3: logging.ERROR, 4: logging.CRITICAL, 5: logging.INFO}
+#: Statuses of the messages held until a failure report claims them
+#: (fmi2Discard, fmi2Error, fmi2Fatal).
+_FAILURE_STATUSES = (2, 3, 4)
+#: Held failure messages per instance; more are logged at once.
+_MAX_HELD = 32
 
 
 def load_model_description(fmu_path, where=""):
@@ -179,10 +196,11 @@ class Instance:
             instanceName=name)
         self.instantiated = False
         self.initialized = False
-        self.last_message = None
-        self.first_error = None   # first message logged with status error or fatal
-        self.errors_logged = 0    # messages logged with status error or fatal
-        self._callbacks = self._make_callbacks()
+        self.last_message = None  # the last message this instance sent
+        self.first_error = None   # its first message with status error or fatal
+        self.errors_logged = 0    # its messages with status error or fatal
+        self._held = []           # (status, text) of failure messages not yet reported
+        self._callbacks = _ROUTER.register(self)
 
     # -- the FMI sequence --------------------------------------------------
     def instantiate(self):
@@ -191,7 +209,7 @@ class Instance:
             self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
         except Exception:
             raise StepError(self.name, float("nan"), 3, "fmi2Instantiate",
-                            self.last_message) from None
+                            self.take_failure_messages()) from None
         self.instantiated = True
 
     def setup_experiment(self, start_time, stop_time=None):
@@ -218,11 +236,11 @@ class Instance:
         self._call("fmi2ExitInitializationMode", time,
                    self.fmu.exitInitializationMode)
         self.initialized = True
-        if self.first_error is not None:
+        if self.errors_logged:
             # An FMU may report a failed initialization only through its log
             # (our pythonfmu FMUs do: see fmus/prosthesis_rig_fmi.py).
             raise StepError(self.name, time, 3, "fmi2ExitInitializationMode",
-                            self.first_error)
+                            self.take_failure_messages() or self.first_error)
 
     def get(self, type_, vrs, time=0.0):
         """Get values of one type (slow path, for initialization)."""
@@ -239,7 +257,17 @@ class Instance:
             return False
 
     def close(self):
-        """Terminate (if initialized) and free; safe to call twice."""
+        """Terminate (if initialized) and free; safe to call twice.
+
+        Failure messages that no report claimed are logged now.
+        """
+        try:
+            self._close()
+        finally:
+            self._log_held()
+            _ROUTER.unregister(self)
+
+    def _close(self):
         if self.instantiated:
             if self.initialized:
                 try:
@@ -257,34 +285,114 @@ class Instance:
             except Exception:
                 pass
 
+    # -- messages -----------------------------------------------------------
+    def take_failure_messages(self):
+        """The failure messages held for a report, joined (None if none).
+
+        They count as reported: the caller puts them into its error.
+        """
+        if not self._held:
+            return None
+        text = "; ".join(t for _, t in self._held)
+        self._held.clear()
+        return text
+
+    def receive(self, status, text):
+        """Take one message this instance sent (called by the router)."""
+        self.last_message = text
+        if status in (3, 4):
+            self.errors_logged += 1
+            if self.first_error is None:
+                self.first_error = text
+        if status not in _FAILURE_STATUSES:
+            _log.log(_LEVELS.get(status, logging.INFO), "%s: %s", self.name, text)
+            return
+        if len(self._held) >= _MAX_HELD:
+            self._log_held()
+        self._held.append((status, text))
+
+    def _log_held(self):
+        for status, text in self._held:
+            _log.log(_LEVELS[status], "%s: %s", self.name, text)
+        self._held.clear()
+
     # -- helpers ------------------------------------------------------------
     def _call(self, function, time, fn, *args, **kwargs):
+        """Call `fn`; a failing status or an error logged during it raises StepError."""
+        errors = self.errors_logged
         try:
-            return fn(*args, **kwargs)
+            result = fn(*args, **kwargs)
         except FMICallException as e:
             raise StepError(self.name, time, e.status, function,
-                            self.last_message) from None
+                            self.take_failure_messages()) from None
+        if self.errors_logged != errors:
+            # FMI 2.0: a message with status error means the FMU cannot go on,
+            # even where (as in pythonfmu) the call itself returned fmi2OK.
+            raise StepError(self.name, time, 3, function,
+                            self.take_failure_messages())
+        return result
 
-    def _make_callbacks(self):
-        def logger(env, instance_name, status, category, message):
-            text = message.decode("utf-8", "replace") if message else ""
-            self.last_message = text
-            if status >= 3:  # fmi2Error, fmi2Fatal
-                self.errors_logged += 1
-                if self.first_error is None:
-                    self.first_error = text
-            _log.log(_LEVELS.get(status, logging.INFO), "%s: %s", self.name,
-                     text)
+
+class _Router:
+    """The one logger callback of the process and the live instances it serves.
+
+    Each instance gets its own ``fmi2CallbackFunctions`` (with a unique
+    ``componentEnvironment``) holding the same logger function.  The structs
+    are kept for the life of the process: pythonfmu 0.7.0 may call the logger
+    of an instance after that instance was freed.
+    """
+
+    def __init__(self):
+        self._by_name = {}     # instance name -> live Instances of that name
+        self._by_env = {}      # componentEnvironment value -> live Instance
+        self._ids = itertools.count(1)
+        self._kept = []
+        self.logger = fmi2CallbackLoggerTYPE(self._route)
+
+    def register(self, inst):
+        """The callbacks struct of a new instance."""
+        env = next(self._ids)
+        inst._env = env
+        self._by_env[env] = inst
+        self._by_name.setdefault(inst.name, []).append(inst)
         cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(logger)
+        cb.logger = self.logger
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        cb.componentEnvironment = env
         try:  # fmpy's C shim formats the printf-style message
             from fmpy.logging import addLoggerProxy
             addLoggerProxy(ctypes.byref(cb))
         except Exception:
             pass
-        # Kept for the life of the process, not of this instance: pythonfmu 0.7.0
-        # may call the logger of an instance after that instance was freed.
-        _KEPT_CALLBACKS.append((cb, logger))
+        self._kept.append(cb)
         return cb
+
+    def unregister(self, inst):
+        """Forget a closed instance (its late messages are logged, not credited)."""
+        self._by_env.pop(getattr(inst, "_env", None), None)
+        same = self._by_name.get(inst.name, [])
+        if inst in same:
+            same.remove(inst)
+        if not same:
+            self._by_name.pop(inst.name, None)
+
+    def find(self, name, env):
+        """The live instance named `name`; `env` picks it among namesakes."""
+        inst = self._by_env.get(env)
+        if inst is not None and inst.name == name:
+            return inst
+        same = self._by_name.get(name)
+        return same[-1] if same else None
+
+    def _route(self, env, instance_name, status, category, message):
+        name = instance_name.decode("utf-8", "replace") if instance_name else ""
+        text = message.decode("utf-8", "replace") if message else ""
+        inst = self.find(name, env)
+        if inst is None:
+            _log.log(_LEVELS.get(status, logging.INFO), "%s: %s", name, text)
+        else:
+            inst.receive(status, text)
+
+
+_ROUTER = _Router()

@@ -6,7 +6,9 @@ as a real FMU that gave up half-way would, so only a rollback through
 ``fmi2SetFMUstate`` (variables, base bookkeeping and the ``get_state`` /
 ``set_state`` hooks) lets a master retry it.  ``x`` is computed from the
 internal accumulator, ``steps`` counts the accepted steps and ``discards``
-(not part of the rolled-back state) the refused ones."""
+(not part of the rolled-back state) the refused ones.  From ``fail_time``
+on its step raises: the adapter base logs the reason with status error and
+discards, and a master must not retry that discard."""
 
 from prosthesis_rig_fmi import RigSlave, Var
 
@@ -23,6 +25,8 @@ class CosimTestDiscarder(RigSlave):
             start=0),
         Var("rate", "parameter", "Slope of x", unit="1/s", start=1.0),
         Var("max_step", "parameter", "Longest step accepted", unit="s", start=0.1),
+        Var("fail_time", "parameter", "Time from which every step fails", unit="s",
+            start=1e30),
     )
 
     def start(self):
@@ -47,6 +51,8 @@ class CosimTestDiscarder(RigSlave):
         return super().do_step(current_time, step_size)
 
     def step(self, t, h):
+        if t >= self.fail_time - 1e-12:
+            raise RuntimeError("failing on purpose")
         self._acc += self.rate * h
         self.x = self._acc
         self.steps += 1

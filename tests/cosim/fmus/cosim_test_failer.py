@@ -1,5 +1,6 @@
 """Test FMU: counts steps (``y``) and fails from ``fail_time`` on: doStep
-returns fmi2Discard (``mode = 0``) or its step raises (``mode = 1``)."""
+returns fmi2Discard (``mode = 0``) or its step raises (``mode = 1``).  A
+negative ``fail_time`` fails the initialization."""
 
 from prosthesis_rig_fmi import RigSlave, Var
 
@@ -13,6 +14,10 @@ class CosimTestFailer(RigSlave):
         Var("fail_time", "parameter", "Time of the failing step", unit="s", start=1.0),
         Var("mode", "parameter", "0 discard, 1 error", type="Integer", start=0),
     )
+
+    def configure(self):
+        if not self.fail_time >= 0.0:
+            raise ValueError(f"parameter fail_time must be >= 0; got {self.fail_time!r}")
 
     def start(self):
         self.y = 0.0
