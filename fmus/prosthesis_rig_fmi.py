@@ -37,11 +37,21 @@ lives outside the variables (a copy, not a reference to mutable objects);
 ``set_state(state)`` gets that value back.  The defaults save nothing.
 Without the flag a state call logs an error and fails the FMU.
 
-Every variable's value lives in the attribute of the same name.  The base class
-guards ``do_step`` the way the Modelica Reference-FMUs do (the communication
-point must continue where the last step ended, the step must be positive),
-checks that every Real output is finite after each step, and turns an
-exception from a hook into a message on the FMU logger (status fmi2Error).
+The hooks see every variable's value in the attribute of the same name; they
+write outputs, locals and calculated parameters only (a parameter's or an
+input's value is the master's).  The master's get and set go to a list indexed
+by value reference, which the base class keeps equal to the attributes (see
+``RigSlave._sync``).
+
+The base class keeps the FMI 2.0 contract: a fixed parameter set after
+``exitInitializationMode`` is refused (the value does not change, an error
+message names it, the FMU fails); ``do_step`` is guarded the way the Modelica
+Reference-FMUs do (the communication point must continue where the last step
+ended, the step must be positive, and it must not end past a stop time given
+to ``setupExperiment``); every Real output must be finite after each step; and
+an exception from a hook becomes a message on the FMU logger (status
+fmi2Error).  Warnings and errors reach the host's logger even with logging
+off, as FMI 2.0 expects (see ``RigSlave.report``).
 
 Failures are never raised into pythonfmu: pythonfmu 0.7.0 turns a Python
 exception into fmi2Fatal and mishandles the reference counts on that path, so
@@ -473,6 +483,15 @@ _TYPE_CAST: dict[str, Callable[[Any], Any]] = {
     "Real": float, "Integer": int, "Boolean": bool, "String": str,
 }
 
+# What setting a variable implies, per value reference (bit flags, see RigSlave._set).
+_SETS_INPUT = 1        # an input of an FMU with direct feedthrough
+_SETS_TUNABLE = 2      # a tunable parameter
+_SETS_FIXED = 4        # a fixed parameter: only before exitInitializationMode
+#: Modes in which a fixed parameter may be set (FMI 2.0: before fmi2ExitInitializationMode).
+_FIXED_SETTABLE = ("instantiated", "initialization")
+#: A doStep may end this much past the stop time, relative to the run's length.
+_STOP_TOLERANCE = 1e-9
+
 
 class RigSlave(_pythonfmu()[0].Fmi2Slave):
     """Base class of this project's FMUs: a variable table plus four hooks.
@@ -511,15 +530,15 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self.description = self.DESCRIPTION
         table = self.VARIABLES
         self._names = [v.name for v in table]
-        self._casts = [_TYPE_CAST[v.type] for v in table]
-        self._causality = [v.causality for v in table]
+        self._values = [v.start for v in table]     # what the master sees, by value reference
+        self._set_flags = [_set_flags(v, table) for v in table]
         self._feedthrough_vrs = frozenset(
             i for i, v in enumerate(table) if v.causality == "output" and v.depends_on)
         self._output_vrs = frozenset(i for i, v in enumerate(table) if v.causality == "output")
-        self._input_vrs = frozenset(i for i, v in enumerate(table) if v.causality == "input")
-        self._tunable_vrs = frozenset(
-            i for i, v in enumerate(table)
-            if v.causality == "parameter" and v.effective_variability == "tunable")
+        computed = [i for i, v in enumerate(table) if v.causality not in ("parameter", "input")]
+        # the hooks write outputs, locals and calculated parameters: one slice covers them
+        self._computed = slice(min(computed), max(computed) + 1) if computed else slice(0, 0)
+        self._read_computed = _tuple_getter(self._names[self._computed])
         self._real_outputs = [v.name for v in table if v.causality == "output" and v.type == "Real"]
         self._real_inputs = [v.name for v in table if v.causality == "input" and v.type == "Real"]
         self._read_real_outputs = _tuple_getter(self._real_outputs)
@@ -530,10 +549,12 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._mode = "instantiated"     # instantiated | initialization | stepping | failed
         self._time = 0.0
         self._start_time = 0.0
+        self._stop_time = None           # fmi2SetupExperiment's stop time, if defined
         self._dirty_init = True         # something was set since start() ran in init mode
         self._dirty_inputs = False      # an input was set since feedthrough() ran
         self._dirty_tunables = False
         self.failure = ""                # why the FMU failed, once it has
+        self._host_logger = _HostLogger.find(kwargs.get("logger"), self.instance_name)
         # At instantiation FMI has no other way to refuse than a failing call.
         self._guarded(lambda: _check_stamp(self.resources), "instantiation")
 
@@ -554,6 +575,15 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
             self.register_variable(variable)
 
     # -- values -------------------------------------------------------------
+    # Values live in two places: the list ``_values`` indexed by value reference,
+    # which the master's get and set use (list-index speed), and the attributes,
+    # which the hooks use.  A set writes both; after every hook the computed
+    # variables (outputs, locals, calculated parameters) are copied from the
+    # attributes into the list by ``_sync``.  pythonfmu passes each set_* the
+    # Python type of its FMI type, so no conversion is needed on the way in.
+    def _sync(self) -> None:
+        self._values[self._computed] = self._read_computed(self)
+
     def _before_get(self, vrs) -> None:
         if self._mode == "initialization" and self._dirty_init:
             if not self._output_vrs.isdisjoint(vrs):
@@ -561,45 +591,68 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         elif self._dirty_inputs and self._mode == "stepping":
             if not self._feedthrough_vrs.isdisjoint(vrs):
                 self._dirty_inputs = False
-                self._guarded(self.feedthrough, "feedthrough")
+                self._guarded(self._feedthrough, "feedthrough")
 
-    def _get(self, vrs, wanted: Callable[[Any], Any]) -> list:
-        if self._dirty_init or self._dirty_inputs:
-            if self._mode != "failed":
-                try:
-                    self._before_get(vrs)
-                except _FmuFailure:
-                    pass  # logged; the next doStep reports it (see module docstring)
-        values, names = self.__dict__, self._names
-        return [wanted(values[names[vr]]) for vr in vrs]
-
-    def _set(self, vrs, values) -> None:
-        names, casts, values_by_name = self._names, self._casts, self.__dict__
-        for vr, value in zip(vrs, values):
-            values_by_name[names[vr]] = casts[vr](value)
-        if not self._input_vrs.isdisjoint(vrs):
-            self._dirty_inputs = True
-        if self._mode != "stepping":
-            self._dirty_init = True
-        elif self._tunable_vrs and not self._tunable_vrs.isdisjoint(vrs):
-            self._dirty_tunables = True
+    def _refresh_for(self, vrs) -> None:
+        """Run the lazy hooks the requested outputs need (see ``_before_get``)."""
+        if self._mode != "failed":
+            try:
+                self._before_get(vrs)
+            except _FmuFailure:
+                pass  # logged; the next doStep reports it (see module docstring)
 
     def get_real(self, vrs):
-        return self._get(vrs, float)
+        if self._dirty_init or self._dirty_inputs:
+            self._refresh_for(vrs)
+        values = self._values
+        return [values[vr] for vr in vrs]
+
+    def _get_as(self, vrs, cast: Callable[[Any], Any]) -> list:
+        if self._dirty_init or self._dirty_inputs:
+            self._refresh_for(vrs)
+        values = self._values
+        return [cast(values[vr]) for vr in vrs]
 
     def get_integer(self, vrs):
-        return self._get(vrs, int)
+        return self._get_as(vrs, int)
 
     def get_boolean(self, vrs):
-        return self._get(vrs, bool)
+        return self._get_as(vrs, bool)
 
     def get_string(self, vrs):
-        return self._get(vrs, str)
+        return self._get_as(vrs, str)
+
+    def _set(self, vrs, values) -> None:
+        flags, what = 0, self._set_flags
+        for vr in vrs:
+            flags |= what[vr]
+        if flags & _SETS_FIXED and self._mode not in _FIXED_SETTABLE:
+            self._refuse_fixed(vrs)
+            return
+        store, names, attributes = self._values, self._names, self.__dict__
+        for vr, value in zip(vrs, values):
+            store[vr] = attributes[names[vr]] = value
+        if self._mode != "stepping":
+            self._dirty_init = True
+        elif flags & _SETS_TUNABLE:
+            self._dirty_tunables = True
+        if flags & _SETS_INPUT:
+            self._dirty_inputs = True
 
     set_real = _set
     set_integer = _set
     set_boolean = _set
     set_string = _set
+
+    def _refuse_fixed(self, vrs) -> None:
+        """FMI 2.0: a fixed parameter cannot change after exitInitializationMode."""
+        fixed = [self._names[vr] for vr in vrs if self._set_flags[vr] & _SETS_FIXED]
+        try:
+            self._fail(f"fmi2Set refused in state {self._mode!r}: fixed parameter"
+                       f"{'s' if len(fixed) > 1 else ''} {', '.join(fixed)} can only be set "
+                       f"before exitInitializationMode; the value is unchanged")
+        except _FmuFailure:
+            pass  # logged with status error; the next doStep returns discard
 
     def parameters_as(self, cls: type):
         """Build dataclass ``cls`` from the attributes named like its fields."""
@@ -636,7 +689,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
             def save():
                 state["model"] = self.get_state()
             self._guarded(save, "fmi2GetFMUstate")
-            state["variables"] = {name: getattr(self, name) for name in self._names}
+            state["variables"] = list(self._values)
             state["base"] = (self._mode, self._time, self._start_time, self._dirty_init,
                              self._dirty_inputs, self._dirty_tunables, self.failure)
             return state
@@ -648,11 +701,13 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
             self._check_state_support("fmi2SetFMUstate")
             if not (isinstance(state, dict) and {"model", "variables", "base"} <= set(state)):
                 self._fail(f"fmi2SetFMUstate: not a state of this FMU ({type(state).__name__})")
-            for name, value in state["variables"].items():
+            self._values[:] = state["variables"]
+            for name, value in zip(self._names, self._values):
                 setattr(self, name, value)
             (self._mode, self._time, self._start_time, self._dirty_init,
              self._dirty_inputs, self._dirty_tunables, self.failure) = state["base"]
             self._guarded(lambda: self.set_state(state["model"]), "fmi2SetFMUstate")
+            self._sync()
         except _FmuFailure:
             pass  # logged; the next doStep reports it
 
@@ -665,6 +720,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self._start_time = float(start_time)
         self._time = float(start_time)
+        self._stop_time = None if stop_time is None else float(stop_time)
 
     def enter_initialization_mode(self):
         self._mode = "initialization"
@@ -684,13 +740,18 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     def _prepare(self) -> None:
         self.configure()
         self.start()
+        self._sync()
         self._dirty_init = False
+
+    def _feedthrough(self) -> None:
+        self.feedthrough()
+        self._sync()
 
     def do_step(self, current_time, step_size):
         """Advance one communication step; False (fmi2Discard, terminated) on failure."""
         if self._mode == "failed":
-            self.log(f"{self.MODEL_NAME} instance {self.instance_name!r} failed earlier: "
-                     f"{self.failure}".replace("%", "%%"), _pythonfmu()[1].Fmi2Status.error)
+            self.report(f"{self.MODEL_NAME} instance {self.instance_name!r} failed earlier: "
+                        f"{self.failure}", _pythonfmu()[1].Fmi2Status.error)
             return False
         try:
             self._advance(current_time, step_size)
@@ -707,6 +768,9 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
                        f"{current_time!r}")
         if not step_size > 0.0:
             self._fail(f"communicationStepSize must be positive but is {step_size!r}")
+        if self._past_stop(current_time + step_size):
+            self._fail(f"doStep from t = {current_time!r} s by {step_size!r} s ends past the "
+                       f"stop time {self._stop_time!r} s given to setupExperiment")
         if self._dirty_tunables:
             self._dirty_tunables = False
             self._guarded(self.configure, f"t = {current_time!r} s (tunable parameter change)")
@@ -721,9 +785,15 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
             message = None
         if message is not None:
             self._fail(message)  # outside the handler: no chained exception (see _guarded)
+        self._sync()
         self._time = current_time + step_size
         self._dirty_inputs = False
         self._check_outputs_finite(current_time + step_size)
+
+    def _past_stop(self, end: float) -> bool:
+        stop = self._stop_time
+        return stop is not None and end - stop > _STOP_TOLERANCE * max(
+            1.0, abs(stop - self._start_time))
 
     def terminate(self):
         self._mode = "terminated"
@@ -760,11 +830,104 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     def _fail(self, message: str) -> None:
         _, enums = _pythonfmu()
         self._mode = "failed"
-        # pythonfmu passes log messages to the host as printf formats: escape '%'.
         text = f"{self.MODEL_NAME} instance {self.instance_name!r}: {message}"
-        self.log(text.replace("%", "%%"), enums.Fmi2Status.error)
+        self.report(text, enums.Fmi2Status.error)
         self.failure = text
         raise _FmuFailure(text)
+
+    # -- messages -------------------------------------------------------------
+    def report(self, text: str, status) -> None:
+        """Send `text` to the host's logger with `status` (an ``Fmi2Status``).
+
+        FMI 2.0 (section 2.1.3) expects the logger to have shown the message
+        of every fmi2Warning, fmi2Error and fmi2Fatal, while ``loggingOn``
+        (fmi2Instantiate, fmi2SetDebugLogging) switches only debug logging,
+        and a message explaining fmi2Discard or plain information only in
+        debug mode.  pythonfmu 0.7.0 drops every message while logging is
+        off, so warnings, errors and fatal errors then go to the host's
+        logger directly (see :class:`_HostLogger`); everything else follows
+        pythonfmu's queue, which delivers it after the FMI call returns.
+        """
+        host = self._host_logger
+        if int(status) in (1, 3, 4) and host is not None and not host.logging_on():
+            host.send(int(status), f"logStatus{status.name.capitalize()}", text)
+            return
+        # pythonfmu passes log messages to the host as printf formats: escape '%'.
+        self.log(text.replace("%", "%%"), status)
+
+
+def _set_flags(var: Var, table: Sequence[Var]) -> int:
+    """The ``_SETS_*`` flags of setting `var` (see ``RigSlave._set``)."""
+    if var.causality == "input":
+        has_feedthrough = any(v.causality == "output" and v.depends_on for v in table)
+        return _SETS_INPUT if has_feedthrough else 0
+    if var.causality == "parameter":
+        return _SETS_TUNABLE if var.effective_variability == "tunable" else _SETS_FIXED
+    return 0
+
+
+class _HostLogger:
+    """The host's fmi2CallbackLogger, reached past pythonfmu 0.7.0's logging switch.
+
+    pythonfmu passes each slave the address of its C++ logger object
+    (``logger=`` keyword).  In pythonfmu 0.7.0 on 64-bit Linux (libstdc++)
+    that object holds, after its vtable pointer, the debug-logging flag
+    (offset 8), the instance name as a ``std::string`` (16), the categories
+    (48) and the host's ``fmi2CallbackFunctions*`` (72).  The layout is
+    checked against the instance name before it is used; for any other
+    version or platform, or when the check fails, there is no host logger
+    and messages follow pythonfmu's queue only.
+    """
+
+    _VERSION = "0.7.0"
+    _FLAG, _NAME, _FUNCTIONS = 8, 16, 72
+
+    def __init__(self, address: int, name: bytes):
+        import ctypes
+
+        self._ctypes = ctypes
+        self._address = address
+        self._name = name
+        self._logger_type = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p,
+                                             ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p)
+
+    @classmethod
+    def find(cls, address: Any, instance_name: str) -> "_HostLogger | None":
+        """The host logger behind `address`, or None unless the layout checks out."""
+        import ctypes
+
+        if not (sys.platform.startswith("linux") and ctypes.sizeof(ctypes.c_void_p) == 8
+                and isinstance(address, int) and address > 0
+                and _pythonfmu()[0].__version__ == cls._VERSION):
+            return None
+        name = instance_name.encode("utf-8")
+        word = (lambda offset: ctypes.c_size_t.from_address(address + offset).value)
+        data, size = word(cls._NAME), word(cls._NAME + 8)
+        if size != len(name) or ctypes.c_ubyte.from_address(address + cls._FLAG).value > 1:
+            return None
+        if size < 16:  # libstdc++ keeps a short string in the object itself
+            if data != address + cls._NAME + 16:
+                return None
+        elif not data or word(cls._NAME + 16) < size or ctypes.string_at(data, size) != name:
+            return None
+        functions = word(cls._FUNCTIONS)
+        if not functions or not ctypes.c_size_t.from_address(functions).value:
+            return None
+        return cls(address, name)
+
+    def logging_on(self) -> bool:
+        """The instance's debug-logging flag (loggingOn / fmi2SetDebugLogging)."""
+        return bool(self._ctypes.c_ubyte.from_address(self._address + self._FLAG).value)
+
+    def send(self, status: int, category: str, text: str) -> None:
+        """Call the host's logger now, as pythonfmu would with logging on."""
+        ctypes = self._ctypes
+        functions = ctypes.c_size_t.from_address(self._address + self._FUNCTIONS).value
+        logger = ctypes.c_size_t.from_address(functions).value
+        environment = ctypes.c_size_t.from_address(functions + 32).value
+        # the message is a printf format for the host: escape '%'
+        self._logger_type(logger)(environment, self._name, status, category.encode(),
+                                  text.replace("%", "%%").encode("utf-8"))
 
 
 class _FmuFailure(RuntimeError):

@@ -46,15 +46,16 @@ _KEEP = []
 class Instance:
     """A started FMU2Slave with name -> value reference lookup and its log."""
 
-    def __init__(self, path, name="g1", **parameters):
+    def __init__(self, path, name="g1", logging_on=True, stop_time=None, **parameters):
         self.md = read_model_description(path)
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=extract(path),
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=name)
         self.messages = []
-        self.fmu.instantiate(callbacks=_collecting_callbacks(self.messages), loggingOn=True)
-        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.instantiate(callbacks=_collecting_callbacks(self.messages),
+                             loggingOn=logging_on)
+        self.fmu.setupExperiment(startTime=0.0, stopTime=stop_time)
         for key, value in parameters.items():
             self.fmu.setReal([self.vr[key]], [value])
 
@@ -131,6 +132,83 @@ def test_impossible_parameter_fails_initialization_naming_it(gain_fmu):
         inst.fmu.doStep(0.0, 0.5)
     assert failure.value.status == 2, "a failed FMU must discard its first step"
     assert inst.fmu.getBooleanStatus(3), "a failed FMU must set fmi2Terminated"
+    inst.fmu.freeInstance()
+
+
+@pytest.mark.parametrize("logging_on", [False, True], ids=["logging-off", "logging-on"])
+@pytest.mark.parametrize("name", ["g1", "an instance name longer than sixteen bytes"])
+def test_failure_reaches_the_logger_once_even_with_logging_off(gain_fmu, logging_on, name):
+    # FMI 2.0 expects the logger to have shown every error message whatever
+    # loggingOn says (it switches debug logging only).
+    inst = Instance(gain_fmu, name=name, logging_on=logging_on, k=-1.0)
+    inst.fmu.enterInitializationMode()
+    inst.fmu.exitInitializationMode()
+    assert inst.messages == [(3, f"AdapterTestGain instance {name!r}: initialization: "
+                                 "parameter k must be positive; got -1.0")]
+    with pytest.raises(FMICallException):
+        inst.fmu.doStep(0.0, 0.5)
+    assert len(inst.errors()) == 2 and "failed earlier" in inst.errors()[1]
+    inst.fmu.freeInstance()
+
+
+def test_fixed_parameter_is_set_in_initialization_but_refused_after(gain_fmu):
+    inst = Instance(gain_fmu, x0=1.0)
+    inst.fmu.enterInitializationMode()
+    inst.set("x0", 2.0)                   # initialization mode: allowed
+    inst.fmu.exitInitializationMode()
+    assert inst.real("x") == 2.0 and inst.errors() == []
+    inst.set("k", 4.0)                    # tunable: allowed while stepping
+    assert inst.errors() == []
+    inst.set("x0", 5.0)                   # fixed: refused, visibly
+    assert inst.real("x0") == 2.0, "a refused value must not change"
+    assert inst.errors() == ["AdapterTestGain instance 'g1': fmi2Set refused in state "
+                             "'stepping': fixed parameter x0 can only be set before "
+                             "exitInitializationMode; the value is unchanged"]
+    with pytest.raises(FMICallException) as failure:
+        inst.fmu.doStep(0.0, 0.5)
+    assert failure.value.status == 2, "the refusal fails the FMU (FMI: status error)"
+    inst.fmu.freeInstance()
+
+
+def test_master_reports_a_refused_fixed_parameter(gain_fmu):
+    from types import SimpleNamespace
+
+    from cosim.errors import StepError
+    from cosim.instances import Instance as MasterInstance
+
+    md = read_model_description(gain_fmu)
+    x0 = next(v.valueReference for v in md.modelVariables if v.name == "x0")
+    inst = MasterInstance("g", extract(gain_fmu), md)
+    try:
+        inst.instantiate()
+        inst.setup_experiment(0.0)
+        inst.enter_initialization_mode()
+        inst.exit_initialization_mode()
+        with pytest.raises(StepError) as failure:
+            inst.set_values([SimpleNamespace(type="Real", valueReference=x0, value=3.0)], 0.25)
+        assert failure.value.status == 3 and failure.value.function == "fmi2SetReal"
+        assert str(failure.value).startswith("g: fmi2SetReal failed with status 3 (error) at "
+                                             "t = 0.25 s: AdapterTestGain instance 'g': fmi2Set "
+                                             "refused in state 'stepping': fixed parameter x0")
+        assert inst.get("Real", [x0])[0] == 0.0
+    finally:
+        inst.close()
+
+
+def test_do_step_refuses_to_pass_the_stop_time(gain_fmu):
+    inst = Instance(gain_fmu, stop_time=1.0)
+    inst.fmu.enterInitializationMode()
+    inst.set("u", 1.0)
+    inst.fmu.exitInitializationMode()
+    for k in range(10):                   # ends at 9 * 0.1 + 0.1, a rounding past 1.0
+        inst.fmu.doStep(k * 0.1, 0.1)
+    assert inst.real("x") == pytest.approx(1.0, rel=1e-12) and inst.errors() == []
+    with pytest.raises(FMICallException) as failure:
+        inst.fmu.doStep(10 * 0.1, 0.1)
+    assert failure.value.status == 2
+    assert inst.errors() == ["AdapterTestGain instance 'g1': doStep from t = 1.0 s by 0.1 s "
+                             "ends past the stop time 1.0 s given to setupExperiment"]
+    assert inst.real("x") == pytest.approx(1.0, rel=1e-12), "the refused step did nothing"
     inst.fmu.freeInstance()
 
 

@@ -6,6 +6,7 @@ class AdapterTestGain(RigSlave):
     VARIABLES = (
         Var("u", "input", "input signal", unit="m", start=0.0),
         Var("k", "parameter", "gain", unit="1", start=2.0, variability="tunable"),
+        Var("x0", "parameter", "initial value of x (fixed)", unit="m", start=0.0),
         Var("y", "output", "k*u", unit="m", display_unit="mm", depends_on=("u",)),
         Var("x", "output", "integral of u", unit="m"),
         Var("flag", "output", "u positive", type="Boolean", start=False),
@@ -13,7 +14,7 @@ class AdapterTestGain(RigSlave):
     def configure(self):
         if not self.k > 0: raise ValueError(f"parameter k must be positive; got {self.k!r}")
     def start(self):
-        self.x = 0.0; self.feedthrough()
+        self.x = self.x0; self.feedthrough()
     def feedthrough(self):
         self.y = self.k*self.u; self.flag = self.u > 0
     def step(self, t, h):
