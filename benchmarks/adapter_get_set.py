@@ -1,7 +1,8 @@
 """Cost of the adapter base's fmi2GetReal / fmi2SetReal on the Plant FMU.
 
 Not a test (speed goals are benchmarks).  Two measurements, each the best of
-``--repeat`` rounds of ``--calls`` calls while the FMU is in step mode:
+``--repeat`` rounds of ``--calls`` calls while the FMU is in step mode, in CPU
+time of this process (so that other load on the machine counts less):
 
 * ``python``: the adapter's own ``get_real`` / ``set_real`` called on the slave
   object in this process (what the base class adds, without pythonfmu and
@@ -42,10 +43,10 @@ def _best(call, calls, repeat):
     """Best time of one call in microseconds over `repeat` rounds of `calls` calls."""
     best = float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(calls):
             call()
-        best = min(best, (time.perf_counter() - t0) / calls)
+        best = min(best, (time.process_time() - t0) / calls)
     return best * 1e6
 
 

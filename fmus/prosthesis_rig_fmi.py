@@ -468,12 +468,16 @@ def _pythonfmu():
     return pythonfmu, enums
 
 
-def _tuple_getter(names: list[str]) -> Callable[[Any], tuple]:
-    """A fast reader of several attributes as a tuple (one name gives a 1-tuple)."""
+def _tuple_getter(names: list[str]) -> Callable[[dict], tuple]:
+    """A fast reader of several keys of a dict as a tuple (one name gives a 1-tuple).
+
+    Used on an instance's ``__dict__``: a key lookup skips the class-hierarchy
+    search of an attribute lookup (half the time).
+    """
     if not names:
-        return lambda obj: ()
-    getter = operator.attrgetter(*names)
-    return getter if len(names) > 1 else (lambda obj: (getter(obj),))
+        return lambda values: ()
+    getter = operator.itemgetter(*names)
+    return getter if len(names) > 1 else (lambda values: (getter(values),))
 
 
 #: Module namespaces kept alive on purpose (see ``RigSlave.__init_subclass__``).
@@ -550,6 +554,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._time = 0.0
         self._start_time = 0.0
         self._stop_time = None           # fmi2SetupExperiment's stop time, if defined
+        self._end_limit = math.inf       # no doStep may end after this time
         self._dirty_init = True         # something was set since start() ran in init mode
         self._dirty_inputs = False      # an input was set since feedthrough() ran
         self._dirty_tunables = False
@@ -582,7 +587,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     # attributes into the list by ``_sync``.  pythonfmu passes each set_* the
     # Python type of its FMI type, so no conversion is needed on the way in.
     def _sync(self) -> None:
-        self._values[self._computed] = self._read_computed(self)
+        self._values[self._computed] = self._read_computed(self.__dict__)
 
     def _before_get(self, vrs) -> None:
         if self._mode == "initialization" and self._dirty_init:
@@ -591,25 +596,21 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         elif self._dirty_inputs and self._mode == "stepping":
             if not self._feedthrough_vrs.isdisjoint(vrs):
                 self._dirty_inputs = False
-                self._guarded(self._feedthrough, "feedthrough")
-
-    def _refresh_for(self, vrs) -> None:
-        """Run the lazy hooks the requested outputs need (see ``_before_get``)."""
-        if self._mode != "failed":
-            try:
-                self._before_get(vrs)
-            except _FmuFailure:
-                pass  # logged; the next doStep reports it (see module docstring)
+                self._guarded(self.feedthrough, "feedthrough")
+                self._values[self._computed] = self._read_computed(self.__dict__)  # _sync
 
     def get_real(self, vrs):
         if self._dirty_init or self._dirty_inputs:
-            self._refresh_for(vrs)
+            return self._get_as(vrs, float)  # the lazy hooks first
         values = self._values
         return [values[vr] for vr in vrs]
 
     def _get_as(self, vrs, cast: Callable[[Any], Any]) -> list:
-        if self._dirty_init or self._dirty_inputs:
-            self._refresh_for(vrs)
+        if (self._dirty_init or self._dirty_inputs) and self._mode != "failed":
+            try:
+                self._before_get(vrs)
+            except _FmuFailure:
+                pass  # logged; the next doStep reports it (see module docstring)
         values = self._values
         return [cast(values[vr]) for vr in vrs]
 
@@ -721,6 +722,8 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._start_time = float(start_time)
         self._time = float(start_time)
         self._stop_time = None if stop_time is None else float(stop_time)
+        self._end_limit = math.inf if stop_time is None else self._stop_time + (
+            _STOP_TOLERANCE * max(1.0, abs(self._stop_time - self._start_time)))
 
     def enter_initialization_mode(self):
         self._mode = "initialization"
@@ -743,9 +746,6 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._sync()
         self._dirty_init = False
 
-    def _feedthrough(self) -> None:
-        self.feedthrough()
-        self._sync()
 
     def do_step(self, current_time, step_size):
         """Advance one communication step; False (fmi2Discard, terminated) on failure."""
@@ -768,7 +768,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
                        f"{current_time!r}")
         if not step_size > 0.0:
             self._fail(f"communicationStepSize must be positive but is {step_size!r}")
-        if self._past_stop(current_time + step_size):
+        if current_time + step_size > self._end_limit:
             self._fail(f"doStep from t = {current_time!r} s by {step_size!r} s ends past the "
                        f"stop time {self._stop_time!r} s given to setupExperiment")
         if self._dirty_tunables:
@@ -785,15 +785,10 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
             message = None
         if message is not None:
             self._fail(message)  # outside the handler: no chained exception (see _guarded)
-        self._sync()
+        self._values[self._computed] = self._read_computed(self.__dict__)  # _sync, inlined
         self._time = current_time + step_size
         self._dirty_inputs = False
         self._check_outputs_finite(current_time + step_size)
-
-    def _past_stop(self, end: float) -> bool:
-        stop = self._stop_time
-        return stop is not None and end - stop > _STOP_TOLERANCE * max(
-            1.0, abs(stop - self._start_time))
 
     def terminate(self):
         self._mode = "terminated"
@@ -802,14 +797,14 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     def _check_inputs_finite(self, t: float, where: str = "") -> None:
         # A sum of floats is finite only if every term is (NaN and inf propagate);
         # the per-variable search runs only when it is not.
-        if self._real_inputs and not math.isfinite(sum(self._read_real_inputs(self))):
+        if self._real_inputs and not math.isfinite(sum(self._read_real_inputs(self.__dict__))):
             for name in self._real_inputs:
                 value = getattr(self, name)
                 if not math.isfinite(value):
                     self._fail(f"{where}at t = {t!r} s: input {name} is {value!r}")
 
     def _check_outputs_finite(self, t: float) -> None:
-        if self._real_outputs and not math.isfinite(sum(self._read_real_outputs(self))):
+        if self._real_outputs and not math.isfinite(sum(self._read_real_outputs(self.__dict__))):
             for name in self._real_outputs:
                 value = getattr(self, name)
                 if not math.isfinite(value):
