@@ -37,11 +37,7 @@ lives outside the variables (a copy, not a reference to mutable objects);
 ``set_state(state)`` gets that value back.  The defaults save nothing.
 Without the flag a state call logs an error and fails the FMU.
 
-The hooks see every variable's value in the attribute of the same name; they
-write outputs, locals and calculated parameters only (a parameter's or an
-input's value is the master's).  The master's get and set go to a list indexed
-by value reference, which the base class keeps equal to the attributes (see
-``RigSlave._sync``).
+Every variable's value lives in the attribute of the same name.
 
 The base class keeps the FMI 2.0 contract: a fixed parameter set after
 ``exitInitializationMode`` is refused (the value does not change, an error
@@ -493,6 +489,8 @@ _SETS_TUNABLE = 2      # a tunable parameter
 _SETS_FIXED = 4        # a fixed parameter: only before exitInitializationMode
 #: Modes in which a fixed parameter may be set (FMI 2.0: before fmi2ExitInitializationMode).
 _FIXED_SETTABLE = ("instantiated", "initialization")
+#: Readers cached per slave (one per distinct list of value references asked for).
+_MAX_READERS = 64
 #: A doStep may end this much past the stop time, relative to the run's length.
 _STOP_TOLERANCE = 1e-9
 
@@ -534,15 +532,12 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self.description = self.DESCRIPTION
         table = self.VARIABLES
         self._names = [v.name for v in table]
-        self._values = [v.start for v in table]     # what the master sees, by value reference
+        self._readers: dict[tuple, Callable[[dict], tuple]] = {}   # see _new_reader
+        self._read_all = _tuple_getter(self._names)
         self._set_flags = [_set_flags(v, table) for v in table]
         self._feedthrough_vrs = frozenset(
             i for i, v in enumerate(table) if v.causality == "output" and v.depends_on)
         self._output_vrs = frozenset(i for i, v in enumerate(table) if v.causality == "output")
-        computed = [i for i, v in enumerate(table) if v.causality not in ("parameter", "input")]
-        # the hooks write outputs, locals and calculated parameters: one slice covers them
-        self._computed = slice(min(computed), max(computed) + 1) if computed else slice(0, 0)
-        self._read_computed = _tuple_getter(self._names[self._computed])
         self._real_outputs = [v.name for v in table if v.causality == "output" and v.type == "Real"]
         self._real_inputs = [v.name for v in table if v.causality == "input" and v.type == "Real"]
         self._read_real_outputs = _tuple_getter(self._real_outputs)
@@ -580,14 +575,19 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
             self.register_variable(variable)
 
     # -- values -------------------------------------------------------------
-    # Values live in two places: the list ``_values`` indexed by value reference,
-    # which the master's get and set use (list-index speed), and the attributes,
-    # which the hooks use.  A set writes both; after every hook the computed
-    # variables (outputs, locals, calculated parameters) are copied from the
-    # attributes into the list by ``_sync``.  pythonfmu passes each set_* the
-    # Python type of its FMI type, so no conversion is needed on the way in.
-    def _sync(self) -> None:
-        self._values[self._computed] = self._read_computed(self.__dict__)
+    # A get reads the attributes through a reader made once per list of value
+    # references (a host asks for the same few lists every step): one C-level
+    # ``operator.itemgetter`` over the instance ``__dict__``, so a variable
+    # costs a dict-key lookup and nothing is copied after the hooks run.
+    # pythonfmu passes each set_* the Python type of its FMI type, and hands a
+    # Real to the host with PyFloat_AsDouble, so nothing is converted on the
+    # way in or out of a Real.
+    def _new_reader(self, vrs) -> Callable[[dict], tuple]:
+        key = tuple(vrs)
+        reader = _tuple_getter([self._names[vr] for vr in key])
+        if len(self._readers) < _MAX_READERS:
+            self._readers[key] = reader
+        return reader
 
     def _before_get(self, vrs) -> None:
         if self._mode == "initialization" and self._dirty_init:
@@ -597,22 +597,28 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
             if not self._feedthrough_vrs.isdisjoint(vrs):
                 self._dirty_inputs = False
                 self._guarded(self.feedthrough, "feedthrough")
-                self._values[self._computed] = self._read_computed(self.__dict__)  # _sync
 
-    def get_real(self, vrs):
-        if self._dirty_init or self._dirty_inputs:
-            return self._get_as(vrs, float)  # the lazy hooks first
-        values = self._values
-        return [values[vr] for vr in vrs]
-
-    def _get_as(self, vrs, cast: Callable[[Any], Any]) -> list:
-        if (self._dirty_init or self._dirty_inputs) and self._mode != "failed":
+    def _refresh(self, vrs) -> None:
+        """Run the lazy hooks the variables `vrs` need (see ``_before_get``)."""
+        if self._mode != "failed":
             try:
                 self._before_get(vrs)
             except _FmuFailure:
                 pass  # logged; the next doStep reports it (see module docstring)
-        values = self._values
-        return [cast(values[vr]) for vr in vrs]
+
+    def get_real(self, vrs):
+        if self._dirty_init or self._dirty_inputs:
+            self._refresh(vrs)
+        try:
+            return list(self._readers[tuple(vrs)](self.__dict__))
+        except KeyError:
+            return list(self._new_reader(vrs)(self.__dict__))
+
+    def _get_as(self, vrs, cast: Callable[[Any], Any]) -> list:
+        if self._dirty_init or self._dirty_inputs:
+            self._refresh(vrs)
+        reader = self._readers.get(tuple(vrs)) or self._new_reader(vrs)
+        return [cast(value) for value in reader(self.__dict__)]
 
     def get_integer(self, vrs):
         return self._get_as(vrs, int)
@@ -630,9 +636,9 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         if flags & _SETS_FIXED and self._mode not in _FIXED_SETTABLE:
             self._refuse_fixed(vrs)
             return
-        store, names, attributes = self._values, self._names, self.__dict__
+        names, attributes = self._names, self.__dict__
         for vr, value in zip(vrs, values):
-            store[vr] = attributes[names[vr]] = value
+            attributes[names[vr]] = value
         if self._mode != "stepping":
             self._dirty_init = True
         elif flags & _SETS_TUNABLE:
@@ -690,7 +696,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
             def save():
                 state["model"] = self.get_state()
             self._guarded(save, "fmi2GetFMUstate")
-            state["variables"] = list(self._values)
+            state["variables"] = self._read_all(self.__dict__)
             state["base"] = (self._mode, self._time, self._start_time, self._dirty_init,
                              self._dirty_inputs, self._dirty_tunables, self.failure)
             return state
@@ -702,13 +708,10 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
             self._check_state_support("fmi2SetFMUstate")
             if not (isinstance(state, dict) and {"model", "variables", "base"} <= set(state)):
                 self._fail(f"fmi2SetFMUstate: not a state of this FMU ({type(state).__name__})")
-            self._values[:] = state["variables"]
-            for name, value in zip(self._names, self._values):
-                setattr(self, name, value)
+            self.__dict__.update(zip(self._names, state["variables"]))
             (self._mode, self._time, self._start_time, self._dirty_init,
              self._dirty_inputs, self._dirty_tunables, self.failure) = state["base"]
             self._guarded(lambda: self.set_state(state["model"]), "fmi2SetFMUstate")
-            self._sync()
         except _FmuFailure:
             pass  # logged; the next doStep reports it
 
@@ -743,7 +746,6 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     def _prepare(self) -> None:
         self.configure()
         self.start()
-        self._sync()
         self._dirty_init = False
 
 
@@ -785,7 +787,6 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
             message = None
         if message is not None:
             self._fail(message)  # outside the handler: no chained exception (see _guarded)
-        self._values[self._computed] = self._read_computed(self.__dict__)  # _sync, inlined
         self._time = current_time + step_size
         self._dirty_inputs = False
         self._check_outputs_finite(current_time + step_size)
