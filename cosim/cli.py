@@ -22,7 +22,7 @@ from pathlib import Path
 from .errors import CosimError, CosimWarning, ExperimentError, SspError
 from .plan import LOOP_TOLERANCE, MAX_LOOP_ITERATIONS
 
-from . import plugins
+from .plugins import hooks as plugin_hooks
 from .plan import ALGORITHMS
 
 __all__ = ["main", "build_parser"]
@@ -98,7 +98,7 @@ def build_parser():
                         help="tracebacks and FMU debug messages")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     register(sub)
-    for add_commands in plugins.hooks("register"):
+    for add_commands in plugin_hooks("register"):
         add_commands(sub)
     return parser
 
@@ -189,7 +189,7 @@ def _run(args):
     if not args.quiet:
         print(f"wrote {result.csv_path} ({result.summary['rows']} rows) and "
               f"{result.summary_path}")
-        for lines in plugins.hooks("summary_lines"):
+        for lines in plugin_hooks("summary_lines"):
             for line in lines(result.metrics):
                 print(line)
     return 0
@@ -279,7 +279,7 @@ def _plot(csv_path):
     """The PNG beside the CSV: a plugin's figure for a system it knows, else the quick look."""
     from .plotting import quick_look
     png = Path(csv_path).with_suffix(".png")
-    if not any(plot(Path(csv_path), png) for plot in plugins.hooks("plot")):
+    if not any(plot(Path(csv_path), png) for plot in plugin_hooks("plot")):
         quick_look(csv_path, png)
     print(f"wrote {png}")
 

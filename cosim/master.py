@@ -29,7 +29,7 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import plugins
+from .plugins import hooks as plugin_hooks
 from .analysers import AnalysisContext, SystemView, VariableInfo
 from .errors import CosimError, CosimWarning, ExperimentError, InterruptedRun, SspError
 from .instances import Instance, check_binary, load_model_description, read_interface
@@ -235,7 +235,7 @@ def prepare(path, report=None):
     """
     report = report or _log.info
     path = Path(path)
-    for hook in plugins.hooks("prepare"):
+    for hook in plugin_hooks("prepare"):
         path = Path(hook(path, report))
     return path
 
@@ -344,7 +344,7 @@ def _view(path, loaded, plan, experiment):
 
 def _plugin_analysers(view):
     found = []
-    for hook in plugins.hooks("analysers"):
+    for hook in plugin_hooks("analysers"):
         try:
             found.extend(hook(view))
         except Exception as e:  # a broken extension must not stop the run

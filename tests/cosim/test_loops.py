@@ -141,7 +141,7 @@ def test_loop_that_is_no_contraction_fails_naming_the_cycle(tmp_path, fmus,
     assert r.message.startswith(
         "algebraic loop spring.fa -> gain.u, gain.y -> spring.xa did not "
         "converge to 1e-12 in 30 iterations at t = "), r.message
-    assert r.steps <= 1, "initialization (all zero) converges, the step fails"
+    assert r.summary["steps"] <= 1, "initialization (all zero) converges, the step fails"
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
@@ -159,4 +159,4 @@ def test_loop_members_with_fmu_state_are_rolled_back_between_sweeps(
     np.testing.assert_allclose(r.data["spring.fa"], k * xb / (1 + k * g),
                                rtol=1e-11, atol=1e-13)
     evaluations = r.data["gain.evaluations"]
-    assert evaluations[-1] <= 3 * r.steps, evaluations
+    assert evaluations[-1] <= 3 * r.summary["steps"], evaluations
