@@ -1,7 +1,7 @@
 """The ``cosim`` command line.
 
-``run`` and ``info`` are defined here; every other command comes from a
-plugin (:mod:`cosim.plugins`) whose ``register(subparsers) -> None`` adds its
+``run`` and ``info`` are defined here, ``sweep`` in :mod:`cosim.sweep`; every
+other command comes from a plugin (:mod:`cosim.plugins`) whose ``register(subparsers) -> None`` adds its
 parser with ``set_defaults(handler=callable(args) -> int)``.
 
 Exit codes: 0 success, 1 simulation failure (or interruption), 2 invalid
@@ -34,7 +34,7 @@ _EPILOG = """examples:
 
 
 def register(subparsers):
-    """Add ``run`` and ``info``."""
+    """Add ``run``, ``info`` and ``sweep`` (:mod:`cosim.sweep`)."""
     run = subparsers.add_parser(
         "run", help="run a co-simulation of an SSP system",
         description="Run an SSP system (.ssp, .ssd or a folder) with the "
@@ -74,6 +74,8 @@ def register(subparsers):
     info.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"),
                       default="gauss-seidel")
     info.set_defaults(handler=_info)
+    from .sweep import register as register_sweep
+    register_sweep(subparsers)
 
 
 def build_parser():

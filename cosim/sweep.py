@@ -1,0 +1,1022 @@
+"""Parameter sweeps over any SSP system on dask.distributed: ``cosim sweep``.
+
+A sweep spec (TOML, schema in the README and in :func:`load_spec`) names the
+system(s), a full grid or a seeded random design over ``instance.variable``
+values, repetitions, the metrics and variables to keep and the run settings.
+:func:`expand` turns it into :class:`RunSpec` rows; :func:`validate` checks
+every value against every system (unknown names, wrong types, values outside
+[min, max]) before any run starts, naming the spec's line; an :class:`Engine`
+runs them on a LocalCluster of process workers (one thread each, as many as
+cores), on an existing cluster (``scheduler="tcp://HOST:PORT"``) or in
+sequence, and :func:`sweep` writes the results table (one row per run) and a
+plot of each metric against each swept parameter.
+
+How one run is executed (:func:`run_task`, on a worker):
+
+* the archive travels as bytes (scattered once to every worker), so workers
+  need no shared file system and a rebuild during the sweep cannot mix in;
+* the run happens in a child process forked from the worker for that run
+  only, so the worker never loads an FMU: pythonfmu keeps every FMU it loaded
+  alive for the life of a process (memory would grow with each run) and its
+  native teardown can abort a process at exit.  The child sends its row back
+  and leaves with ``os._exit``; a row that arrived counts whatever the
+  child's exit status; a child that died before sending one is retried once;
+* a run that fails is a row with ``status = "failed"`` and the message; a
+  worker that dies mid-run has its task retried once by the scheduler
+  (``distributed.scheduler.allowed-failures = 1`` on our LocalCluster), then
+  the run is marked failed.
+
+The master is called through one function, :func:`_simulate`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import itertools
+import logging
+import math
+import os
+import pickle
+import shutil
+import signal
+import sys
+import tempfile
+import time as _time
+import uuid
+import warnings
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+from . import plugins
+from .errors import CosimWarning, ExperimentError
+
+__all__ = ["SpecError", "RunSettings", "Parameter", "SweepSpec", "RunSpec", "SweepResult",
+           "Engine", "load_spec", "expand", "validate", "run_task", "sweep", "read_table",
+           "write_table", "plot_table", "register", "TABLE_NAME", "FIXED_COLUMNS"]
+
+#: File name of the results table in the output folder.
+TABLE_NAME = "sweep.csv"
+#: Columns every row has, before the parameters (first three) and after them.
+FIXED_COLUMNS = ("run", "system", "repetition", "status", "error", "wall_time_s", "worker",
+                 "worker_rss_mb")
+_ALGORITHMS = ("gauss-seidel", "jacobi")
+_TOP_KEYS = {"system", "systems", "design", "samples", "seed", "repetitions", "metrics", "record",
+             "run", "parameters"}
+_RUN_KEYS = {"start_time", "stop_time", "step_size", "algorithm", "output_interval"}
+
+
+class SpecError(ExperimentError):
+    """The sweep spec is malformed or names something the system does not have."""
+
+
+# ---------------------------------------------------------------------------
+# The spec
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class RunSettings:
+    """Experiment settings shared by the runs (None: the system's default)."""
+
+    start_time: float | None = None
+    stop_time: float | None = None
+    step_size: float | None = None
+    algorithm: str = "gauss-seidel"
+    output_interval: float | None = None
+    record: tuple | None = None
+    """Glob patterns of the variables kept per run (one CSV each); None: none kept."""
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One swept ``instance.variable``: ``kind`` is values, uniform or normal."""
+
+    name: str
+    kind: str
+    args: tuple
+    line: int
+
+
+@dataclass
+class SweepSpec:
+    """A parsed sweep spec (:func:`load_spec`)."""
+
+    path: Path
+    systems: list
+    """``(label as written, resolved Path)`` per system."""
+    parameters: list
+    design: str = "grid"
+    samples: int = 0
+    seed: int = 0
+    repetitions: int = 1
+    metrics: tuple | None = None
+    settings: RunSettings = field(default_factory=RunSettings)
+    lines: dict = field(default_factory=dict)
+    """Spec line of each top-level key and of each ``run.<key>``."""
+
+    def where(self, key: str) -> str:
+        """``"spec.toml:LINE"`` of a key (the file alone when unknown)."""
+        line = self.lines.get(key)
+        return f"{self.path}:{line}" if line else str(self.path)
+
+
+def load_spec(path) -> SweepSpec:
+    """Read and check a sweep spec (TOML).
+
+    Top level: ``system`` or ``systems`` (paths relative to the spec file),
+    ``design`` (``"grid"``, default, or ``"random"``), ``samples`` and ``seed``
+    (random only), ``repetitions`` (default 1), ``metrics`` (names kept;
+    default all), ``record`` (glob patterns of variables kept per run;
+    default none); table ``[run]``: ``start_time``, ``stop_time``,
+    ``step_size`` (s), ``algorithm``, ``output_interval`` (s); table
+    ``[parameters]``: ``"instance.variable" = [values]`` (a grid axis, or for
+    a random design a uniform choice), ``{ linspace = [start, stop, n] }``
+    (grid), ``{ uniform = [low, high] }`` or ``{ normal = [mean, std] }``
+    (random).
+
+    Raises
+    ------
+    SpecError
+        ``"FILE:LINE: ..."`` for a malformed file or an invalid entry.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise SpecError(f"{path}: cannot read the sweep spec: {e.strerror or e}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        line = _decode_error_line(str(e))
+        raise SpecError(f"{path}:{line}: malformed TOML: {e}" if line
+                        else f"{path}: malformed TOML: {e}") from None
+    return _parse(data, _key_lines(text), path)
+
+
+def _decode_error_line(message: str):
+    import re
+    found = re.search(r"at line (\d+)", message)
+    return int(found.group(1)) if found else None
+
+
+def _key_lines(text: str) -> dict:
+    """Line of each key: ``"key"`` at the top level, ``"table.key"`` inside ``[table]``.
+
+    TOML readers keep no positions, so the keys are found in the text: a
+    table header ``[name]`` opens a table, ``key =`` (bare or quoted) at a
+    line's start defines a key; continuation lines of arrays are skipped.
+    """
+    import re
+    lines, table, depth = {}, "", 0
+    key_re = re.compile(r'\s*("(?:[^"\\]|\\.)*"|\'[^\']*\'|[A-Za-z0-9_.-]+)\s*=')
+    for number, raw in enumerate(text.splitlines(), 1):
+        line = raw.split("#", 1)[0] if '"' not in raw and "'" not in raw else raw
+        if depth == 0:
+            header = re.match(r"\s*\[\s*([^\]]+?)\s*\]\s*(#.*)?$", line)
+            if header:
+                table = header.group(1).strip("\"'")
+                lines.setdefault(table, number)
+                continue
+            found = key_re.match(line)
+            if found:
+                key = found.group(1).strip("\"'")
+                lines.setdefault(f"{table}.{key}" if table else key, number)
+        depth = max(0, depth + line.count("[") - line.count("]"))
+    return lines
+
+
+def _parse(data: dict, lines: dict, path: Path) -> SweepSpec:
+    def fail(key, message):
+        line = lines.get(key)
+        raise SpecError(f"{path}:{line}: {message}" if line else f"{path}: {message}")
+
+    for key in data:
+        if key not in _TOP_KEYS:
+            fail(key, f"unknown key {key!r} (known: {', '.join(sorted(_TOP_KEYS))})")
+    systems = _systems(data, path, fail)
+    design = data.get("design", "grid")
+    if design not in ("grid", "random"):
+        fail("design", f"design must be \"grid\" or \"random\"; got {design!r}")
+    spec = SweepSpec(path=path, systems=systems, parameters=[], design=design, lines=lines)
+    spec.repetitions = _integer(data, "repetitions", 1, fail)
+    if design == "random":
+        spec.samples = _integer(data, "samples", None, fail)
+        spec.seed = _integer(data, "seed", 0, fail, minimum=0)
+    else:
+        for key in ("samples", "seed"):
+            if key in data:
+                fail(key, f"{key!r} applies to design = \"random\" only")
+    spec.metrics = _names(data, "metrics", fail)
+    record = _names(data, "record", fail)
+    spec.settings = _settings(data.get("run", {}), record, fail)
+    spec.parameters = _parameters(data.get("parameters", {}), design, lines, fail)
+    if not spec.parameters and spec.repetitions == 1:
+        fail("parameters", "nothing to sweep: give [parameters] or repetitions > 1")
+    return spec
+
+
+def _systems(data, path, fail):
+    if "system" in data and "systems" in data:
+        fail("systems", "give either system or systems, not both")
+    key = "systems" if "systems" in data else "system"
+    value = data.get(key)
+    items = [value] if isinstance(value, str) else value
+    if not items or not isinstance(items, list) or not all(isinstance(s, str) and s
+                                                           for s in items):
+        fail(key, f"{key} must be a path or a list of paths (relative to the spec file)")
+    return [(label, (path.parent / label).resolve()) for label in items]
+
+
+def _integer(data, key, default, fail, minimum=1):
+    value = data.get(key, default)
+    if value is None:
+        fail("design", f"design = \"random\" needs {key} = N")
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        fail(key, f"{key} must be an integer >= {minimum}; got {value!r}")
+    return value
+
+
+def _names(data, key, fail):
+    if key not in data:
+        return None
+    value = data[key]
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) and v
+                                                           for v in value):
+        fail(key, f"{key} must be a non-empty list of names")
+    return tuple(value)
+
+
+def _settings(run, record, fail):
+    if not isinstance(run, dict):
+        fail("run", "run must be a table")
+    for key in run:
+        if key not in _RUN_KEYS:
+            fail(f"run.{key}", f"unknown key run.{key} (known: {', '.join(sorted(_RUN_KEYS))})")
+    values = {}
+    for key in _RUN_KEYS - {"algorithm"}:
+        if key in run:
+            v = run[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                    math.isfinite(v) and (v >= 0 if key == "start_time" else v > 0)):
+                fail(f"run.{key}", f"run.{key} must be a {'non-negative' if key == 'start_time' else 'positive'}"
+                     f" number of seconds; got {v!r}")
+            values[key] = float(v)
+    algorithm = run.get("algorithm", "gauss-seidel")
+    if algorithm not in _ALGORITHMS:
+        fail("run.algorithm", f"run.algorithm must be one of {', '.join(_ALGORITHMS)}; got "
+             f"{algorithm!r}")
+    return RunSettings(algorithm=algorithm, record=record, **values)
+
+
+def _parameters(table, design, lines, fail):
+    if not isinstance(table, dict):
+        fail("parameters", "parameters must be a table of \"instance.variable\" = values")
+    out = []
+    for name, value in table.items():
+        key = f"parameters.{name}"
+        if isinstance(value, dict) and "." not in name:
+            fail(key, f"parameter {name!r} is not of the form \"instance.variable\" (quote the "
+                 f"name: \"{name}.{next(iter(value), 'variable')}\" = ...)")
+        if "." not in name or not name.split(".", 1)[0] or not name.split(".", 1)[1]:
+            fail(key, f"parameter {name!r} is not of the form \"instance.variable\"")
+        out.append(Parameter(name, *_distribution(name, value, design, key, fail),
+                             lines.get(key, 0)))
+    return out
+
+
+def _distribution(name, value, design, key, fail):
+    if isinstance(value, list):
+        if not value or not all(isinstance(v, (int, float, bool, str)) for v in value):
+            fail(key, f"{name}: a list of values must be non-empty, of numbers, booleans or "
+                 f"strings")
+        return "values", tuple(value)
+    if not isinstance(value, dict) or len(value) != 1:
+        fail(key, f"{name}: give a list of values or one of {{ linspace = [start, stop, n] }}, "
+             f"{{ uniform = [low, high] }}, {{ normal = [mean, std] }}")
+    (kind, args), = value.items()
+    allowed = ("linspace",) if design == "grid" else ("uniform", "normal")
+    if kind not in allowed:
+        fail(key, f"{name}: {kind!r} is not allowed with design = {design!r} (use "
+             f"{' or '.join(allowed)}, or a list)")
+    if (not isinstance(args, list) or len(args) != (3 if kind == "linspace" else 2) or not all(
+            isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a)
+            for a in args)):
+        fail(key, f"{name}: {kind} takes {'[start, stop, n]' if kind == 'linspace' else '[a, b]'}"
+             f" (finite numbers); got {args!r}")
+    if kind == "linspace":
+        n = args[2]
+        if not isinstance(n, int) or n < 1:
+            fail(key, f"{name}: linspace needs an integer n >= 1; got {n!r}")
+        import numpy as np
+        return "values", tuple(float(v) for v in np.linspace(args[0], args[1], n))
+    if kind == "uniform" and not args[0] < args[1]:
+        fail(key, f"{name}: uniform needs low < high; got {args!r}")
+    if kind == "normal" and not args[1] > 0:
+        fail(key, f"{name}: normal needs a positive standard deviation; got {args[1]!r}")
+    return kind, (float(args[0]), float(args[1]))
+
+
+# ---------------------------------------------------------------------------
+# Runs of a spec
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a sweep.
+
+    ``system`` is the path the worker runs (an archive is shipped as bytes);
+    ``label`` is how the table names the system; ``parameters`` are
+    ``(instance.variable, value)`` pairs applied last, like ``cosim run --set``.
+    """
+
+    index: int
+    name: str
+    system: str
+    label: str
+    parameters: tuple
+    repetition: int
+    settings: RunSettings
+
+    @property
+    def identity(self) -> tuple:
+        """What makes two runs the same run (for ``--resume``): system, repetition, values."""
+        return (self.label, str(self.repetition)) + tuple(_text(v) for _, v in self.parameters)
+
+
+def design_points(spec: SweepSpec) -> list[tuple]:
+    """The parameter values of each design point, in the spec's parameter order.
+
+    Grid: every combination (the last parameter varies fastest).  Random:
+    ``samples`` draws from ``numpy.random.default_rng(seed)``, parameter by
+    parameter within a draw (uniform, normal, or a uniform choice from a list).
+    """
+    if not spec.parameters:
+        return [()]
+    if spec.design == "grid":
+        return list(itertools.product(*(p.args for p in spec.parameters)))
+    import numpy as np
+    rng = np.random.default_rng(spec.seed)
+    points = []
+    for _ in range(spec.samples):
+        point = []
+        for p in spec.parameters:
+            if p.kind == "uniform":
+                point.append(float(rng.uniform(*p.args)))
+            elif p.kind == "normal":
+                point.append(float(rng.normal(*p.args)))
+            else:
+                point.append(p.args[int(rng.integers(len(p.args)))])
+        points.append(tuple(point))
+    return points
+
+
+def expand(spec: SweepSpec) -> list[RunSpec]:
+    """Every run of the spec: systems x design points x repetitions, in that order."""
+    names = [p.name for p in spec.parameters]
+    combos = [(label, path, point, rep) for label, path in spec.systems
+              for point in design_points(spec) for rep in range(spec.repetitions)]
+    width = max(4, len(str(len(combos) - 1)))
+    return [RunSpec(i, f"run_{i:0{width}d}", str(path), label, tuple(zip(names, point)), rep,
+                    spec.settings)
+            for i, (label, path, point, rep) in enumerate(combos)]
+
+
+def validate(spec: SweepSpec, systems=None) -> None:
+    """Check every swept value and recorded pattern against every system, before any run.
+
+    Each value goes through the master's own planning (:func:`cosim.plan.make_plan`),
+    so a name the system does not have, a wrong type or a value outside
+    [min, max] is the master's message, prefixed with the spec's line.
+
+    Parameters
+    ----------
+    systems : list of Path, optional
+        The paths to load (default: the spec's; e.g. prepared copies).
+
+    Raises
+    ------
+    SpecError
+    """
+    from .errors import SspError
+    from .master import load_system
+    from .plan import make_plan, select_columns
+
+    points = design_points(spec)
+    paths = systems or [p for _, p in spec.systems]
+    for (label, _), path in zip(spec.systems, paths):
+        work = Path(tempfile.mkdtemp(prefix="cosim-sweep-"))
+        try:
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    system = load_system(path, work)
+            except SspError as e:
+                raise SpecError(f"{spec.where('systems' if 'systems' in spec.lines else 'system')}"
+                                f": system {label!r}: {e}") from None
+            for k, p in enumerate(spec.parameters):
+                for value in sorted({pt[k] for pt in points}, key=_text):
+                    try:
+                        make_plan(system.ssd, system.interfaces, overrides={p.name: value})
+                    except SspError as e:
+                        raise SpecError(f"{spec.path}:{p.line}: {p.name} = {value!r} in system "
+                                        f"{label!r}: {e}") from None
+            if spec.settings.record:
+                try:
+                    select_columns(system.interfaces, list(spec.settings.record))
+                except SspError as e:
+                    raise SpecError(f"{spec.where('record')}: system {label!r}: {e}") from None
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+def _text(value) -> str:
+    """The table's text of a value (repr of floats: exact round trip)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+# ---------------------------------------------------------------------------
+# One run (on a worker)
+# ---------------------------------------------------------------------------
+
+def _simulate(system, settings: RunSettings, overrides: dict, output_dir):
+    """Run `system` once with the master; ``(success, message, metrics, csv_path or None)``.
+
+    The one place that calls the master's Python API.
+    """
+    from .master import simulate
+    result = simulate(system, start_time=settings.start_time, stop_time=settings.stop_time,
+                      step_size=settings.step_size, algorithm=settings.algorithm,
+                      overrides=overrides, output_interval=settings.output_interval,
+                      record=list(settings.record) if settings.record else None,
+                      output_dir=output_dir, name="run")
+    return (bool(result.success), result.message, dict(result.summary.get("metrics") or {}),
+            result.csv_path if settings.record else None)
+
+
+def _run_here(run: RunSpec, archive: bytes | None) -> dict:
+    """Run one :class:`RunSpec` in this process; the row's run-dependent fields.
+
+    Never raises: an error is the row's message.  Warnings are returned (each
+    process would print them otherwise).
+    """
+    began = _time.perf_counter()
+    work = Path(tempfile.mkdtemp(prefix="cosim-sweep-"))
+    out = {"status": "failed", "error": "", "metrics": {}, "warnings": []}
+    try:
+        system = run.system
+        if archive is not None:
+            system = work / Path(run.system).name
+            system.write_bytes(archive)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            ok, message, metrics, csv_path = _simulate(system, run.settings,
+                                                       dict(run.parameters), work / "out")
+        out["warnings"] = sorted({str(w.message) for w in caught})
+        out.update(status="ok" if ok else "failed", error="" if ok else message, metrics=metrics)
+        if csv_path is not None and Path(csv_path).exists():
+            out["csv_bytes"] = Path(csv_path).read_bytes()
+    except Exception as e:  # reported in the row, never lost
+        out["error"] = f"{type(e).__name__}: {e}"
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    out["wall_time_s"] = _time.perf_counter() - began
+    return out
+
+
+def _in_child(run: RunSpec, archive: bytes | None) -> dict | None:
+    """:func:`_run_here` in a forked child; its result, or None if the child died first."""
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - the child
+        os.close(read_fd)
+        _die_with_parent()
+        code = 0
+        try:
+            data = pickle.dumps(_run_here(run, archive))
+            with os.fdopen(write_fd, "wb") as pipe:
+                pipe.write(data)
+        except BaseException:
+            code = 1
+        finally:
+            os._exit(code)  # no interpreter teardown (pythonfmu can abort in it)
+    os.close(write_fd)
+    with os.fdopen(read_fd, "rb") as pipe:
+        data = pipe.read()
+    _, status = os.waitpid(pid, 0)
+    if not data:
+        return {"died": _exit_text(status)}
+    return pickle.loads(data)
+
+
+def _die_with_parent() -> None:  # pragma: no cover - the child
+    """Ask Linux to SIGKILL this child when the worker that forked it dies."""
+    try:
+        import ctypes
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _exit_text(status: int) -> str:
+    if os.WIFSIGNALED(status):
+        return f"signal {signal.Signals(os.WTERMSIG(status)).name}"
+    return f"exit status {os.WEXITSTATUS(status)}"
+
+
+def run_task(run: RunSpec, archive: bytes | None = None) -> dict:
+    """One row of the table for `run` (the dask task; never raises).
+
+    The run goes to a forked child (where ``os.fork`` exists); a child that
+    dies before it sends its row is retried once, then the run is failed.
+    """
+    _preload()
+    if not hasattr(os, "fork"):
+        out = _run_here(run, archive)
+    else:
+        out = _in_child(run, archive)
+        if "died" in out:
+            first = out["died"]
+            out = _in_child(run, archive)
+            if "died" in out:
+                out = {"status": "failed", "metrics": {}, "wall_time_s": math.nan,
+                       "error": f"the run's process died twice ({first}, then {out['died']})"}
+    return _row(run, out)
+
+
+def _preload() -> None:
+    """Import the master and the plugins once per worker, so a forked child starts warm.
+
+    Loads no FMU.
+    """
+    from . import master  # noqa: F401
+    plugins.plugins()
+
+
+def _row(run: RunSpec, out: dict) -> dict:
+    row = {"run": run.name, "system": run.label, "repetition": run.repetition,
+           **dict(run.parameters), "status": out["status"], "error": out.get("error", ""),
+           "wall_time_s": out.get("wall_time_s", math.nan), "worker": _worker_name(),
+           "worker_rss_mb": _rss_mb(), **out.get("metrics", {})}
+    row["_warnings"] = out.get("warnings", [])
+    if "csv_bytes" in out:
+        row["_csv"] = out["csv_bytes"]
+    return row
+
+
+def _worker_name() -> str:
+    try:
+        from distributed import get_worker
+        return get_worker().address
+    except (ImportError, ValueError):
+        return f"pid {os.getpid()}"
+
+
+def _rss_mb() -> float:
+    import psutil
+    return psutil.Process().memory_info().rss / 1e6
+
+
+def _failed_row(run: RunSpec, message: str) -> dict:
+    return _row(run, {"status": "failed", "error": message})
+
+
+# ---------------------------------------------------------------------------
+# The engine
+# ---------------------------------------------------------------------------
+
+class Engine:
+    """Where the runs go: a LocalCluster (default), an existing cluster, or in sequence.
+
+    Parameters
+    ----------
+    scheduler : str, optional
+        Address of a running dask scheduler (``tcp://HOST:PORT``).
+    workers : int, optional
+        Process workers of the LocalCluster (one thread each); default: the
+        number of cores.
+    sequential : bool, optional
+        No dask: the runs one after another from this process.
+    connect_timeout : float, optional
+        Seconds to wait for a scheduler (default 5).
+
+    Use as a context manager; :meth:`map` may be called several times.
+    """
+
+    def __init__(self, *, scheduler: str | None = None, workers: int | None = None,
+                 sequential: bool = False, connect_timeout: float = 5.0):
+        if workers is not None and workers < 1:
+            raise ValueError(f"workers must be >= 1; got {workers}")
+        self.scheduler, self.sequential = scheduler, sequential
+        self.workers = workers or os.cpu_count() or 1
+        self.connect_timeout = connect_timeout
+        self.client = self.cluster = None
+        self._dask_log_level = None
+
+    def __enter__(self):
+        if self.sequential:
+            return self
+        from distributed import Client
+        self._quiet_dask()
+        if self.scheduler:
+            self.client = _connect(self.scheduler, self.connect_timeout)
+            _check_retries(self.client)
+        else:
+            self.cluster = _local_cluster(self.workers)
+            self.client = Client(self.cluster)
+        return self
+
+    def __exit__(self, *exc):
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+        self.client = self.cluster = None
+        if self._dask_log_level is not None:
+            logging.getLogger("distributed").setLevel(self._dask_log_level)
+            self._dask_log_level = None
+
+    def _quiet_dask(self):
+        """dask logs connections and shutdowns at INFO: errors only, unless debugging."""
+        if not logging.getLogger().isEnabledFor(logging.DEBUG):
+            log = logging.getLogger("distributed")
+            self._dask_log_level = log.level
+            log.setLevel(logging.ERROR)
+
+    @property
+    def description(self) -> str:
+        """In words: where the runs go."""
+        if self.sequential:
+            return "in sequence"
+        if self.scheduler:
+            return f"on the dask scheduler {self.scheduler}"
+        return f"on a local dask cluster of {self.workers} process workers"
+
+    def map(self, runs, archives: dict | None = None):
+        """Rows of `runs`, as they complete.
+
+        Parameters
+        ----------
+        runs : list of RunSpec
+        archives : dict, optional
+            ``RunSpec.system -> bytes`` of the archives to ship; a system not
+            in it is opened by its path on the worker.
+        """
+        archives = archives or {}
+        if self.client is None:
+            for run in runs:
+                yield run_task(run, archives.get(run.system))
+            return
+        from distributed import as_completed
+        blobs = {s: self.client.scatter(b, broadcast=True, hash=False) for s, b in archives.items()}
+        token = uuid.uuid4().hex[:8]
+        futures = {self.client.submit(run_task, run, blobs.get(run.system), pure=False,
+                                      key=f"cosim-run-{run.name}-{token}"): run for run in runs}
+        try:
+            for future in as_completed(futures):
+                yield self._row(future, futures[future])
+        finally:
+            self.client.cancel([f for f in futures if not f.done()])
+            for blob in blobs.values():
+                blob.release()
+
+    @staticmethod
+    def _row(future, run):
+        from distributed import KilledWorker
+        try:
+            return future.result()
+        except KilledWorker:
+            return _failed_row(run, "the worker running it died, and again on the retry")
+        except Exception as e:
+            return _failed_row(run, f"{type(e).__name__}: {e}")
+        finally:
+            future.release()
+
+
+def _connect(address: str, timeout: float):
+    from distributed import Client
+    try:
+        return Client(address, timeout=timeout)
+    except (OSError, TimeoutError) as e:
+        raise ConnectionError(f"cannot reach the dask scheduler at {address} within "
+                              f"{timeout:g} s ({type(e).__name__}: {e})") from None
+
+
+def _check_retries(client) -> None:
+    try:
+        allowed = client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.allowed_failures)
+    except Exception:
+        return
+    if allowed != 1:
+        warnings.warn(f"the scheduler retries a task whose worker died {allowed} times "
+                      "(distributed.scheduler.allowed-failures); start it with "
+                      "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=1 to retry once",
+                      CosimWarning, stacklevel=3)
+
+
+def _local_cluster(workers: int):
+    import dask
+    from distributed import LocalCluster
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                            silence_logs=logging.ERROR)
+
+
+# ---------------------------------------------------------------------------
+# The table and the plots
+# ---------------------------------------------------------------------------
+
+def table_columns(rows, parameters, metrics=None) -> list[str]:
+    """Column order: run, system, repetition, parameters, status .. worker_rss_mb, metrics."""
+    found = sorted({k for r in rows for k in r} - set(FIXED_COLUMNS) - set(parameters)
+                   - {"_csv", "_warnings"})
+    chosen = [m for m in found if metrics is None or m in metrics]
+    return list(FIXED_COLUMNS[:3]) + list(parameters) + list(FIXED_COLUMNS[3:]) + chosen
+
+
+def write_table(path, rows, columns) -> None:
+    """Write the rows as CSV (atomically: a crash leaves the previous table)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = io.StringIO()
+    writer = csv.DictWriter(text, columns, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    for row in sorted(rows, key=lambda r: r["run"]):
+        writer.writerow({k: _text(v) for k, v in row.items() if not k.startswith("_")})
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text.getvalue(), encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def read_table(path) -> list[dict]:
+    """The rows of a table, every value as text."""
+    with open(path, newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def plot_table(rows, parameters, metrics, folder) -> list[Path]:
+    """One PNG per metric: a panel per swept parameter, a marker per successful run.
+
+    Non-numeric parameters or metrics are skipped; systems get a colour each.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = [r for r in rows if r.get("status") == "ok"]
+    params = [p for p in parameters if _numeric(ok, p)]
+    if not ok or not params:
+        return []
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    systems = sorted({r["system"] for r in ok})
+    made = []
+    for metric in (m for m in metrics if _numeric(ok, m)):
+        fig, axes = plt.subplots(1, len(params), figsize=(4 * len(params), 3.2), squeeze=False)
+        for ax, p in zip(axes[0], params):
+            for s in systems:
+                pts = [(float(r[p]), float(r[metric])) for r in ok
+                       if r["system"] == s and _is_number(r.get(metric))]
+                ax.plot(*zip(*pts), "o", ms=4, label=s) if pts else None
+            ax.set_xlabel(p)
+            ax.set_ylabel(metric)
+        if len(systems) > 1:
+            axes[0][0].legend(fontsize=7)
+        fig.tight_layout()
+        made.append(folder / f"{metric}.png")
+        fig.savefig(made[-1], dpi=100)
+        plt.close(fig)
+    return made
+
+
+def _is_number(value) -> bool:
+    if isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except (TypeError, ValueError):
+        return False
+
+
+def _numeric(rows, key) -> bool:
+    return any(_is_number(r.get(key)) for r in rows) and all(
+        _is_number(r.get(key)) or r.get(key) in (None, "") for r in rows)
+
+
+# ---------------------------------------------------------------------------
+# The sweep
+# ---------------------------------------------------------------------------
+
+@dataclass
+class SweepResult:
+    """The outcome of :func:`sweep`: every row (this sweep's and resumed ones)."""
+
+    rows: list
+    table: Path
+    plots: list
+    ran: int
+    skipped: int
+    wall_time: float
+
+    @property
+    def failed(self) -> list:
+        """Rows whose run failed."""
+        return [r for r in self.rows if r.get("status") != "ok"]
+
+
+def sweep(spec, *, output_dir=None, scheduler: str | None = None, workers: int | None = None,
+          sequential: bool = False, resume: bool = False, progress=None,
+          systems=None) -> SweepResult:
+    """Run a sweep spec and write ``sweep.csv``, ``plots/<metric>.png`` and ``runs/`` (kept data).
+
+    Parameters
+    ----------
+    spec : path or SweepSpec
+        The TOML spec (:func:`load_spec`).
+    output_dir : path, optional
+        Default ``results/<spec stem>``.
+    scheduler, workers, sequential
+        Where the runs go (:class:`Engine`).
+    resume : bool, optional
+        Skip runs already in the table with status ok (failed ones run again).
+    progress : callable, optional
+        ``progress(done, total, row)`` after each run.
+    systems : list of Path, optional
+        Paths to run instead of the spec's (same order), e.g. built copies.
+
+    Raises
+    ------
+    SpecError
+        Before any run starts.
+    ConnectionError
+        If the scheduler cannot be reached.
+    """
+    began = _time.perf_counter()
+    spec = spec if isinstance(spec, SweepSpec) else load_spec(spec)
+    out = Path(output_dir) if output_dir else Path("results") / spec.path.stem
+    if systems:
+        spec = replace(spec, systems=[(label, Path(p)) for (label, _), p
+                                      in zip(spec.systems, systems)])
+    validate(spec)
+    runs = expand(spec)
+    names = [p.name for p in spec.parameters]
+    done = _resumed(out / TABLE_NAME, runs) if resume else {}
+    todo = [r for r in runs if r.identity not in done]
+    rows = [dict(done[r.identity], run=r.name) for r in runs if r.identity in done]
+    archives = {str(p): p.read_bytes() for _, p in spec.systems if p.is_file()
+                and p.suffix == ".ssp"}
+
+    def columns():
+        return table_columns(rows, names, spec.metrics)
+
+    seen_warnings, last_write = set(), 0.0
+    try:
+        with Engine(scheduler=scheduler, workers=workers,
+                    sequential=sequential or not todo) as engine:
+            for row in engine.map(todo, archives):
+                _keep_data(row, out)
+                _warn_once(row.pop("_warnings", []), seen_warnings)
+                rows.append(row)
+                if progress:
+                    progress(len(rows) - (len(runs) - len(todo)), len(todo), row)
+                if _time.perf_counter() - last_write > 1.0:
+                    write_table(out / TABLE_NAME, rows, columns())
+                    last_write = _time.perf_counter()
+    finally:
+        write_table(out / TABLE_NAME, rows, columns())
+    _check_metrics(spec, rows)
+    metric_columns = [c for c in columns() if c not in FIXED_COLUMNS and c not in names]
+    plots = plot_table(rows, names, metric_columns, out / "plots")
+    return SweepResult(sorted(rows, key=lambda r: r["run"]), out / TABLE_NAME, plots, len(todo),
+                       len(runs) - len(todo), _time.perf_counter() - began)
+
+
+def _resumed(table: Path, runs) -> dict:
+    """Rows of an existing table with status ok, by run identity."""
+    if not table.exists():
+        return {}
+    names = [n for n, _ in runs[0].parameters] if runs else []
+    done = {}
+    for row in read_table(table):
+        key = (row.get("system"), row.get("repetition")) + tuple(row.get(n) for n in names)
+        if row.get("status") == "ok":
+            done[key] = row
+    return done
+
+
+def _keep_data(row: dict, out: Path) -> None:
+    data = row.pop("_csv", None)
+    if data is not None:
+        path = out / "runs" / f"{row['run']}.csv"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+
+
+def _warn_once(messages, seen: set) -> None:
+    for m in messages:
+        if m not in seen:
+            seen.add(m)
+            warnings.warn(m, CosimWarning, stacklevel=3)
+
+
+def _check_metrics(spec: SweepSpec, rows) -> None:
+    produced = {k for r in rows if r.get("status") == "ok" for k in r}
+    for m in spec.metrics or ():
+        if produced and m not in produced:
+            warnings.warn(f"{spec.where('metrics')}: no run produced the metric {m!r}",
+                          CosimWarning, stacklevel=3)
+
+
+# ---------------------------------------------------------------------------
+# CLI
+# ---------------------------------------------------------------------------
+
+_EPILOG = """examples:
+  cosim sweep gains.toml
+  cosim sweep gains.toml --workers 2 --output-dir results/gains
+  cosim sweep gains.toml --scheduler tcp://10.0.0.5:8786 --resume
+"""
+
+
+def register(subparsers) -> None:
+    """Add ``cosim sweep`` to an argparse subparsers object."""
+    parser = subparsers.add_parser(
+        "sweep", help="run a parameter sweep (grid or random design) on dask",
+        description="Run every run of a sweep spec (TOML: systems, a grid or a seeded random "
+                    "design over instance.variable values, repetitions, metrics, run "
+                    "settings) on a local dask cluster, an existing one, or in sequence. "
+                    "Writes OUTPUT_DIR/sweep.csv (one row per run: parameters, status, "
+                    "error, wall time, every metric), plots/<metric>.png and runs/<run>.csv "
+                    "(the spec's record variables).",
+        epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("spec", type=Path, help="the sweep spec (.toml)")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                       help="run on this dask scheduler (default: a local cluster)")
+    where.add_argument("--workers", type=int, default=None,
+                       help=f"local cluster size, one thread each (default: the cores, "
+                            f"{os.cpu_count()})")
+    where.add_argument("--sequential", action="store_true",
+                       help="no dask: one run after another")
+    parser.add_argument("--output-dir", type=Path,
+                        help="default: ./results/<spec stem>")
+    parser.add_argument("--resume", action="store_true",
+                        help="skip the runs already in the table with status ok")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.set_defaults(handler=_command)
+
+
+def _command(args) -> int:
+    spec = load_spec(args.spec)
+    systems = [_prepared(path) for _, path in spec.systems]
+    bar = None if args.quiet or not sys.stderr.isatty() else _ProgressBar()
+    result = sweep(spec, output_dir=args.output_dir, scheduler=args.scheduler,
+                   workers=args.workers, sequential=args.sequential, resume=args.resume,
+                   progress=bar, systems=systems)
+    if bar:
+        bar.done()
+    failed = result.failed
+    if not args.quiet:
+        print(f"wrote {result.table} ({len(result.rows)} runs: {result.ran} ran, "
+              f"{result.skipped} resumed, {len(failed)} failed; {result.wall_time:.1f} s) and "
+              f"{len(result.plots)} plots")
+    if failed:
+        print(f"cosim: error: {len(failed)} of {len(result.rows)} runs failed, e.g. "
+              f"{failed[0]['run']}: {failed[0]['error']}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _prepared(path: Path) -> Path:
+    """The plugins' ``prepare`` hooks on a system (e.g. build it when stale)."""
+    for prepare in plugins.hooks("prepare"):
+        path = Path(prepare(path, lambda m: print(m, file=sys.stderr)))
+    return path
+
+
+class _ProgressBar:
+    """``[#####....] 5/16 runs, 1 failed, 12 s`` on stderr."""
+
+    def __init__(self):
+        self.began = _time.perf_counter()
+        self.failed = 0
+
+    def __call__(self, done, total, row):
+        self.failed += row.get("status") != "ok"
+        bar = "#" * (25 * done // max(total, 1))
+        sys.stderr.write(f"\r[{bar:<25}] {done}/{total} runs, {self.failed} failed, "
+                         f"{_time.perf_counter() - self.began:.0f} s ")
+        sys.stderr.flush()
+
+    def done(self):
+        sys.stderr.write("\n")
