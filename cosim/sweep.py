@@ -153,16 +153,18 @@ def load_spec(path) -> SweepSpec:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        line = _decode_error_line(str(e))
+        line = _decode_error_line(str(e), text)
         raise SpecError(f"{path}:{line}: malformed TOML: {e}" if line
                         else f"{path}: malformed TOML: {e}") from None
     return _parse(data, _key_lines(text), path)
 
 
-def _decode_error_line(message: str):
+def _decode_error_line(message: str, text: str):
     import re
     found = re.search(r"at line (\d+)", message)
-    return int(found.group(1)) if found else None
+    if found:
+        return int(found.group(1))
+    return max(1, len(text.splitlines())) if "end of document" in message else None
 
 
 def _key_lines(text: str) -> dict:
@@ -884,6 +886,7 @@ def sweep(spec, *, output_dir=None, scheduler: str | None = None, workers: int |
         with Engine(scheduler=scheduler, workers=workers,
                     sequential=sequential or not todo) as engine:
             for row in engine.map(todo, archives):
+                row = _selected(row, names, spec.metrics)
                 _keep_data(row, out)
                 _warn_once(row.pop("_warnings", []), seen_warnings)
                 rows.append(row)
@@ -912,6 +915,14 @@ def _resumed(table: Path, runs) -> dict:
         if row.get("status") == "ok":
             done[key] = row
     return done
+
+
+def _selected(row: dict, parameters, metrics) -> dict:
+    """The row with only the chosen metrics (None: all)."""
+    if metrics is None:
+        return row
+    fixed = set(FIXED_COLUMNS) | set(parameters)
+    return {k: v for k, v in row.items() if k in fixed or k.startswith("_") or k in metrics}
 
 
 def _keep_data(row: dict, out: Path) -> None:
