@@ -1,9 +1,9 @@
 """Reproduce the paper's Sec. 5: ``cosim report``.
 
 Runs the six scenarios of ``ssp/scenarios.json`` and the perturbed-plant
-experiment of Fig. 4, two worker processes at a time (each run in a fresh
-process: pythonfmu keeps one interpreter per process), and writes into the
-output folder:
+experiment of Fig. 4 on the sweep engine (:class:`cosim.sweep.Engine`: a local
+dask cluster of two process workers, each run in a fresh forked process), and
+writes into the output folder:
 
 * ``report.json``: ``{"scenarios": {name: metrics}, "perturbed_plant": {...},
   "targets": [...], "timing": {...}}`` with the metrics of
@@ -30,7 +30,6 @@ import argparse
 import dataclasses
 import json
 import math
-import multiprocessing
 import sys
 import tempfile
 import time as _time
@@ -126,33 +125,16 @@ def draw_plant_perturbations(n: int, *, seed: int = 2014, spread: float = 0.5,
 # Runs (in worker processes)
 # ---------------------------------------------------------------------------
 
-def _run_one(job: dict) -> dict:
-    """Run one system; return its metrics, the plotted signals and the wall time.
-
-    Never raises (an exception would stall the pool): a failure is the message.
-    """
-    began = _time.perf_counter()
-    try:
-        return _run_checked(job, began)
-    except Exception as e:  # reported, not lost
-        return {"name": job["name"], "success": False, "message": f"{type(e).__name__}: {e}",
-                "wall_time_s": _time.perf_counter() - began}
-
-
-def _run_checked(job: dict, began: float) -> dict:
-    from cosim.master import simulate
-
-    record = [s for s in _SIGNALS if job["rpbc"] or s != "controller.lyapunov"]
-    with tempfile.TemporaryDirectory(prefix="cosim-report-") as out:
-        result = simulate(job["ssp"], stop_time=job.get("stop_time"),
-                          overrides=job.get("overrides"), record=record, output_dir=out,
-                          keep_data=True, metrics=False, name=job["name"])
-    entry = {"name": job["name"], "success": bool(result.success), "message": result.message,
-             "wall_time_s": _time.perf_counter() - began}
-    if result.time is None or len(result.time) < 4:
+def _entry(job: dict, row: dict) -> dict:
+    """A report entry from a sweep engine row: metrics, stability errors, the plotted signals."""
+    ok = row["status"] == "ok"
+    entry = {"name": job["name"], "success": ok, "message": "run complete" if ok else row["error"],
+             "wall_time_s": row["wall_time_s"]}
+    if row.get("_csv") is None:
         return entry
-    time = np.asarray(result.time)
-    data = {k: np.asarray(v, dtype=float) for k, v in result.data.items()}
+    time, data = _read_csv_bytes(row["_csv"])
+    if len(time) < 4:
+        return entry
     entry["metrics"] = _metrics.gait_metrics(data, time)
     mask = _metrics.window_mask(time)
     entry["max_err_q1_mm"] = float(np.max(np.abs(data["plant.q1"] - data["gait.q1_ref"])[mask]) * 1e3)
@@ -160,6 +142,26 @@ def _run_checked(job: dict, began: float) -> dict:
                                                              - data["gait.q2_ref"])[mask])))
     entry["signals"] = {"time": time, **data} if job.get("keep_signals", True) else None
     return entry
+
+
+def _read_csv_bytes(data: bytes):
+    from cosim.results import read_csv
+
+    with tempfile.TemporaryDirectory(prefix="cosim-report-") as folder:
+        path = Path(folder) / "run.csv"
+        path.write_bytes(data)
+        return read_csv(path)
+
+
+def _run_specs(jobs) -> list:
+    """The jobs as sweep engine runs, each recording the plotted signals."""
+    from cosim.sweep import RunSettings, RunSpec
+
+    return [RunSpec(i, job["name"], job["ssp"], job["name"],
+                    tuple((job.get("overrides") or {}).items()), 0,
+                    RunSettings(stop_time=job.get("stop_time"), record=tuple(
+                        s for s in _SIGNALS if job["rpbc"] or s != "controller.lyapunov")))
+            for i, job in enumerate(jobs)]
 
 
 def _jobs(stop_time, draws, folder) -> list[dict]:
@@ -183,10 +185,15 @@ def _scenario_hip_offset(name):
 
 
 def _execute(jobs, workers, progress):
-    """Run the jobs, ``workers`` processes, one fresh process per run."""
+    """Run the jobs on the sweep engine (a local dask cluster of ``workers`` processes)."""
+    from cosim.sweep import Engine
+
+    by_name = {job["name"]: job for job in jobs}
+    archives = {p: Path(p).read_bytes() for p in {job["ssp"] for job in jobs}}
     results, began = {}, _time.perf_counter()
-    with multiprocessing.get_context("spawn").Pool(workers, maxtasksperchild=1) as pool:
-        for k, entry in enumerate(pool.imap_unordered(_run_one, jobs), 1):
+    with Engine(workers=workers) as engine:
+        for k, row in enumerate(engine.map(_run_specs(jobs), archives), 1):
+            entry = _entry(by_name[row["run"]], row)
             results[entry["name"]] = entry
             m = entry.get("metrics", {})
             progress(f"[{k}/{len(jobs)}] {entry['name']}: {entry['message']} in "
