@@ -58,7 +58,7 @@ from . import plugins
 from .errors import CosimWarning, ExperimentError
 
 __all__ = ["SpecError", "RunSettings", "Parameter", "SweepSpec", "RunSpec", "SweepResult",
-           "Engine", "load_spec", "expand", "validate", "run_task", "sweep", "read_table",
+           "Engine", "load_spec", "expand", "validate", "run_task", "kept_data", "sweep", "read_table",
            "write_table", "plot_table", "register", "TABLE_NAME", "FIXED_COLUMNS"]
 
 #: File name of the results table in the output folder.
@@ -573,6 +573,21 @@ def _row(run: RunSpec, out: dict) -> dict:
     if "csv_bytes" in out:
         row["_csv"] = out["csv_bytes"]
     return row
+
+
+def kept_data(row: dict):
+    """``(time, {instance.variable: array})`` of the variables a row of :meth:`Engine.map` kept.
+
+    None when the run kept none (``RunSettings.record`` None, or it failed before recording).
+    """
+    from .results import read_csv
+    data = row.get("_csv")
+    if data is None:
+        return None
+    with tempfile.TemporaryDirectory(prefix="cosim-sweep-") as folder:
+        path = Path(folder) / "run.csv"
+        path.write_bytes(data)
+        return read_csv(path)
 
 
 def _worker_name() -> str:

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
 import re
 import sys
 import tempfile
@@ -33,7 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Calibration", "peak_force", "calibrate", "write_hip_offsets", "snapshot", "register",
+__all__ = ["Calibration", "peak_force", "calibrate", "calibrate_all", "write_hip_offsets",
+           "snapshot", "register",
            "DEFAULT_TARGET"]
 
 #: Peak vertical ground reaction the operator biases to, N (Sec. 5.1).
@@ -92,18 +92,32 @@ def peak_force(ssp_path, hip_offset: float, *, duration: float = 6.0,
     CosimError
         If the run fails.
     """
-    from cosim.errors import CosimError
-    from cosim.master import simulate
+    from cosim.sweep import Engine
+
+    (row,) = Engine(sequential=True).map([_peak_run(0, ssp_path, hip_offset, duration, overrides)])
+    return _peak(row, ssp_path, hip_offset, window)
+
+
+def _peak_run(index, ssp_path, hip_offset, duration, overrides=None):
+    """The sweep engine run of one evaluation: ``gait.hip_offset`` set, ``plant.Fe`` kept."""
+    from cosim.sweep import RunSettings, RunSpec
 
     values = dict(overrides or {})
     values["gait.hip_offset"] = float(hip_offset)
-    with tempfile.TemporaryDirectory(prefix="cosim-calibrate-") as out:
-        result = simulate(ssp_path, stop_time=duration, overrides=values, record=["plant.Fe"],
-                          output_dir=out, keep_data=True, metrics=False)
-    if not result.success:
+    return RunSpec(index, f"eval_{index}", str(ssp_path), Path(ssp_path).stem,
+                   tuple(values.items()), 0, RunSettings(stop_time=duration, record=("plant.Fe",)))
+
+
+def _peak(row, ssp_path, hip_offset, window) -> float:
+    """Peak of the kept ``plant.Fe`` over ``window``; CosimError if the run failed."""
+    from cosim.errors import CosimError
+    from cosim.sweep import kept_data
+
+    if row["status"] != "ok":
         raise CosimError(f"{Path(ssp_path).name}: run at hip_offset = {hip_offset!r} m "
-                         f"failed: {result.message}")
-    t, fe = np.asarray(result.time), np.asarray(result.data["plant.Fe"])
+                         f"failed: {row['error']}")
+    t, cols = kept_data(row)
+    fe = cols["plant.Fe"]
     inside = (t >= window[0]) & (t <= window[1])
     return float(np.max(fe[inside]))
 
@@ -142,39 +156,63 @@ def calibrate(ssp_path, *, target: float = DEFAULT_TARGET, start: float = 0.044,
     """
     evaluate = evaluate or (lambda h: peak_force(ssp_path, h, **run_options))
     began = _time.perf_counter()
-    history = []
-
-    def peak(h):
+    search = _search(target, start, scan_step, scan_max, bisection_steps, tolerance)
+    h = next(search)
+    while True:
         value = evaluate(h)
-        history.append((float(h), float(value)))
         if progress:
-            progress(f"{Path(str(ssp_path)).stem}: hip_offset {h * 1e3:.3f} mm -> peak {value:.1f} N")
-        return value
+            progress(_line(ssp_path, h, value))
+        try:
+            h = search.send(value)
+        except StopIteration as done:
+            return _calibration(done.value, target, began)
 
-    lo, hi = _scan(peak, target, start, scan_step, scan_max, tolerance)
-    for _ in range(bisection_steps if hi is not None and lo is not None else 0):
-        if abs(_closest(history, target)[1] - target) <= tolerance * target:
-            break
-        mid = 0.5 * (lo + hi)
-        if peak(mid) < target:
-            lo = mid
-        else:
-            hi = mid
+
+def _line(ssp_path, h, value) -> str:
+    return f"{Path(str(ssp_path)).stem}: hip_offset {h * 1e3:.3f} mm -> peak {value:.1f} N"
+
+
+def _calibration(history, target, began) -> Calibration:
     h, p = _closest(history, target)
     return Calibration(h, p, target, history, _time.perf_counter() - began)
 
 
-def _scan(peak, target, start, step, stop, tolerance):
+def _search(target, start, scan_step, scan_max, bisection_steps, tolerance):
+    """The search as a generator: yields each offset to evaluate, is sent its peak.
+
+    Returns the history ``[(hip_offset, peak), ...]``; raises ValueError if the
+    scan cannot reach the target.
+    """
+    history = []
+    lo, hi = yield from _scan(history, target, start, scan_step, scan_max, tolerance)
+    for _ in range(bisection_steps if hi is not None and lo is not None else 0):
+        if abs(_closest(history, target)[1] - target) <= tolerance * target:
+            break
+        mid = 0.5 * (lo + hi)
+        if (yield from _evaluate(history, mid)) < target:
+            lo = mid
+        else:
+            hi = mid
+    return history
+
+
+def _evaluate(history, h):
+    value = yield h
+    history.append((float(h), float(value)))
+    return value
+
+
+def _scan(history, target, start, step, stop, tolerance):
     """Coarse upward scan; returns the first bracket (lo, hi).
 
     If ``start`` is already above the target, the scan steps down until below.
     """
-    value = peak(start)
+    value = yield from _evaluate(history, start)
     if abs(value - target) <= tolerance * target:
         return None, None
     if value > target:
         hi, h = start, start - step
-        while peak(h) > target:
+        while (yield from _evaluate(history, h)) > target:
             if h < start - 25 * step:
                 raise ValueError(f"peak ground reaction stays above {target:g} N down to "
                                  f"hip_offset = {h * 1e3:.1f} mm")
@@ -182,11 +220,49 @@ def _scan(peak, target, start, step, stop, tolerance):
         return h, hi
     previous, h = start, start + step
     while h <= stop + 1e-12:
-        if peak(h) >= target:
+        if (yield from _evaluate(history, h)) >= target:
             return previous, h
         previous, h = h, h + step
     raise ValueError(f"peak ground reaction stays below {target:g} N up to hip_offset = "
                      f"{stop * 1e3:.1f} mm")
+
+
+def calibrate_all(paths, *, workers: int = 2, target: float = DEFAULT_TARGET,
+                  start: float = 0.044, duration: float = 6.0, progress=None) -> dict:
+    """:func:`calibrate` of several systems at once on the sweep engine.
+
+    Every round runs the next evaluation of each unfinished search together
+    (a local dask cluster of ``workers`` processes); the peak is taken over
+    the second half of each ``duration`` s run.
+
+    Returns
+    -------
+    dict
+        System stem -> :class:`Calibration`.
+    """
+    from cosim.sweep import Engine
+
+    began = _time.perf_counter()
+    window = (duration / 2.0, duration)
+    paths = [Path(p) for p in paths]
+    searches = {p: _search(target, start, 0.004, 0.12, 10, 0.01) for p in paths}
+    pending = {p: next(s) for p, s in searches.items()}
+    archives = {str(p): p.read_bytes() for p in paths}
+    found = {}
+    with Engine(workers=workers) as engine:
+        while pending:
+            runs = [_peak_run(i, p, h, duration) for i, (p, h) in enumerate(pending.items())]
+            rows = {row["run"]: row for row in engine.map(runs, archives)}
+            for run, (path, h) in zip(runs, list(pending.items())):
+                value = _peak(rows[run.name], path, h, window)
+                if progress:
+                    progress(_line(path, h, value))
+                try:
+                    pending[path] = searches[path].send(value)
+                except StopIteration as done:
+                    found[path.stem] = _calibration(done.value, target, began)
+                    del pending[path]
+    return {p.stem: found[p.stem] for p in paths}
 
 
 def _closest(history, target):
@@ -226,7 +302,7 @@ def register(subparsers) -> None:
         description="Bias the hip (gait.hip_offset) until the peak vertical ground reaction "
                     "of short runs equals the target: coarse scan in 4 mm steps, then "
                     "bisection. With no SSP, every scenario of ssp/scenarios.json is "
-                    "calibrated (2 worker processes).",
+                    "calibrated, their runs side by side on the sweep engine (2 workers).",
         epilog="examples:\n  cosim calibrate ssp/rpbc_nominal.ssp\n"
                "  cosim calibrate --target 1000 --write",
         formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -238,13 +314,6 @@ def register(subparsers) -> None:
     parser.add_argument("--write", action="store_true",
                         help="write the values into ssp/scenarios.json")
     parser.set_defaults(handler=_run)
-
-
-def _job(args):
-    ssp, target, start, duration = args
-    window = (duration / 2.0, duration)
-    return ssp.stem, calibrate(ssp, target=target, start=start, duration=duration,
-                               window=window, progress=_stderr)
 
 
 def _stderr(line: str) -> None:
@@ -273,15 +342,10 @@ def _run(args) -> int:
 
     paths = args.ssp or [ssp_dir() / f"{name}.ssp" for name in load_scenarios()]
     with tempfile.TemporaryDirectory(prefix="cosim-calibrate-") as folder:
-        jobs = [(p, args.target, args.start, args.duration) for p in snapshot(paths, folder)]
-        if len(jobs) == 1 or args.workers <= 1:
-            results = [_job(j) for j in jobs]
-        else:
-            with multiprocessing.get_context("spawn").Pool(args.workers,
-                                                           maxtasksperchild=1) as pool:
-                results = pool.map(_job, jobs, chunksize=1)
+        results = calibrate_all(snapshot(paths, folder), workers=args.workers, target=args.target,
+                                start=args.start, duration=args.duration, progress=_stderr)
     found = {}
-    for name, cal in results:
+    for name, cal in results.items():
         print(f"{name}: gait.hip_offset = {cal.hip_offset:.6f} m  (peak {cal.peak:.1f} N, "
               f"{len(cal.history)} runs, {cal.wall_time:.0f} s)")
         found[name] = cal.hip_offset

@@ -130,11 +130,12 @@ def _entry(job: dict, row: dict) -> dict:
     ok = row["status"] == "ok"
     entry = {"name": job["name"], "success": ok, "message": "run complete" if ok else row["error"],
              "wall_time_s": row["wall_time_s"]}
-    if row.get("_csv") is None:
+    from cosim.sweep import kept_data
+
+    kept = kept_data(row)
+    if kept is None or len(kept[0]) < 4:
         return entry
-    time, data = _read_csv_bytes(row["_csv"])
-    if len(time) < 4:
-        return entry
+    time, data = kept
     entry["metrics"] = _metrics.gait_metrics(data, time)
     mask = _metrics.window_mask(time)
     entry["max_err_q1_mm"] = float(np.max(np.abs(data["plant.q1"] - data["gait.q1_ref"])[mask]) * 1e3)
@@ -142,15 +143,6 @@ def _entry(job: dict, row: dict) -> dict:
                                                              - data["gait.q2_ref"])[mask])))
     entry["signals"] = {"time": time, **data} if job.get("keep_signals", True) else None
     return entry
-
-
-def _read_csv_bytes(data: bytes):
-    from cosim.results import read_csv
-
-    with tempfile.TemporaryDirectory(prefix="cosim-report-") as folder:
-        path = Path(folder) / "run.csv"
-        path.write_bytes(data)
-        return read_csv(path)
 
 
 def _run_specs(jobs) -> list:
