@@ -268,3 +268,26 @@ def test_a_run_whose_process_dies_is_retried_once(monkeypatch, tmp_path, archive
     row = run_task(run)
     assert row["status"] == "failed"
     assert row["error"] == "the run's process died twice (signal SIGKILL, then signal SIGKILL)"
+
+
+def test_the_readme_spec_is_valid(tmp_path):
+    """The README's example spec parses and validates against the archives it names."""
+    import re
+
+    from cosim.rig.calibrate import snapshot
+    from cosim.rig.systems import ssp_dir
+    readme = (Path(__file__).parents[2] / "README.md").read_text()
+    body = re.search(r"```toml\n(.*?)```", readme, re.S).group(1)
+    for folder in ("specs", "ssp"):
+        (tmp_path / folder).mkdir()
+    snapshot([ssp_dir() / "rpbc_nominal.ssp", ssp_dir() / "smc_nominal.ssp"], tmp_path / "ssp")
+    spec = load_spec(_write(tmp_path / "specs" / "example.toml", body))
+    from cosim.sweep import validate
+    validate(spec)
+    assert spec.design == "random" and len(expand(spec)) == 2 * 20
+    assert [p.kind for p in spec.parameters] == ["values", "uniform", "normal"]
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
