@@ -175,21 +175,22 @@ def _key_lines(text: str) -> dict:
     line's start defines a key; continuation lines of arrays are skipped.
     """
     import re
-    lines, table, depth = {}, "", 0
+    strings = re.compile(r'"(?:[^"\\]|\\.)*"|\'[^\']*\'')
     key_re = re.compile(r'\s*("(?:[^"\\]|\\.)*"|\'[^\']*\'|[A-Za-z0-9_.-]+)\s*=')
+    lines, table, depth = {}, "", 0
     for number, raw in enumerate(text.splitlines(), 1):
-        line = raw.split("#", 1)[0] if '"' not in raw and "'" not in raw else raw
+        code = strings.sub('""', raw).split("#", 1)[0]  # brackets outside strings and comments
         if depth == 0:
-            header = re.match(r"\s*\[\s*([^\]]+?)\s*\]\s*(#.*)?$", line)
+            header = re.match(r"\s*\[\s*([^\]]+?)\s*\]\s*$", code)
             if header:
-                table = header.group(1).strip("\"'")
+                table = re.match(r"\s*\[\s*([^\]]+?)\s*\]", raw).group(1).strip("\"'")
                 lines.setdefault(table, number)
                 continue
-            found = key_re.match(line)
+            found = key_re.match(raw)
             if found:
                 key = found.group(1).strip("\"'")
                 lines.setdefault(f"{table}.{key}" if table else key, number)
-        depth = max(0, depth + line.count("[") - line.count("]"))
+        depth = max(0, depth + code.count("[") - code.count("]"))
     return lines
 
 
@@ -1003,8 +1004,9 @@ def register(subparsers) -> None:
 
 
 def _command(args) -> int:
+    from .cli import _prepare
     spec = load_spec(args.spec)
-    systems = [_prepared(path) for _, path in spec.systems]
+    systems = [_prepare(path) for _, path in spec.systems]
     bar = None if args.quiet or not sys.stderr.isatty() else _ProgressBar()
     result = sweep(spec, output_dir=args.output_dir, scheduler=args.scheduler,
                    workers=args.workers, sequential=args.sequential, resume=args.resume,
@@ -1021,13 +1023,6 @@ def _command(args) -> int:
               f"{failed[0]['run']}: {failed[0]['error']}", file=sys.stderr)
         return 1
     return 0
-
-
-def _prepared(path: Path) -> Path:
-    """The plugins' ``prepare`` hooks on a system (e.g. build it when stale)."""
-    for prepare in plugins.hooks("prepare"):
-        path = Path(prepare(path, lambda m: print(m, file=sys.stderr)))
-    return path
 
 
 class _ProgressBar:
