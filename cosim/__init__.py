@@ -3,14 +3,17 @@
 >>> import cosim
 >>> result = cosim.simulate("system.ssp", stop_time=2.0)   # doctest: +SKIP
 >>> result.time, result["plant.q1"], result.metrics          # doctest: +SKIP
+>>> table = cosim.sweep("sweep.toml")                        # doctest: +SKIP
 
-See :func:`cosim.master.simulate`, :class:`cosim.master.Result` and the
-streaming analysers of :mod:`cosim.analysers`.
+See :func:`cosim.master.simulate`, :class:`cosim.master.Result`, the
+streaming analysers of :mod:`cosim.analysers` and the sweeps of
+:mod:`cosim.sweeps`.
 """
 
 from .analysers import AnalysisContext, Analyser, SystemView
 from .master import Result, simulate
 from .results import read_csv
+from .sweeps import sweep
 
-__all__ = ["simulate", "Result", "Analyser", "AnalysisContext", "SystemView",
-           "read_csv"]
+__all__ = ["simulate", "sweep", "Result", "Analyser", "AnalysisContext",
+           "SystemView", "read_csv"]

@@ -1,7 +1,7 @@
 """The ``cosim`` command line.
 
-``run`` and ``info`` are defined here; every other command comes from a
-plugin (:mod:`cosim.plugins`) whose ``register(subparsers) -> None`` adds its
+``run`` and ``info`` are defined here, ``sweep`` in :mod:`cosim.sweeps`; every
+other command comes from a plugin (:mod:`cosim.plugins`) whose ``register(subparsers) -> None`` adds its
 parser with ``set_defaults(handler=callable(args) -> int)``.
 
 Exit codes: 0 success, 1 simulation failure (or interruption), 2 invalid
@@ -36,7 +36,7 @@ _EPILOG = """examples:
 
 
 def register(subparsers):
-    """Add ``run`` and ``info``."""
+    """Add ``run``, ``info`` and ``sweep`` (:mod:`cosim.sweeps`)."""
     run = subparsers.add_parser(
         "run", help="run a co-simulation of an SSP system",
         description="Run an SSP system (.ssp, .ssd or a folder) with the "
@@ -87,6 +87,8 @@ def register(subparsers):
     info.add_argument("--algorithm", choices=ALGORITHMS,
                       default="gauss-seidel")
     info.set_defaults(handler=_info)
+    from .sweeps import register as register_sweep
+    register_sweep(subparsers)
 
 
 def build_parser():
