@@ -1004,9 +1004,9 @@ def register(subparsers) -> None:
 
 
 def _command(args) -> int:
-    from .cli import _prepare
+    from .master import prepare
     spec = load_spec(args.spec)
-    systems = [_prepare(path) for _, path in spec.systems]
+    systems = [prepare(path, lambda m: print(m, file=sys.stderr)) for _, path in spec.systems]
     bar = None if args.quiet or not sys.stderr.isatty() else _ProgressBar()
     result = sweep(spec, output_dir=args.output_dir, scheduler=args.scheduler,
                    workers=args.workers, sequential=args.sequential, resume=args.resume,

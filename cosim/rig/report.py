@@ -1,7 +1,7 @@
 """Reproduce the paper's Sec. 5: ``cosim report``.
 
 Runs the six scenarios of ``ssp/scenarios.json`` and the perturbed-plant
-experiment of Fig. 4 on the sweep engine (:class:`cosim.sweep.Engine`: a local
+experiment of Fig. 4 on the sweep engine (:class:`cosim.sweeps.Engine`: a local
 dask cluster of two process workers, each run in a fresh forked process), and
 writes into the output folder:
 

@@ -142,13 +142,19 @@ def test_a_worker_killed_mid_run_has_its_run_retried(archive, tmp_path, dask_clu
     """SIGKILL the worker process running a task after the first row: all six runs end ok."""
     from distributed import Client
 
-    body = "[run]\nstop_time = 1.0\n[parameters]\n\"plant.b\" = [0.1, 0.15, 0.2, 0.25, 0.3, 0.35]\n"
+    body = "[run]\nstop_time = 2.0\n[parameters]\n\"plant.b\" = [0.1, 0.15, 0.2, 0.25, 0.3, 0.35]\n"
     killed = {}
     with Client(dask_cluster, timeout=30) as observer:
         def kill_one(done, total, row):
             if killed:
                 return
-            busy = {w: keys for w, keys in observer.processing().items() if keys}
+            busy, deadline = {}, time.monotonic() + 10.0
+            while not busy and time.monotonic() < deadline:
+                busy = {w: keys for w, keys in observer.processing().items() if keys}
+                if not busy:
+                    time.sleep(0.01)
+            if not busy:
+                return
             worker, keys = sorted(busy.items())[0]
             pid = observer.run(os.getpid, workers=[worker])[worker]
             os.kill(pid, signal.SIGKILL)
@@ -157,7 +163,7 @@ def test_a_worker_killed_mid_run_has_its_run_retried(archive, tmp_path, dask_clu
         result = run_sweep(_spec(tmp_path, archive, body), output_dir=tmp_path / "out",
                            scheduler=dask_cluster, progress=kill_one)
     assert killed, "no worker was busy"
-    assert [r["status"] for r in result.rows] == ["ok"] * 6
+    assert [r["status"] for r in result.rows] == ["ok"] * 6, [r["error"] for r in result.rows]
     for row in result.rows:
         if row["run"] in killed["runs"]:
             assert row["worker"] != killed["worker"], "the killed run was retried elsewhere"
