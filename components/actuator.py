@@ -64,6 +64,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from .kernel_loader import KERNELS as K
+
 __all__ = [
     "ActuatorParameters",
     "ActuatorOutput",
@@ -86,7 +88,7 @@ SUBSTEP_PER_TIME_SCALE = 0.05
 
 #: Velocity scale of the tanh-regularised back-drive friction, in load units
 #: per s (1e-2 rad/s is 0.6 deg/s at the thigh).
-BACKDRIVE_SLIP_VELOCITY = 1.0e-2
+BACKDRIVE_SLIP_VELOCITY = K.BACKDRIVE_SLIP_VELOCITY
 
 
 def _require(value: float, name: str, predicate, expected: str) -> None:
@@ -223,12 +225,7 @@ def penetration(delta: float, backlash: float) -> float:
         0 inside the gap ``|delta| <= backlash / 2``, otherwise
         ``delta - sign(delta) * backlash / 2``.
     """
-    half_gap = 0.5 * backlash
-    if delta > half_gap:
-        return delta - half_gap
-    if delta < -half_gap:
-        return delta + half_gap
-    return 0.0
+    return K.flank_penetration(float(delta), 0.5 * backlash)
 
 
 def mesh_force(delta: float, delta_dot: float, params: ActuatorParameters) -> float:
@@ -247,11 +244,8 @@ def mesh_force(delta: float, delta_dot: float, params: ActuatorParameters) -> fl
         ``mesh_stiffness * p + mesh_damping * delta_dot`` while engaged,
         clipped so that ``force * p >= 0`` (never pulls); 0 in the gap.
     """
-    p = penetration(delta, params.backlash)
-    if p == 0.0:
-        return 0.0
-    force = params.mesh_stiffness * p + params.mesh_damping * delta_dot
-    return max(force, 0.0) if p > 0.0 else min(force, 0.0)
+    return K.mesh_force(float(delta), float(delta_dot), 0.5 * params.backlash,
+                        params.mesh_stiffness, params.mesh_damping)
 
 
 class Actuator:
@@ -382,8 +376,8 @@ class Actuator:
         x_load + v_load tau; the drive obeys
         ``drive_inertia v_dot = effort_cmd - drive_damping v - F_mesh - F_backdrive``
         with the one-sided mesh force of :func:`mesh_force` and the back-drive
-        friction ``backdrive_friction |F_mesh| tanh(v / BACKDRIVE_SLIP_VELOCITY)``.
-        Written with local floats: this is the hot path of a drive with backlash.
+        friction ``backdrive_friction |F_mesh| tanh(v / BACKDRIVE_SLIP_VELOCITY)``
+        (``components.kernels.drive_integrate``).
 
         Returns
         -------
@@ -392,40 +386,6 @@ class Actuator:
             the load over it (its mean force times h).
         """
         p = self.params
-        dt = h / n_sub
-        half, sixth = 0.5 * dt, dt / 6.0
-        half_gap = 0.5 * p.backlash
-        k_mesh, c_mesh, c_drive = p.mesh_stiffness, p.mesh_damping, p.drive_damping
-        inverse_inertia, backdrive = 1.0 / p.drive_inertia, p.backdrive_friction
-
-        def slopes(x: float, v: float, tau: float) -> tuple[float, float]:
-            """(v_dot, F_mesh) of the drive at position x, velocity v, time tau."""
-            delta = x - (x_load + v_load * tau)
-            force = 0.0
-            if delta > half_gap:  # mesh_force, inlined: pushes, never pulls
-                force = k_mesh * (delta - half_gap) + c_mesh * (v - v_load)
-                if force < 0.0:
-                    force = 0.0
-            elif delta < -half_gap:
-                force = k_mesh * (delta + half_gap) + c_mesh * (v - v_load)
-                if force > 0.0:
-                    force = 0.0
-            resist = c_drive * v + force
-            if backdrive:
-                resist += backdrive * abs(force) * math.tanh(v / BACKDRIVE_SLIP_VELOCITY)
-            return (effort_cmd - resist) * inverse_inertia, force
-
-        x, v, impulse = self._x_drive, self._v_drive, 0.0
-        for i in range(n_sub):
-            tau = i * dt
-            a1, f1 = slopes(x, v, tau)
-            v2 = v + half * a1
-            a2, f2 = slopes(x + half * v, v2, tau + half)
-            v3 = v + half * a2
-            a3, f3 = slopes(x + half * v2, v3, tau + half)
-            v4 = v + dt * a3
-            a4, f4 = slopes(x + dt * v3, v4, tau + dt)
-            x += sixth * (v + 2.0 * v2 + 2.0 * v3 + v4)
-            v += sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            impulse += sixth * (f1 + 2.0 * f2 + 2.0 * f3 + f4)
-        return x, v, impulse
+        return K.drive_integrate(self._x_drive, self._v_drive, n_sub, h, effort_cmd, x_load,
+                                 v_load, 0.5 * p.backlash, p.mesh_stiffness, p.mesh_damping,
+                                 p.drive_damping, 1.0 / p.drive_inertia, p.backdrive_friction)

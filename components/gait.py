@@ -44,6 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .kernel_loader import KERNELS as K
+
 __all__ = [
     "GaitParameters",
     "GaitProfile",
@@ -279,43 +281,7 @@ class GaitReference:
         if cached_params is not p or cached_profile is not profile:
             self._scalar_constants = _scalar_constants(p, profile)
             self._scalar_for = (p, profile)
-        (period, ramp_time, harmonics, hip_offset, hip_scale, thigh_base,
-         thigh_scale) = self._scalar_constants
-        phase = (t / period) % 1.0
-        theta = 2.0 * math.pi * phase
-        c1, s1 = math.cos(theta), math.sin(theta)
-        ck, sk = c1, s1
-        hip = hip_rate = hip_accel = thigh = thigh_rate = thigh_accel = 0.0
-        for ha, hb, ta, tb, rate_k, accel_k in harmonics:
-            hip_wave = ha * ck + hb * sk
-            thigh_wave = ta * ck + tb * sk
-            hip += hip_wave
-            thigh += thigh_wave
-            hip_rate += rate_k * (hb * ck - ha * sk)
-            thigh_rate += rate_k * (tb * ck - ta * sk)
-            hip_accel -= accel_k * hip_wave
-            thigh_accel -= accel_k * thigh_wave
-            ck, sk = ck * c1 - sk * s1, sk * c1 + ck * s1
-        if ramp_time == 0.0:
-            r, r_dot, r_ddot = 1.0, 0.0, 0.0
-        else:
-            s = min(max(t / ramp_time, 0.0), 1.0)
-            r = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
-            if 0.0 < t < ramp_time:
-                r_dot = 30.0 * s * s * (1.0 - s) * (1.0 - s) / ramp_time
-                r_ddot = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / (ramp_time * ramp_time)
-            else:
-                r_dot = r_ddot = 0.0
-        if r != 1.0 or r_dot != 0.0 or r_ddot != 0.0:
-            hip, hip_rate, hip_accel = (r * hip, r_dot * hip + r * hip_rate,
-                                        r_ddot * hip + 2.0 * r_dot * hip_rate + r * hip_accel)
-            thigh, thigh_rate, thigh_accel = (
-                r * thigh, r_dot * thigh + r * thigh_rate,
-                r_ddot * thigh + 2.0 * r_dot * thigh_rate + r * thigh_accel)
-        return GaitSample(hip_offset - hip_scale * hip, -hip_scale * hip_rate,
-                          -hip_scale * hip_accel,
-                          thigh_base - thigh_scale * thigh, -thigh_scale * thigh_rate,
-                          -thigh_scale * thigh_accel, phase)
+        return GaitSample(*K.gait_sample(t, *self._scalar_constants))
 
 
 def fourier_fit(phase, values, n_harmonics: int = N_HARMONICS):
@@ -387,17 +353,18 @@ def load_gait_profile(path: str | Path) -> GaitProfile:
 
 
 def _scalar_constants(p: GaitParameters, profile: GaitProfile) -> tuple:
-    """Constants of the scalar path: per harmonic (a_hip, b_hip, a_thigh, b_thigh, k w, (k w)^2)."""
+    """Arguments of ``kernels.gait_sample`` after ``t``: per harmonic (a_hip, b_hip, a_thigh,
+    b_thigh, k w, (k w)^2), flattened."""
     omega = 2.0 * math.pi / p.stride_period
 
     def coefficient(series, k):
         return float(series[k]) if k < len(series) else 0.0
 
     harmonics = tuple(
-        (coefficient(profile.hip_cos, k), coefficient(profile.hip_sin, k),
-         coefficient(profile.thigh_cos, k), coefficient(profile.thigh_sin, k),
-         k * omega, (k * omega) ** 2)
-        for k in range(1, max(len(profile.hip_cos), len(profile.thigh_cos))))
+        value for k in range(1, max(len(profile.hip_cos), len(profile.thigh_cos)))
+        for value in (coefficient(profile.hip_cos, k), coefficient(profile.hip_sin, k),
+                      coefficient(profile.thigh_cos, k), coefficient(profile.thigh_sin, k),
+                      k * omega, (k * omega) ** 2))
     # q2 = pi/2 - (mean + thigh_scale * dev + thigh_offset), the deviation's sign folded in
     thigh_base = 0.5 * math.pi - profile.thigh_mean - p.thigh_offset
     return (float(p.stride_period), float(p.ramp_time), harmonics, float(p.hip_offset),

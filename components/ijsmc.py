@@ -86,6 +86,8 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import NamedTuple, Sequence
 
+from .kernel_loader import KERNELS as K
+
 __all__ = [
     "BALLSCREW_LEAD",
     "MOTOR_RAD_PER_METRE",
@@ -117,11 +119,6 @@ def _require_positive(owner: str, name: str, value: float) -> None:
         raise ValueError(
             f"{owner} parameter {name} must be a positive finite number; got {value!r}"
         )
-
-
-def _saturation(x: float) -> float:
-    """Unit saturation sat(x) = clip(x, -1, 1), the boundary-layer signum."""
-    return 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
 
 
 @dataclass(frozen=True)
@@ -214,7 +211,7 @@ def sliding_variable(
     lambda_: float, theta_ref: float, theta_ref_dot: float, theta: float, theta_dot: float
 ) -> float:
     """Sliding variable s = e_dot + lambda e with e = theta_d - theta (Sec. 4)."""
-    return (theta_ref_dot - theta_dot) + lambda_ * (theta_ref - theta)
+    return K.smc_sliding_variable(lambda_, theta_ref, theta_ref_dot, theta, theta_dot)
 
 
 def smc_voltage(
@@ -242,16 +239,9 @@ def smc_voltage(
         ``u`` = clip(u_command, -u_max, u_max), ``u_command`` of Eq. (22) and
         the sliding variable ``s``.
     """
-    lam = channel.lambda_
-    s = sliding_variable(lam, theta_ref, theta_ref_dot, theta, theta_dot)
-    bracket = (
-        (theta_ref_ddot + lam * theta_ref_dot)
-        + (channel.b / channel.J - lam) * theta_dot
-        + channel.eta * _saturation(s / channel.phi)
-    )
-    u_command = channel.J / channel.k * bracket
-    u = min(max(u_command, -channel.u_max), channel.u_max)
-    return SmcOutput(u, u_command, s)
+    return SmcOutput(*K.smc_law(channel.J, channel.b, channel.k, channel.eta, channel.lambda_,
+                                channel.phi, channel.u_max, theta_ref, theta_ref_dot,
+                                theta_ref_ddot, theta, theta_dot))
 
 
 @dataclass(frozen=True)

@@ -32,17 +32,21 @@ import math
 
 import numpy as np
 
+from .kernel_loader import KERNELS as K
+
 __all__ = ["contact_point", "contact_jacobian", "knee_position", "centre_of_mass_positions"]
 
 
 def _contact_offsets(q, geometry) -> tuple[float, float, float, float]:
-    """Return (l2 cos q2, l2 sin q2, shank-part x, shank-part z) of the contact point."""
+    """Return (l2 cos q2, l2 sin q2, shank-part x, shank-part z) of the contact point.
+
+    The one contact geometry, ``components.kernels.contact_offsets``, which the
+    plant and the RPBC evaluate too.
+    """
     q2 = float(q[1])
     phi = q2 + float(q[2])
-    reach = geometry.c3 + geometry.l_cx
-    c_phi, s_phi = math.cos(phi), math.sin(phi)
-    return (geometry.l2 * math.cos(q2), geometry.l2 * math.sin(q2),
-            reach * c_phi + geometry.l_cy * s_phi, reach * s_phi - geometry.l_cy * c_phi)
+    return K.contact_offsets(geometry.l2, geometry.c3 + geometry.l_cx, geometry.l_cy,
+                             math.cos(q2), math.sin(q2), math.cos(phi), math.sin(phi))
 
 
 def contact_point(q, geometry) -> tuple[float, float]:

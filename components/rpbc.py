@@ -22,10 +22,12 @@ which is the same number without forming the vector.
 The regressors Y1, Y2 and the vectors Theta1, Theta2 are those of
 ``components.dynamics`` (with the Appendix misprints corrected there: Y1(5) =
 sign(q1_dot), the sign of the last term of Y2(4), Y2(6) = v2); the law writes
-the two rows and J_e's z row out with floats (the hot path of the controller),
-and tests/components/test_rpbc.py checks them against
-``dynamics.regressor_y1``/``regressor_y2`` and ``kinematics.contact_jacobian``. B_a = diag(0, b) of Eq. (10) is inside the
-regressor through Y2(6) = v2, with b = Theta20(6).
+the two rows out with floats and J_e's z row from the one contact geometry
+(``components.kernels.rpbc_law``, the hot path of the controller), and
+tests/components/test_rpbc.py checks them against
+``dynamics.regressor_y1``/``regressor_y2`` and ``kinematics.contact_jacobian``.
+B_a = diag(0, b) of Eq. (10) is inside the regressor through Y2(6) = v2, with
+b = Theta20(6).
 
 Measured disturbance (Eq. (1), (4)). J_e^T F_e stands on the LEFT of Eq. (1),
 with F_e = (0, 0, Fe) and Fe >= 0 the measured vertical ground reaction
@@ -69,12 +71,12 @@ samples every 5e-4 s).
 from __future__ import annotations
 
 import math
-import operator
 from dataclasses import dataclass, field, fields
 from typing import NamedTuple, Sequence
 
-from components.dynamics import theta1, theta2
-from components.parameters import NOMINAL_PLANT
+from .dynamics import theta1, theta2
+from .kernel_loader import KERNELS as K
+from .parameters import NOMINAL_PLANT
 
 __all__ = [
     "KNEE_ACCEL_ZERO",
@@ -88,7 +90,6 @@ __all__ = [
     "DEFAULT_KNEE_ACCEL_TIME_CONSTANT",
     "KneeAccelerationEstimator",
     "RpbcController",
-    "SampleClock",
 ]
 
 KNEE_ACCEL_ZERO = 0
@@ -232,6 +233,16 @@ class RpbcParameters:
             _require_finite(name, getattr(self, name))
         for name in ("l2", "g", "ka1", "ka2", "u1_max", "u2_max"):
             _require_positive(name, getattr(self, name))
+        k = self.gains
+        object.__setattr__(self, "_kernel", tuple(float(v) for v in (
+            k.lambda1, k.lambda2, k.pi1, k.pi2, k.rho11, k.rho12, k.eps11, k.eps12, k.rho2,
+            k.eps2, *self.theta10, *self.theta20, self.l2, self.c3 + self.l_cx, self.l_cy,
+            self.g, self.ka1, self.ka2, self.u1_max, self.u2_max)))
+
+    @property
+    def kernel(self) -> tuple[float, ...]:
+        """The constants in the order of ``components.kernels.rpbc_law``."""
+        return self._kernel
 
     @property
     def b(self) -> float:
@@ -258,26 +269,6 @@ class RpbcOutput(NamedTuple):
     """Vertical voltage before the limit, V."""
     u2_command: float
     """Thigh voltage before the limit, V."""
-
-
-def _dot(y, theta: tuple[float, ...]) -> tuple[float, float]:
-    """Return (Y . Theta, ||Y||^2) of a regressor row (sequence of floats)."""
-    return sum(map(operator.mul, y, theta)), sum(map(operator.mul, y, y))
-
-
-def _sign(x: float) -> float:
-    """numpy.sign of a float: -1.0, 0.0 or 1.0 (nan for nan)."""
-    if x > 0.0:
-        return 1.0
-    if x < 0.0:
-        return -1.0
-    return x if x != x else 0.0
-
-
-def _robust_term(s: float, y_theta_norm2: float, rho: float, eps: float) -> float:
-    """Y_i Delta Theta_i with Delta Theta_i of Eq. (16)."""
-    y_norm = math.sqrt(y_theta_norm2)
-    return -rho * s * y_theta_norm2 / max(abs(s) * y_norm, eps)
 
 
 def actuated_mass_matrix(q: Sequence[float], theta10: Sequence[float],
@@ -355,55 +346,9 @@ def rpbc_control(
     RpbcOutput
         Saturated voltages, s_a, V_r, ||e|| and the unsaturated voltages.
     """
-    k = params.gains
-    q_err = (q[0] - q_ref[0], q[1] - q_ref[1])
-    q_err_dot = (q_dot[0] - q_ref_dot[0], q_dot[1] - q_ref_dot[1])
-    v = (q_ref_dot[0] - k.lambda1 * q_err[0], q_ref_dot[1] - k.lambda2 * q_err[1], q_dot[2])
-    a = (q_ref_ddot[0] - k.lambda1 * q_err_dot[0], q_ref_ddot[1] - k.lambda2 * q_err_dot[1],
-         knee_accel)
-    s1, s2 = q_dot[0] - v[0], q_dot[1] - v[1]
-
-    # Y1, Y2 (components.dynamics.regressor_y1/_y2) and the z row of J_e
-    # (components.kinematics.contact_jacobian), written out with floats: the
-    # same products in the same order, one cos/sin per angle.
-    q2, q3 = float(q[1]), float(q[2])
-    phi = q2 + q3
-    qd1, qd2, qd3 = float(q_dot[0]), float(q_dot[1]), float(q_dot[2])
-    v2, v3 = float(v[1]), float(v[2])
-    a1, a2, a3 = float(a[0]), float(a[1]), float(a[2])
-    cos_q2, sin_q2 = math.cos(q2), math.sin(q2)
-    cos_phi, sin_phi = math.cos(phi), math.sin(phi)
-    cos_q3 = math.cos(q3)
-    lifted = a1 - params.g
-    y1 = (a1, lifted, a2 * cos_q2 - qd2 * v2 * sin_q2,
-          (a2 + a3) * cos_phi - (qd2 + qd3) * (v2 + v3) * sin_phi, _sign(qd1))
-    y2 = (lifted * cos_q2, lifted * cos_phi, a2,
-          (2.0 * a2 + a3) * cos_q3 - (v3 * (qd2 + qd3) + v2 * qd3) * math.sin(q3), a3, v2)
-    y1_theta, y1_norm2 = _dot(y1, params.theta10)
-    y2_theta, y2_norm2 = _dot(y2, params.theta20)
-    w2_scale = -k.rho2 / max(math.hypot(s1, s2), k.eps2)
-    w1 = y1_theta + _robust_term(s1, y1_norm2, k.rho11, k.eps11) - k.pi1 * s1 + w2_scale * s1
-    w2 = y2_theta + _robust_term(s2, y2_norm2, k.rho12, k.eps12) - k.pi2 * s2 + w2_scale * s2
-
-    reach = params.c3 + params.l_cx
-    jacobian_z2 = params.l2 * cos_q2 + (reach * cos_phi + params.l_cy * sin_phi)
-    u1_command = (w1 + fe) / params.ka1  # J_e(3, 1) = 1
-    u2_command = (w2 + fe * jacobian_z2) / params.ka2
-
-    theta10, theta20 = params.theta10, params.theta20
-    m11 = theta10[0] + theta10[1]
-    m12 = theta10[2] * cos_q2 + theta10[3] * cos_phi
-    m22 = theta20[2] + 2.0 * theta20[3] * cos_q3
-    kinetic = 0.5 * (m11 * s1 * s1 + 2.0 * m12 * s1 * s2 + m22 * s2 * s2)
-    potential = (k.lambda1 * k.pi1 * q_err[0] ** 2
-                 + k.lambda2 * (params.b + k.pi2) * q_err[1] ** 2)
-    error_norm = math.sqrt(q_err[0] ** 2 + q_err[1] ** 2 + q_err_dot[0] ** 2 + q_err_dot[1] ** 2)
-    return RpbcOutput(
-        u1=min(max(u1_command, -params.u1_max), params.u1_max),
-        u2=min(max(u2_command, -params.u2_max), params.u2_max),
-        s1=s1, s2=s2, lyapunov=kinetic + potential, error_norm=error_norm,
-        u1_command=u1_command, u2_command=u2_command,
-    )
+    return RpbcOutput(*K.rpbc_law(
+        params.kernel, q_ref[0], q_ref[1], q_ref_dot[0], q_ref_dot[1], q_ref_ddot[0],
+        q_ref_ddot[1], q[0], q[1], q[2], q_dot[0], q_dot[1], q_dot[2], fe, knee_accel))
 
 
 class KneeAccelerationEstimator:
@@ -497,76 +442,3 @@ class RpbcController:
         if self.knee_accel_estimate == KNEE_ACCEL_ZERO:
             knee_accel = 0.0
         return rpbc_control(self.params, q_ref, q_ref_dot, q_ref_ddot, q, q_dot, fe, knee_accel)
-
-
-class SampleClock:
-    """Integer sample counter of a sampled-data controller over fixed steps.
-
-    A controller that is stepped with a communication step h samples every
-    n = sample_period / h steps (n an integer): the step ending at
-    t0 + k h is a sample instant when k is a multiple of n. Steps are
-    counted with integers, so there is no floating-point drift. Used by both
-    controller FMUs (RPBC and IJ-SMC).
-
-    Parameters
-    ----------
-    sample_period : float
-        Controller sample period, s (> 0).
-
-    Raises
-    ------
-    ValueError
-        If ``sample_period`` is not a positive finite number.
-    """
-
-    def __init__(self, sample_period: float) -> None:
-        number = _as_number(sample_period)
-        if not (math.isfinite(number) and number > 0.0):
-            raise ValueError(
-                f"parameter sample_period must be a positive finite number; got {sample_period!r}")
-        self.sample_period = number
-        self._step: float | None = None
-        self._steps_per_sample = 0
-        self._count = 0
-
-    def reset(self) -> None:
-        """Restart counting (the next step is the first after a sample)."""
-        self._step, self._steps_per_sample, self._count = None, 0, 0
-
-    def steps_per_sample(self, step: float) -> int:
-        """Return n = sample_period / step, which must be a positive integer.
-
-        Raises
-        ------
-        ValueError
-            Naming both values if sample_period is not an integer multiple of
-            ``step`` (relative tolerance 1e-9).
-        """
-        ratio = self.sample_period / step
-        nearest = round(ratio)
-        if nearest < 1 or not math.isclose(ratio, nearest, rel_tol=1e-9):
-            raise ValueError(
-                f"sample_period = {self.sample_period!r} s must be an integer multiple of the "
-                f"communication step size {step!r} s")
-        return int(nearest)
-
-    def tick(self, step: float) -> bool:
-        """Count one communication step of length ``step``; True if it ends on a sample.
-
-        Raises
-        ------
-        ValueError
-            If the step does not divide the sample period, or differs from the
-            first step (the count assumes a fixed step).
-        """
-        if self._step is None:
-            self._steps_per_sample = self.steps_per_sample(step)
-            self._step = step
-        elif not math.isclose(step, self._step, rel_tol=1e-9):
-            raise ValueError(f"communication step size changed from {self._step!r} s to "
-                             f"{step!r} s; a sampled controller needs a fixed step")
-        self._count += 1
-        if self._count == self._steps_per_sample:
-            self._count = 0
-            return True
-        return False

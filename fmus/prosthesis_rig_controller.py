@@ -9,13 +9,13 @@ Gauss-Seidel order gait, drives, plant, controller they belong to t + h) when a
 sample is due, computes, and holds the outputs until the next sample.  A sample
 is due in the step whose end t + h - t0 is a multiple of ``sample_period``, an
 integer multiple of the communication step counted with integers
-(``components.rpbc.SampleClock``).  Within a step the outputs do not depend on
+(``components.sampling.SampleClock``).  Within a step the outputs do not depend on
 the inputs (no direct feedthrough).
 """
 
 from prosthesis_rig_fmi import RigSlave, Var
 
-from components.rpbc import SampleClock
+from components.sampling import SAMPLE_PERIOD, SampleClock
 
 __all__ = ["reference_inputs", "measured_inputs", "held_output", "sample_period_parameter",
            "SampledController"]
@@ -65,9 +65,9 @@ def held_output(name: str, description: str, unit: str, inputs: tuple[Var, ...])
 
 
 def sample_period_parameter() -> Var:
-    """The controller's sample period (the rig runs at 5e-4 s)."""
+    """The controller's sample period (default: the rig's, ``SAMPLE_PERIOD``)."""
     return Var("sample_period", "parameter", "Controller sample period (integer multiple of "
-               "the communication step)", unit="s", start=5e-4)
+               "the communication step)", unit="s", start=SAMPLE_PERIOD)
 
 
 class SampledController(RigSlave):

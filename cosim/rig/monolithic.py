@@ -14,7 +14,7 @@ for each communication step ``[t_k, t_k + h]``
 3. the plant steps with the drives' mean efforts;
 4. the drives' outputs are refreshed with the plant's new state (an ideal
    drive reports its load; a drive with backlash its own state);
-5. the controller samples (when its :class:`~components.rpbc.SampleClock`
+5. the controller samples (when its :class:`~components.sampling.SampleClock`
    ticks) the reference, the drive-side positions and velocities, the knee
    state and ``Fe`` at ``t_k + h``, and holds its voltages.
 
@@ -38,7 +38,8 @@ from components.gait import GaitParameters, GaitReference
 from components.parameters import PlantParameters
 from components.plant import DEFAULT_SUBSTEP, PlantIntegrator, initial_state
 from components.rpbc import (DEFAULT_KNEE_ACCEL_TIME_CONSTANT, RpbcController,
-                             RpbcGains, RpbcParameters, SampleClock)
+                             RpbcGains, RpbcParameters)
+from components.sampling import SAMPLE_PERIOD, SampleClock
 
 __all__ = ["MonolithicResult", "parameters_from_ssp", "simulate_monolithic"]
 
@@ -117,7 +118,7 @@ def _controller(values):
     scalars = {k: float(values[k]) for k in ("l2", "c3", "l_cx", "l_cy", "g", "ka1",
                                              "ka2", "u1_max", "u2_max") if k in values}
     params = RpbcParameters(gains=gains, theta10=theta10, theta20=theta20, **scalars)
-    period = float(values.get("sample_period", 5e-4))
+    period = float(values.get("sample_period", SAMPLE_PERIOD))
     ctrl = RpbcController(params, period, int(values.get("knee_accel_estimate", 0)),
                           float(values.get("knee_accel_time_constant",
                                            DEFAULT_KNEE_ACCEL_TIME_CONSTANT)))
@@ -147,7 +148,8 @@ def _sample(ctrl, ref, hip_out, thigh_out, x, fe):
                        (hip_out.v_drive, thigh_out.v_drive, x[5]), fe)
 
 
-def simulate_monolithic(parameters, *, start_time=0.0, stop_time=10.0, step_size=5e-4):
+def simulate_monolithic(parameters, *, start_time=0.0, stop_time=10.0,
+                        step_size=SAMPLE_PERIOD):
     """Run the closed loop from components alone.
 
     Parameters

@@ -1,0 +1,125 @@
+"""Which copy of :mod:`components.kernels` runs: the compiled one when it loads, else the source.
+
+``cosim build`` compiles ``kernels.py`` with mypyc, for the Python that builds,
+into extension modules named ``kernels_compiled*`` beside it, and writes
+:data:`MANIFEST` listing them with the SHA-256 of the source they were compiled
+from and of each file. At import this module loads the compiled copy only if
+
+* the manifest's source hash is that of the ``kernels.py`` beside it,
+* a file for this interpreter's extension suffix is listed (else the build was
+  for another Python version),
+* that file is there with the recorded hash (else it is missing or damaged:
+  a damaged binary is never handed to the dynamic loader), and
+* importing it succeeds;
+
+otherwise it falls back to the interpreted source and :data:`NOTE` says why in
+one line. Without a manifest (a source checkout, or a build without a C
+compiler) the source runs and :data:`NOTE` is empty. :data:`IDENTITY` names
+the copy in use (``"interpreted"`` or ``"compiled <sha>"``) so that several
+users of one process can check they run the same one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.machinery
+import importlib.util
+import json
+import os
+import sys
+from types import ModuleType
+
+from . import kernels as _interpreted
+
+__all__ = ["KERNELS", "COMPILED", "NOTE", "IDENTITY", "MANIFEST", "COMPILED_MODULE",
+           "load_kernels"]
+
+#: File beside ``kernels.py`` that lists the compiled copies (JSON).
+MANIFEST = "kernels_compiled.json"
+
+#: Module name of the compiled copy (its extension files start with it).
+COMPILED_MODULE = "kernels_compiled"
+
+
+def _sha256(path: str) -> str:
+    with open(path, "rb") as handle:
+        return hashlib.sha256(handle.read()).hexdigest()
+
+
+def _extension_suffix() -> str:
+    return importlib.machinery.EXTENSION_SUFFIXES[0]
+
+
+def load_kernels(folder: str) -> tuple[ModuleType, str, str]:
+    """Return (module, note, identity) for the kernels in ``folder``.
+
+    Parameters
+    ----------
+    folder : str
+        The ``components`` folder holding ``kernels.py`` and, after a compiled
+        build, :data:`MANIFEST` and the ``kernels_compiled*`` files.
+
+    Returns
+    -------
+    tuple
+        The module to use, a one-line note ('' unless a compiled copy was
+        expected but is not used) and the identity of the copy in use.
+    """
+    manifest_path = os.path.join(folder, MANIFEST)
+    if not os.path.exists(manifest_path):
+        return _interpreted, "", "interpreted"
+    try:
+        with open(manifest_path, encoding="utf-8") as handle:
+            manifest = json.load(handle)
+        files: dict[str, str] = manifest["files"]
+        source_sha = manifest["source_sha256"]
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        return _interpreted, _fallback(f"its manifest is unreadable ({error})"), "interpreted"
+    if source_sha != _sha256(os.path.join(folder, "kernels.py")):
+        return _interpreted, _fallback("they were compiled from another kernels.py"), "interpreted"
+    main = COMPILED_MODULE + _extension_suffix()
+    if main not in files:
+        built_for = ", ".join(sorted(n[len(COMPILED_MODULE):] for n in files
+                                     if n.startswith(COMPILED_MODULE + ".")))
+        return _interpreted, _fallback(f"they were built for {built_for or 'another Python'}, "
+                                       f"this is {sys.implementation.cache_tag}"), "interpreted"
+    suffix = _extension_suffix()
+    for name, sha in sorted(files.items()):
+        if not name.endswith(suffix):
+            continue
+        path = os.path.join(folder, name)
+        if not os.path.exists(path):
+            return _interpreted, _fallback(f"{name} is missing"), "interpreted"
+        if _sha256(path) != sha:
+            return _interpreted, _fallback(f"{name} is damaged (hash mismatch)"), "interpreted"
+    try:
+        module = _import_compiled(folder, main)
+    except ImportError as error:
+        return _interpreted, _fallback(f"{main} does not load ({error})"), "interpreted"
+    return module, "", f"compiled {files[main][:16]}"
+
+
+def _import_compiled(folder: str, filename: str) -> ModuleType:
+    name = f"{__package__}.{COMPILED_MODULE}"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, os.path.join(folder, filename))
+    if spec is None or spec.loader is None:
+        raise ImportError(f"no loader for {filename}")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[name]
+        raise
+    return module
+
+
+def _fallback(reason: str) -> str:
+    return f"compiled kernels not used, running the interpreted ones: {reason}"
+
+
+KERNELS, NOTE, IDENTITY = load_kernels(os.path.dirname(os.path.abspath(__file__)))
+#: True when :data:`KERNELS` is the compiled copy.
+COMPILED = KERNELS is not _interpreted

@@ -1,0 +1,95 @@
+"""Sampled-data timing shared by both controllers: the rig's sample period and the sample clock.
+
+The rig's controllers run at :data:`SAMPLE_PERIOD` (Sec. 5 of the paper: every
+5e-4 s); it is the default of every controller's ``sample_period``, of the
+SSP systems' communication step and of the tools that sample results.
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["SAMPLE_PERIOD", "SampleClock"]
+
+#: The rig's controller sample period, s.
+SAMPLE_PERIOD = 5e-4
+
+
+def _as_number(value) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+class SampleClock:
+    """Integer sample counter of a sampled-data controller over fixed steps.
+
+    A controller that is stepped with a communication step h samples every
+    n = sample_period / h steps (n an integer): the step ending at
+    t0 + k h is a sample instant when k is a multiple of n. Steps are
+    counted with integers, so there is no floating-point drift. Used by both
+    controller FMUs (RPBC and IJ-SMC).
+
+    Parameters
+    ----------
+    sample_period : float
+        Controller sample period, s (> 0).
+
+    Raises
+    ------
+    ValueError
+        If ``sample_period`` is not a positive finite number.
+    """
+
+    def __init__(self, sample_period: float) -> None:
+        number = _as_number(sample_period)
+        if not (math.isfinite(number) and number > 0.0):
+            raise ValueError(
+                f"parameter sample_period must be a positive finite number; got {sample_period!r}")
+        self.sample_period = number
+        self._step: float | None = None
+        self._steps_per_sample = 0
+        self._count = 0
+
+    def reset(self) -> None:
+        """Restart counting (the next step is the first after a sample)."""
+        self._step, self._steps_per_sample, self._count = None, 0, 0
+
+    def steps_per_sample(self, step: float) -> int:
+        """Return n = sample_period / step, which must be a positive integer.
+
+        Raises
+        ------
+        ValueError
+            Naming both values if sample_period is not an integer multiple of
+            ``step`` (relative tolerance 1e-9).
+        """
+        ratio = self.sample_period / step
+        nearest = round(ratio)
+        if nearest < 1 or not math.isclose(ratio, nearest, rel_tol=1e-9):
+            raise ValueError(
+                f"sample_period = {self.sample_period!r} s must be an integer multiple of the "
+                f"communication step size {step!r} s")
+        return int(nearest)
+
+    def tick(self, step: float) -> bool:
+        """Count one communication step of length ``step``; True if it ends on a sample.
+
+        Raises
+        ------
+        ValueError
+            If the step does not divide the sample period, or differs from the
+            first step (the count assumes a fixed step).
+        """
+        if self._step is None:
+            self._steps_per_sample = self.steps_per_sample(step)
+            self._step = step
+        elif not math.isclose(step, self._step, rel_tol=1e-9):
+            raise ValueError(f"communication step size changed from {self._step!r} s to "
+                             f"{step!r} s; a sampled controller needs a fixed step")
+        self._count += 1
+        if self._count == self._steps_per_sample:
+            self._count = 0
+            return True
+        return False
