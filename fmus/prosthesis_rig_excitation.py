@@ -38,6 +38,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from prosthesis_rig_bundle import use_bundled_modules
+
+use_bundled_modules(__file__)  # before any other import of this project (see there)
+
 from prosthesis_rig_fmi import RigSlave, Var
 
 __all__ = ["ExcitationFmu", "multisine_table", "chirp", "prbs_bits"]

@@ -411,8 +411,9 @@ def source_stamp(paths: Iterable[str]) -> str:
 
 
 def _package_files(package_dir: str) -> list[str]:
+    # the sources, and the manifest that binds the compiled kernels to them (by hash)
     return [os.path.join(package_dir, name) for name in os.listdir(package_dir)
-            if name.endswith(".py")]
+            if name.endswith(".py") or name == "kernels_compiled.json"]
 
 
 def loaded_stamp() -> str:
@@ -536,6 +537,12 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self.failure = ""                # why the FMU failed, once it has
         # At instantiation FMI has no other way to refuse than a failing call.
         self._guarded(lambda: _check_stamp(self.resources), "instantiation")
+        if self.resources and "kernels" not in _STAMP_CACHE:  # once per process
+            from components import kernel_loader
+
+            _STAMP_CACHE["kernels"] = kernel_loader.IDENTITY
+            if kernel_loader.NOTE:
+                self.log(kernel_loader.NOTE.replace("%", "%%"), _pythonfmu()[1].Fmi2Status.warning)
 
     # -- registration -------------------------------------------------------
     def _register_table(self) -> None:

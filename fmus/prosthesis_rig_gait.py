@@ -9,6 +9,10 @@ the reference at the start time.  ``profile`` names a user's CSV cycle
 the working directory); empty means the built-in normal walk.
 """
 
+from prosthesis_rig_bundle import use_bundled_modules
+
+use_bundled_modules(__file__)  # before any other import of this project (see there)
+
 from prosthesis_rig_fmi import RigSlave, Var
 
 from components.gait import (NORMAL_WALK, GaitParameters, GaitReference, GaitSample,

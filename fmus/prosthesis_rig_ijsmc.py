@@ -9,6 +9,10 @@ divided by n = 2 pi / 12.7 mm; J1, b1, lambda1 unchanged): see
 Sampled data and timing: see ``prosthesis_rig_controller``.
 """
 
+from prosthesis_rig_bundle import use_bundled_modules
+
+use_bundled_modules(__file__)  # before any other import of this project (see there)
+
 from prosthesis_rig_controller import (SampledController, held_output, measured_inputs,
                                        reference_inputs, sample_period_parameter)
 from prosthesis_rig_fmi import Var

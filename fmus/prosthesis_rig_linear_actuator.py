@@ -5,6 +5,10 @@ Defaults: the ideal hip drive, K_a1 = 321.5 N/V, +-8 V
 (``research/parameters.md`` section 8).
 """
 
+from prosthesis_rig_bundle import use_bundled_modules
+
+use_bundled_modules(__file__)  # before any other import of this project (see there)
+
 from prosthesis_rig_actuator import LINEAR_UNITS, ActuatorSlave, actuator_variables
 
 from components.actuator import HIP_DRIVE

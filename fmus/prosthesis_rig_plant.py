@@ -10,6 +10,10 @@ of the state), so every output declares ``dependencies=""``.
 
 import math
 
+from prosthesis_rig_bundle import use_bundled_modules
+
+use_bundled_modules(__file__)  # before any other import of this project (see there)
+
 from prosthesis_rig_fmi import RigSlave, Var
 
 from components.parameters import NOMINAL_PLANT, PlantParameters

@@ -7,6 +7,10 @@ Defaults: the ideal thigh drive, K_a2 = 18.85 N*m/V, +-10 V
 ``backlash`` and ``drive_inertia`` are set.
 """
 
+from prosthesis_rig_bundle import use_bundled_modules
+
+use_bundled_modules(__file__)  # before any other import of this project (see there)
+
 from prosthesis_rig_actuator import ROTARY_UNITS, ActuatorSlave, actuator_variables
 
 from components.actuator import THIGH_DRIVE

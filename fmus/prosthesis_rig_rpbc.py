@@ -4,6 +4,10 @@ Sampled data and timing: see ``prosthesis_rig_controller``; the voltage computed
 from the state sampled at t_k drives the plant over [t_k, t_k+1).
 """
 
+from prosthesis_rig_bundle import use_bundled_modules
+
+use_bundled_modules(__file__)  # before any other import of this project (see there)
+
 from prosthesis_rig_controller import (SampledController, held_output, measured_inputs,
                                        reference_inputs, sample_period_parameter)
 from prosthesis_rig_fmi import Var

@@ -9,9 +9,12 @@ one, :func:`build_fmu` writes ``<MODEL_NAME>.fmu`` containing
   dependencies: see ``prosthesis_rig_fmi.model_description_xml``);
 * ``binaries/<platform>/<MODEL_NAME>.so|.dll``: pythonfmu's native wrapper;
 * ``resources/``: the script, the non-FMU modules of ``fmus/`` (the adapter
-  base), the whole ``components`` package, pythonfmu's Python package,
+  base), the whole ``components`` package (with ``components/kernels.py``
+  compiled by mypyc for the building Python where a C compiler works, see
+  :func:`compile_kernels`), pythonfmu's Python package,
   ``slavemodule.txt`` (the module pythonfmu imports), ``build_stamp.txt``
-  (the runtime compatibility stamp of ``components`` + adapter base) and
+  (the runtime compatibility stamp of ``components``, the compiled kernels'
+  manifest and the adapter base) and
   ``source_hash.txt`` (everything the FMU was built from, for staleness checks).
 
 The archive is deterministic: sorted members, fixed time stamps and a GUID
@@ -23,11 +26,17 @@ importing the script to read its class attributes.
 from __future__ import annotations
 
 import hashlib
+import importlib.machinery
 import importlib.util
+import json
+import os
+import shutil
+import subprocess
 import sys
+import tempfile
 import uuid
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .zipfiles import write_deterministic_zip
@@ -40,6 +49,8 @@ __all__ = [
     "build_fmu",
     "build_all",
     "is_stale",
+    "CompiledKernels",
+    "compile_kernels",
 ]
 
 _PACKAGE_DIR = Path(__file__).resolve().parent.parent
@@ -159,6 +170,140 @@ def _resource_members(script: Path, helpers: list[Path], components_dir: Path) -
     return members
 
 
+@dataclass(frozen=True)
+class CompiledKernels:
+    """The compiled copy of ``components/kernels.py`` for this Python, or why there is none.
+
+    Attributes
+    ----------
+    members : dict of str to bytes
+        File name (in ``components/``) -> content: the mypyc extension modules
+        and their manifest; empty when the kernels stay interpreted.
+    manifest : Path or None
+        The manifest on disk (its parent folder is named ``components``, as in
+        an FMU, so that it enters the build stamp the way the FMU hashes it).
+    note : str
+        '' when compiled, else one line saying why not and how to get the fast build.
+    """
+
+    members: dict[str, bytes] = field(default_factory=dict)
+    manifest: Path | None = None
+    note: str = ""
+
+
+_COMPILED_MODULE = "kernels_compiled"      # components.kernel_loader.COMPILED_MODULE
+_KERNEL_MANIFEST = "kernels_compiled.json"  # components.kernel_loader.MANIFEST
+_KERNELS_MEMO: dict[tuple, CompiledKernels] = {}
+_REPORTED_NOTES: set[str] = set()
+
+
+def _kernel_cache_dir() -> Path:
+    """Where compiled kernels are kept between builds (one folder per source and Python)."""
+    return default_fmu_dir().parent / "kernels"
+
+
+def _compiler_tag() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return f"mypyc {version('mypy')}"
+    except PackageNotFoundError:
+        return ""
+
+
+def compile_kernels(components_dir: Path | str | None = None, *, report=None) -> CompiledKernels:
+    """Compile ``components/kernels.py`` with mypyc for the running Python (cached).
+
+    mypyc (from the ``mypy`` package, a dependency) turns the typed kernels
+    into C unchanged, so the compiled copy computes what the source computes;
+    the result is kept under ``build/kernels/<source hash>-<python tag>`` and
+    reused while ``kernels.py``, the Python and mypy stay the same.
+
+    Parameters
+    ----------
+    components_dir : path, optional
+        The ``components`` package; None means this project's.
+    report : callable, optional
+        Receives the one-line note when the kernels stay interpreted (once per
+        process); None prints it to stderr.
+
+    Returns
+    -------
+    CompiledKernels
+        Empty members and a note when mypy is missing or the C compiler fails
+        (e.g. none installed, or ``CC=/bin/false``): the FMUs then run the
+        interpreted kernels.
+    """
+    source = Path(components_dir or _COMPONENTS_DIR) / "kernels.py"
+    data = source.read_bytes()
+    source_sha = hashlib.sha256(data).hexdigest()
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    key = (source_sha, suffix, _compiler_tag(), os.environ.get("CC", ""))
+    if key not in _KERNELS_MEMO:
+        _KERNELS_MEMO[key] = _cached_or_compiled(data, source_sha, suffix)
+    result = _KERNELS_MEMO[key]
+    if result.note and result.note not in _REPORTED_NOTES:
+        _REPORTED_NOTES.add(result.note)
+        (report or (lambda line: print(line, file=sys.stderr)))(result.note)
+    return result
+
+
+def _interpreted(reason: str) -> CompiledKernels:
+    return CompiledKernels(note=f"cosim build: the FMUs run the interpreted kernels ({reason}); "
+                                f"for the fast build install a C compiler (e.g. apt-get install "
+                                f"gcc) and run `cosim build --force`")
+
+
+def _cached_or_compiled(data: bytes, source_sha: str, suffix: str) -> CompiledKernels:
+    tag = _compiler_tag()
+    if not tag:
+        return _interpreted("mypy, which provides mypyc, is not installed")
+    folder = _kernel_cache_dir() / f"{source_sha[:16]}-{sys.implementation.cache_tag}" / "components"
+    manifest = folder / _KERNEL_MANIFEST
+    if not manifest.exists():
+        with tempfile.TemporaryDirectory(prefix="cosim-kernels-") as tmp:
+            built, reason = _run_mypyc(Path(tmp), data, suffix)
+            if reason:
+                return _interpreted(reason)
+            files = {path.name: hashlib.sha256(path.read_bytes()).hexdigest() for path in built}
+            (Path(tmp) / "components" / _KERNEL_MANIFEST).write_text(json.dumps(
+                {"source_sha256": source_sha, "python": sys.implementation.cache_tag,
+                 "compiler": tag, "files": files}, indent=1, sort_keys=True) + "\n")
+            staged = Path(tmp) / "staged" / "components"
+            staged.mkdir(parents=True)
+            for path in built + [Path(tmp) / "components" / _KERNEL_MANIFEST]:
+                shutil.copy2(path, staged / path.name)
+            folder.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                os.replace(staged, folder)  # atomic: parallel builds never see half a folder
+            except OSError:
+                if not manifest.exists():
+                    raise
+    names = json.loads(manifest.read_text())["files"]
+    members = {name: (folder / name).read_bytes() for name in sorted(names)}
+    members[_KERNEL_MANIFEST] = manifest.read_bytes()
+    return CompiledKernels(members, manifest)
+
+
+def _run_mypyc(tmp: Path, data: bytes, suffix: str) -> tuple[list[Path], str]:
+    """Compile ``data`` as ``components.kernels_compiled`` in ``tmp``; (files, '' or why not)."""
+    package = tmp / "components"
+    package.mkdir()
+    (package / "__init__.py").write_bytes(b"")
+    (package / f"{_COMPILED_MODULE}.py").write_bytes(data)
+    env = dict(os.environ, CFLAGS=(os.environ.get("CFLAGS", "") + " -g0").strip())
+    try:
+        run = subprocess.run([sys.executable, "-m", "mypyc", f"components/{_COMPILED_MODULE}.py"],
+                             cwd=tmp, env=env, capture_output=True, text=True)
+    except OSError as error:
+        return [], f"mypyc could not start: {error}"
+    built = sorted(package.glob(f"{_COMPILED_MODULE}*{suffix}"))
+    if run.returncode != 0 or not built:
+        lines = [line for line in (run.stderr + run.stdout).splitlines() if line.strip()]
+        return [], "mypyc failed: " + (lines[-1].strip() if lines else f"exit {run.returncode}")
+    return built, ""
+
+
 def _binary_members(model_name: str) -> dict[str, bytes]:
     binaries = _pythonfmu_dir() / "resources" / "binaries"
     members = {}
@@ -188,8 +333,13 @@ def _members_for(source: FmuSource, components_dir: Path) -> dict[str, bytes]:
     scripts = {s.script for s in find_fmu_sources(folder)}
     helpers = [p for p in _helper_modules(folder, scripts) if p.stem != _ADAPTER_MODULE]
     members = _resource_members(source.script, helpers + [adapter_file], components_dir)
+    kernels = compile_kernels(components_dir)
+    for name, data in kernels.members.items():
+        members[f"resources/components/{name}"] = data
     members.update(_binary_members(source.model_name))
     stamp_files = [str(p) for p in sorted(components_dir.glob("*.py"))] + [str(adapter_file)]
+    if kernels.manifest is not None:
+        stamp_files.append(str(kernels.manifest))
     members[f"resources/{adapter.BUILD_STAMP_FILE}"] = adapter.source_stamp(stamp_files).encode()
     source_hash = _hash_members(members)
     members["resources/source_hash.txt"] = source_hash.encode()
