@@ -93,27 +93,40 @@ def load_kernels(folder: str) -> tuple[ModuleType, str, str]:
         if _sha256(path) != sha:
             return _interpreted, _fallback(f"{name} is damaged (hash mismatch)"), "interpreted"
     try:
-        module = _import_compiled(folder, main)
+        module = _import_compiled(folder, sorted(n for n in files if n.endswith(suffix)), main)
     except ImportError as error:
         return _interpreted, _fallback(f"{main} does not load ({error})"), "interpreted"
     return module, "", f"compiled {files[main][:16]}"
 
 
-def _import_compiled(folder: str, filename: str) -> ModuleType:
-    name = f"{__package__}.{COMPILED_MODULE}"
+def _import_compiled(folder: str, filenames: list[str], main: str) -> ModuleType:
+    """Import the compiled copy from ``folder``; mypyc's group library first.
+
+    The entry module imports its library (``kernels_compiled__mypyc``) by name
+    inside this package; loading it from its file first lets the copy load from
+    any folder, not only from this package's own.
+    """
+    package = __package__ or "components"
+    name = f"{package}.{COMPILED_MODULE}"
     if name in sys.modules:
         return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, os.path.join(folder, filename))
-    if spec is None or spec.loader is None:
-        raise ImportError(f"no loader for {filename}")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
+    added: list[str] = []
     try:
-        spec.loader.exec_module(module)
+        for filename in sorted(filenames, key=lambda n: n == main):  # the entry module last
+            module_name = f"{package}.{filename.split('.')[0]}"
+            spec = importlib.util.spec_from_file_location(module_name,
+                                                          os.path.join(folder, filename))
+            if spec is None or spec.loader is None:
+                raise ImportError(f"no loader for {filename}")
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[module_name] = module
+            added.append(module_name)
+            spec.loader.exec_module(module)
     except BaseException:
-        del sys.modules[name]
+        for module_name in added:
+            sys.modules.pop(module_name, None)
         raise
-    return module
+    return sys.modules[name]
 
 
 def _fallback(reason: str) -> str:

@@ -113,10 +113,15 @@ def _ensure_adapter_importable(folder: Path) -> None:
         spec.loader.exec_module(module)
 
 
+def _is_rig_slave(cls: type) -> bool:
+    # by name: an FMU run in this process may have loaded its own copy of the adapter base
+    return any(base.__name__ == "RigSlave" and base.__module__ == _ADAPTER_MODULE
+               for base in cls.__mro__)
+
+
 def _slave_class(module):
-    base = sys.modules[_ADAPTER_MODULE].RigSlave
     found = [obj for obj in vars(module).values()
-             if isinstance(obj, type) and issubclass(obj, base) and obj.__module__ == module.__name__
+             if isinstance(obj, type) and _is_rig_slave(obj) and obj.__module__ == module.__name__
              and getattr(obj, "MODEL_NAME", "")]
     if len(found) > 1:
         names = sorted(c.__name__ for c in found)
@@ -273,6 +278,7 @@ def _cached_or_compiled(data: bytes, source_sha: str, suffix: str) -> CompiledKe
             staged.mkdir(parents=True)
             for path in built + [Path(tmp) / "components" / _KERNEL_MANIFEST]:
                 shutil.copy2(path, staged / path.name)
+            (staged / "kernels.py").write_bytes(data)  # so that the folder loads as it is
             folder.parent.mkdir(parents=True, exist_ok=True)
             try:
                 os.replace(staged, folder)  # atomic: parallel builds never see half a folder

@@ -1,0 +1,193 @@
+"""The typed kernels compiled by mypyc compute what the interpreted source computes.
+
+The compiled copy comes from ``cosim build``'s own compile step
+(``cosim.rig.build.compile_kernels``); the inputs are trajectories of the
+components themselves (a drop onto the belt, a drive shaken through its gap, a
+reference over its ramp with perturbed measurements) with the edge cases they pass through (out of and in contact, in the gap and
+engaged, saturated).
+Then the loader's fallbacks: another Python, a missing or damaged file, a
+kernels.py changed after compiling.
+"""
+
+import json
+import math
+import shutil
+
+import pytest
+
+from components import kernel_loader, kernels
+from components.actuator import THIGH_DRIVE_BACKLASH, Actuator
+from components.gait import GaitReference
+from components.ijsmc import IjsmcParameters
+from components.parameters import NOMINAL_PLANT
+from components.plant import PlantIntegrator, initial_state
+from components.rpbc import RpbcParameters
+
+
+@pytest.fixture(scope="module")
+def compiled_folder():
+    from cosim.rig.build import compile_kernels
+
+    result = compile_kernels()
+    if result.manifest is None:
+        pytest.skip(f"no compiled kernels on this machine: {result.note}")
+    return result.manifest.parent
+
+
+@pytest.fixture(scope="module")
+def compiled(compiled_folder):
+    module, note, identity = kernel_loader.load_kernels(str(compiled_folder))
+    assert note == "" and identity.startswith("compiled "), note
+    assert module.__file__.endswith(".so")
+    return module
+
+
+def _plant_calls():
+    """Plant states along a drop onto the belt with a pushing hip, and the step inputs."""
+    integrator = PlantIntegrator(NOMINAL_PLANT)
+    x, calls = initial_state(NOMINAL_PLANT), []
+    for k in range(1200):
+        u = (800.0 + 400.0 * math.sin(0.01 * k), 30.0 * math.cos(0.013 * k))
+        calls.append((x, u))
+        x = integrator.step(x, u, 5e-4)
+    return integrator.constants.kernel, calls
+
+
+def test_plant_kernels_compiled_equal_interpreted_bit_for_bit(compiled):
+    constants, calls = _plant_calls()
+    assert any(kernels.plant_outputs(constants, *x)[3] for x, _ in calls), "never in contact"
+    for x, (f1, tau2) in calls:
+        for function, args in ((("plant_advance"), (*x, f1, tau2, 5e-4, 2)),
+                               (("plant_accelerations"), (*x, f1, tau2, True)),
+                               (("plant_outputs"), x)):
+            expected = getattr(kernels, function)(constants, *args)
+            assert getattr(compiled, function)(constants, *args) == expected, (function, x)
+
+
+def test_drive_kernel_compiled_equals_interpreted_in_and_out_of_the_gap(compiled):
+    p = THIGH_DRIVE_BACKLASH
+    drive = Actuator(p)
+    drive.reset(1.2, 0.0)
+    for k in range(400):
+        x_load, v_load = 1.2 + 0.02 * math.sin(0.05 * k), 0.4 * math.cos(0.05 * k)
+        args = (drive._x_drive, drive._v_drive, 10, 5e-4, p.gain * 3.0 * math.sin(0.07 * k),
+                x_load, v_load, 0.5 * p.backlash, p.mesh_stiffness, p.mesh_damping, 0.1,
+                1.0 / p.drive_inertia, 0.05 * (k % 2))
+        assert compiled.drive_integrate(*args) == kernels.drive_integrate(*args)
+        drive.step(3.0 * math.sin(0.07 * k), x_load, v_load, 5e-4)
+
+
+def test_gait_and_controller_kernels_compiled_equal_interpreted(compiled):
+    gait = GaitReference()
+    rpbc = RpbcParameters().kernel
+    hip, thigh = IjsmcParameters().hip_channel(), IjsmcParameters().thigh_channel()
+    for k in range(500):
+        t = -0.1 + 0.0137 * k
+        gait.evaluate(t)
+        args = (t, *gait._scalar_constants)
+        assert compiled.gait_sample(*args) == kernels.gait_sample(*args)
+        ref = kernels.gait_sample(t, *gait._scalar_constants)
+        q = (ref[0] + 0.01 * math.sin(k), ref[3] - 0.05 * math.cos(k), 0.4 * (1 + math.sin(t)))
+        qd = (ref[1] + math.sin(3 * k), ref[4] + 2 * math.cos(k), -3.0 + k % 7, 800.0 * (k % 3))
+        law = (ref[0], ref[3], ref[1], ref[4], ref[2], ref[5], *q, *qd, 0.3 * k)
+        assert compiled.rpbc_law(rpbc, *law) == kernels.rpbc_law(rpbc, *law)
+        for ch, i in ((hip, 0), (thigh, 3)):
+            smc = (ch.J, ch.b, ch.k, ch.eta, ch.lambda_, ch.phi, ch.u_max, ref[i], ref[i + 1],
+                   ref[i + 2], q[i // 3] + 0.1 * math.sin(k), qd[i // 3])
+            assert compiled.smc_law(*smc) == kernels.smc_law(*smc)
+
+
+def _copy(compiled_folder, tmp_path):
+    folder = tmp_path / "components"
+    shutil.copytree(compiled_folder, folder)
+    return folder
+
+
+def _library(folder):
+    return next(p for p in folder.iterdir() if p.name.endswith(".so") and "__mypyc" in p.name)
+
+
+@pytest.mark.parametrize("spoil, reason", [
+    (lambda f: _library(f).write_bytes(_library(f).read_bytes()[:1000]), "is damaged"),
+    (lambda f: _library(f).unlink(), "is missing"),
+    (lambda f: (f / "kernels.py").write_text((f / "kernels.py").read_text() + "\n# edited\n"),
+     "compiled from another kernels.py"),
+    (lambda f: (f / kernel_loader.MANIFEST).write_text(json.dumps(dict(
+        json.loads((f / kernel_loader.MANIFEST).read_text()),
+        files={"kernels_compiled.cpython-399-x86_64-linux-gnu.so": "0" * 64}))),
+     "built for .cpython-399-x86_64-linux-gnu.so"),
+    (lambda f: (f / kernel_loader.MANIFEST).write_text("{"), "manifest is unreadable"),
+])
+def test_loader_falls_back_to_the_source_with_one_line_saying_why(compiled_folder, tmp_path,
+                                                                 spoil, reason):
+    folder = _copy(compiled_folder, tmp_path)
+    spoil(folder)
+    module, note, identity = kernel_loader.load_kernels(str(folder))
+    assert module is kernels and identity == "interpreted"
+    assert note.startswith("compiled kernels not used, running the interpreted ones: ")
+    assert reason in note and "\n" not in note
+
+
+def test_loader_without_a_manifest_runs_the_source_silently(tmp_path):
+    shutil.copy(kernels.__file__, tmp_path / "kernels.py")
+    assert kernel_loader.load_kernels(str(tmp_path)) == (kernels, "", "interpreted")
+
+
+SCENARIOS = ("rpbc_nominal", "rpbc_offnominal", "rpbc_backlash",
+             "smc_nominal", "smc_offnominal", "smc_backlash")
+
+
+def _equal_within(a: str, b: str, rel: float) -> bool:
+    try:
+        x, y = float(a), float(b)
+    except ValueError:
+        return a == b
+    return x == y or abs(x - y) <= rel * max(abs(x), abs(y))
+
+
+@pytest.mark.slow
+def test_compiled_build_equals_interpreted_build_on_every_archive(compiled_folder, tmp_path,
+                                                                  monkeypatch):
+    """Both builds of all six archives, 0.5 s each: CSVs equal to 1e-12 relative.
+
+    The interpreted build is made as on a machine without a C compiler (an empty
+    kernel cache and CC=/bin/false): it must succeed, say so in one line, and
+    carry no compiled kernels.
+    """
+    import csv
+    import subprocess
+    import sys
+    import zipfile
+
+    from cosim.rig import build, systems
+
+    compiled = build.build_all(tmp_path / "compiled", report=None)
+    notes = []
+    monkeypatch.setattr(build, "_kernel_cache_dir", lambda: tmp_path / "empty-cache")
+    monkeypatch.setenv("CC", "/bin/false")
+    assert build.compile_kernels(report=notes.append).manifest is None
+    interpreted = build.build_all(tmp_path / "interpreted", report=None)
+    assert len(notes) == 1 and "interpreted kernels" in notes[0] and "C compiler" in notes[0]
+    for fmus, expect in ((compiled, True), (interpreted, False)):
+        for fmu in fmus:
+            names = zipfile.ZipFile(fmu).namelist()
+            assert any("kernels_compiled" in n for n in names) == expect, fmu
+    runs = {}
+    for kind, fmus in (("compiled", compiled), ("interpreted", interpreted)):
+        for name in SCENARIOS:
+            archive = systems.package(tmp_path / kind / f"{name}.ssp", fmus, report=None)
+            out = tmp_path / "out" / kind / name
+            runs[kind, name] = (out / f"{name}.csv", subprocess.Popen(
+                [sys.executable, "-m", "cosim.cli", "run", str(archive), "--stop-time", "0.5",
+                 "--output-dir", str(out), "--quiet"], stderr=subprocess.PIPE, text=True))
+    for (kind, name), (_, process) in runs.items():
+        _, err = process.communicate(timeout=600)
+        assert process.returncode == 0, f"{kind} {name}: {err[-2000:]}"
+    for name in SCENARIOS:
+        fast, slow = (runs[kind, name][0].read_text() for kind in ("compiled", "interpreted"))
+        if fast == slow:
+            continue
+        rows = zip(csv.reader(fast.splitlines()), csv.reader(slow.splitlines()))
+        for line, (a, b) in enumerate(rows, start=1):
+            assert len(a) == len(b) and all(_equal_within(x, y, 1e-12) for x, y in zip(a, b)), \
+                f"{name}, line {line}: compiled {a} != interpreted {b}"
