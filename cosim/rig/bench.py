@@ -58,6 +58,8 @@ from pathlib import Path
 
 import numpy as np
 
+from components.sampling import SAMPLE_PERIOD
+
 __all__ = ["register", "run_bench", "floor_run", "stride_stats", "rss_mb",
            "peak_rss_mb", "FLOOR_ORDER", "DEFAULT_SSP"]
 
@@ -379,7 +381,7 @@ def _max_diff(a, b):
     return max((abs(a[k] - b[k]) for k in keys), default=None), len(keys)
 
 
-def run_bench(ssp=DEFAULT_SSP, *, duration=10.0, step=5e-4, repeats=3, output_dir=None,
+def run_bench(ssp=DEFAULT_SSP, *, duration=10.0, step=SAMPLE_PERIOD, repeats=3, output_dir=None,
               memory=True, fmpy=True, soak=False, soak_duration=600.0, report=print):
     """Measure everything and return the bench dict (also written as bench.json).
 
@@ -514,7 +516,8 @@ def register(subparsers):
     p.add_argument("--output-dir", type=Path, default=None,
                    help="where bench.json goes (default: results/bench)")
     p.add_argument("--duration", type=float, default=10.0, help="simulated seconds (10)")
-    p.add_argument("--step-size", type=float, default=5e-4, help="communication step (5e-4)")
+    p.add_argument("--step-size", type=float, default=SAMPLE_PERIOD,
+                   help=f"communication step ({SAMPLE_PERIOD:g})")
     p.add_argument("--repeats", type=int, default=3, help="runs per figure (3; median)")
     p.add_argument("--no-memory", action="store_true", help="skip the 10 s / 60 s memory runs")
     p.add_argument("--no-fmpy", action="store_true", help="skip the FMPy comparison")

@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from components.sampling import SAMPLE_PERIOD
+
 __all__ = [
     "TOOL_NAME",
     "MAX_ROWS",
@@ -61,7 +63,7 @@ MAX_CSV_BYTES = 1_000_000
 REL_TOL = 1e-6
 
 _DEFAULT_STOP = 1.0
-_DEFAULT_STEP = 5e-4
+_DEFAULT_STEP = SAMPLE_PERIOD
 _SIGNAL_FREQUENCY = 1.0  # Hz
 #: Input sine amplitude per unit: small enough to keep every model in its range.
 _AMPLITUDES = {"V": 2.0, "N": 50.0, "N.m": 5.0, "m": 0.01, "m/s": 0.05, "m/s2": 0.5,

@@ -87,6 +87,8 @@ from pathlib import Path
 
 import numpy as np
 
+from components.sampling import SAMPLE_PERIOD
+
 __all__ = [
     "LEAD",
     "KNEE_LOCK_DAMPING",
@@ -645,7 +647,7 @@ def simulate_channel(archive: Path | str, channel: str, signal: str, *,
         values["excitation.duration"] = float(stop_time)
     values.update(overrides or {})
     with tempfile.TemporaryDirectory(prefix="cosim-identify-run-") as tmp:
-        result = simulate(archive, stop_time=stop_time, step_size=5e-4, overrides=values,
+        result = simulate(archive, stop_time=stop_time, step_size=SAMPLE_PERIOD, overrides=values,
                           record=[spec.position, spec.velocity, spec.voltage, "plant.q3"],
                           output_dir=output_dir or tmp, keep_data=True,
                           name=f"identify_{channel}_{signal}", metrics=False)
@@ -789,7 +791,7 @@ def identify_simulated(channels: tuple[str, ...], output_dir: Path | str, *,
         if plots:
             report[channel]["plots"] = [str(p) for p in plot_channel(est, val, lin, output_dir)]
     report["source"] = {"data": "simulated rig", "estimation": "Schroeder multisine",
-                        "validation": "logarithmic chirp", "sample_time": 5e-4,
+                        "validation": "logarithmic chirp", "sample_time": SAMPLE_PERIOD,
                         "setup": f"belt_z = {BELT_CLEAR} m, knee damper {KNEE_LOCK_DAMPING} N.s/m"}
     _write_json(output_dir / "identify.json", report)
     return report

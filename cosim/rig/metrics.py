@@ -46,6 +46,8 @@ import math
 
 import numpy as np
 
+from components.sampling import SAMPLE_PERIOD
+
 __all__ = [
     "WINDOW_START", "CHATTER_SAMPLE", "CHATTER_BAND_LOW", "DEFAULT_LIMITS",
     "window_start", "window_mask", "rms", "rms_error", "chatter", "saturation_fraction",
@@ -55,7 +57,7 @@ __all__ = [
 #: Start of the metric window, s (ramp 1 s + about 2.6 strides).
 WINDOW_START = 4.0
 #: Sample interval of the chattering FFT, s (the paper's 5e-4 s controller rate).
-CHATTER_SAMPLE = 5e-4
+CHATTER_SAMPLE = SAMPLE_PERIOD
 #: Lower edge of the chattering band, Hz (upper edge: Nyquist, 1 kHz).
 CHATTER_BAND_LOW = 10.0
 #: Amplifier limits, V, used when the run does not report ``u_max``.

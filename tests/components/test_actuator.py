@@ -7,8 +7,9 @@ import pytest
 from components.actuator import (
     HIP_DRIVE, THIGH_DRIVE, THIGH_DRIVE_BACKLASH, Actuator, ActuatorParameters,
     mesh_force, penetration, saturate)
+from components.sampling import SAMPLE_PERIOD
 
-H = 5e-4  # the paper's sampling period, s
+H = SAMPLE_PERIOD  # the paper's sampling period, s
 VOLTAGES = (-25.0, -10.0, -9.999, -3.3, 0.0, 0.7, 10.0, 10.001, 40.0)
 
 

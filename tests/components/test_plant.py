@@ -12,8 +12,9 @@ from components.dynamics import (coriolis_matrix, gravity_vector, gravity_potent
 from components.kinematics import contact_jacobian, contact_point
 from components.parameters import NOMINAL_PLANT
 from components.plant import PlantIntegrator, _exact_slip, plant_outputs, plant_rhs
+from components.sampling import SAMPLE_PERIOD
 
-H = 5e-4
+H = SAMPLE_PERIOD
 CONSERVATIVE = dataclasses.replace(
     NOMINAL_PLANT, f=0.0, b=0.0, b_slide=0.0, b_flex=0.0, b_ext=0.0, knee_stop_stiffness=0.0,
     knee_stop_damping=0.0, belt_stiffness=0.0, belt_damping=0.0, belt_friction=0.0)

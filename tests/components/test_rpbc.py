@@ -16,8 +16,9 @@ from components.plant import PlantIntegrator, plant_outputs, plant_rhs
 from components.rpbc import (KNEE_ACCEL_DIFFERENCE, KNEE_ACCEL_ZERO, KneeAccelerationEstimator,
                              RpbcController, RpbcGains, RpbcParameters, actuated_mass_matrix,
                              rpbc_control, uub_radius)
+from components.sampling import SAMPLE_PERIOD
 
-SAMPLE = 5e-4
+SAMPLE = SAMPLE_PERIOD
 _W = 2.0 * math.pi * 0.87  # the paper's stride frequency
 
 #: The plant of the theory tests: the controller's model exactly (no slide
