@@ -1,22 +1,32 @@
-"""Per-call cost of the components on the closed loop's own inputs (not a test).
+"""Per-call cost of the components on the closed loop's own inputs, interpreted and compiled.
 
 Runs the RPBC topology of an archive (default ``ssp/rpbc_backlash.ssp``) for
 ``--duration`` seconds from ``components`` alone, as ``cosim.rig.monolithic`` does,
 records the arguments of every component call, then replays each call stream
-alone and prints the mean cost per call in microseconds:
+alone and prints the mean cost per call in microseconds; then it times
+``cosim.rig.monolithic.simulate_monolithic`` (the no-FMI loop) over the same
+duration. Each figure is measured twice, in two fresh processes: with the
+interpreted kernels and with the kernels compiled by ``cosim build``'s compile
+step (a ``components`` copy with the compiled files beside it, as in an FMU):
 
-    /work/main/.venv/bin/python benchmarks/components_bench.py [ssp] [--duration 2]
+    python benchmarks/components_bench.py [ssp] [--duration 2] [--kernels both]
 
 ``--save FILE`` also writes the loop's trajectory (``.npz``: time, plant state,
-drive efforts, voltages) so that two versions of the components can be compared.
+drive efforts, voltages) so that two versions of the components can be compared
+(with ``--kernels both``, ``FILE`` gets the suffix ``-interpreted`` / ``-compiled``).
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import json
 import math
+import os
+import shutil
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -24,6 +34,10 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+#: A folder holding a ``components`` copy with compiled kernels, put first on sys.path.
+_COMPONENTS_PATH = "COMPONENTS_BENCH_PATH"
+if os.environ.get(_COMPONENTS_PATH):
+    sys.path.insert(0, os.environ[_COMPONENTS_PATH])
 
 from cosim.rig.monolithic import _build, _sample, parameters_from_ssp  # noqa: E402
 
@@ -89,14 +103,15 @@ def summary(traj, h=5e-4, after=2.0):
 
 
 def _time(fn, args, star=True):
-    start = time.perf_counter()
+    """Mean CPU time per call, us (process time: less inflated by other processes' load)."""
+    start = time.process_time()
     if star:
         for a in args:
             fn(*a)
     else:
         for a in args:
             fn(a)
-    return (time.perf_counter() - start) / len(args) * 1e6
+    return (time.process_time() - start) / len(args) * 1e6
 
 
 def replay(objects, calls, repeats=3):
@@ -119,6 +134,63 @@ def replay(objects, calls, repeats=3):
     return costs
 
 
+def _measure(args) -> dict:
+    """All figures of one process (whichever kernels its ``components`` loads)."""
+    from components import kernel_loader
+    from cosim.rig.monolithic import simulate_monolithic
+
+    parameters = parameters_from_ssp(args.ssp)
+    for item in args.set:
+        name, value = item.split("=")
+        instance, variable = name.split(".")
+        parameters[instance][variable] = float(value)
+    start = time.process_time()
+    objects, calls, traj = record(parameters, args.duration)
+    loop = time.process_time() - start
+    if args.save:
+        np.savez(args.save, traj=traj)
+    steps = len(calls["gait"])
+    mono = math.inf
+    for _ in range(args.repeats):
+        start = time.process_time()
+        simulate_monolithic(parameters, stop_time=args.duration)
+        mono = min(mono, time.process_time() - start)
+    return {"kernels": kernel_loader.IDENTITY, "note": kernel_loader.NOTE,
+            "recording_loop_us_per_step": loop / steps * 1e6,
+            "monolithic_us_per_step": mono / steps * 1e6, "steps": steps,
+            "stride_figures": summary(traj), "per_call_us": replay(objects, calls, args.repeats)}
+
+
+def _compiled_components(folder: Path) -> Path:
+    """``folder/components``: this checkout's sources plus the compiled kernels."""
+    from cosim.rig.build import compile_kernels
+
+    kernels = compile_kernels(ROOT / "components")
+    if kernels.manifest is None:
+        raise SystemExit(f"components_bench: no compiled kernels: {kernels.note}")
+    target = folder / "components"
+    target.mkdir(parents=True)
+    for path in (ROOT / "components").glob("*.py"):
+        shutil.copy2(path, target / path.name)
+    for name, data in kernels.members.items():
+        (target / name).write_bytes(data)
+    return folder
+
+
+def _child(args, kind: str, path: Path | None) -> dict:
+    command = [sys.executable, __file__, args.ssp, "--duration", str(args.duration),
+               "--repeats", str(args.repeats), "--kernels", kind, "--json"]
+    command += [f"--set={item}" for item in args.set]
+    if args.save:
+        command += ["--save", str(Path(args.save).with_suffix("")) + f"-{kind}.npz"]
+    env = dict(os.environ)
+    env.pop(_COMPONENTS_PATH, None)
+    if path is not None:
+        env[_COMPONENTS_PATH] = str(path)
+    run = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
+    return json.loads(run.stdout.splitlines()[-1])
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("ssp", nargs="?", default=str(ROOT / "ssp" / "rpbc_backlash.ssp"))
@@ -127,23 +199,32 @@ def main(argv=None):
     parser.add_argument("--save", default=None, help="write the trajectory to this .npz")
     parser.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
                         help="override a parameter, e.g. plant.substep=1.25e-4")
+    parser.add_argument("--kernels", choices=("both", "interpreted", "compiled"),
+                        default="both", help="which kernels to measure (both)")
+    parser.add_argument("--json", action="store_true", help="print one JSON line (internal)")
     args = parser.parse_args(argv)
-    parameters = parameters_from_ssp(args.ssp)
-    for item in args.set:
-        name, value = item.split("=")
-        instance, variable = name.split(".")
-        parameters[instance][variable] = float(value)
-    start = time.perf_counter()
-    objects, calls, traj = record(parameters, args.duration)
-    loop = time.perf_counter() - start
-    if args.save:
-        np.savez(args.save, traj=traj)
-    steps = len(calls["gait"])
-    print(f"closed loop from components: {loop:.3f} s for {args.duration} s simulated "
-          f"({steps} steps, {loop / steps * 1e6:.1f} us per step incl. recording)")
-    print("  stride figures: " + ", ".join(f"{k} {v:.4g}" for k, v in summary(traj).items()))
-    for name, cost in replay(objects, calls, args.repeats).items():
-        print(f"  {name:20s} {cost:8.2f} us per call")
+    if args.json:
+        print(json.dumps(_measure(args)))
+        return
+    kinds = ("interpreted", "compiled") if args.kernels == "both" else (args.kernels,)
+    with tempfile.TemporaryDirectory(prefix="components-bench-") as tmp:
+        results = {kind: _child(args, kind, _compiled_components(Path(tmp))
+                                if kind == "compiled" else None) for kind in kinds}
+    steps = next(iter(results.values()))["steps"]
+    print(f"{args.ssp}, {args.duration} s simulated ({steps} steps); CPU us per call, best of "
+          f"{args.repeats}; kernels: " + ", ".join(r["kernels"] for r in results.values()))
+    print(f"  {'':26s}" + "".join(f"{kind:>13s}" for kind in kinds)
+          + ("      speed-up" if len(kinds) == 2 else ""))
+    rows = [(name, [r["per_call_us"][name] for r in results.values()])
+            for name in next(iter(results.values()))["per_call_us"]]
+    rows += [("no-FMI loop (monolithic)", [r["monolithic_us_per_step"] for r in results.values()]),
+             ("recording loop", [r["recording_loop_us_per_step"] for r in results.values()])]
+    for name, values in rows:
+        ratio = f"{values[0] / values[1]:13.1f}x" if len(values) == 2 else ""
+        print(f"  {name:26s}" + "".join(f"{v:13.2f}" for v in values) + ratio)
+    for kind, r in results.items():
+        print(f"  stride figures ({kind}): "
+              + ", ".join(f"{k} {v:.4g}" for k, v in r["stride_figures"].items()))
 
 
 if __name__ == "__main__":

@@ -63,6 +63,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 from .kernel_loader import KERNELS as K
 
@@ -178,8 +179,7 @@ THIGH_DRIVE_BACKLASH = replace(
     mesh_stiffness=5.0e4, mesh_damping=100.0)
 
 
-@dataclass(frozen=True)
-class ActuatorOutput:
+class ActuatorOutput(NamedTuple):
     """Outputs of the drive at the end of a step (or now, if ideal).
 
     Attributes

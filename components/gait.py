@@ -41,6 +41,7 @@ import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -162,8 +163,7 @@ class GaitParameters:
                 raise ValueError(f"parameter {name} must be {expected}; got {value!r}")
 
 
-@dataclass(frozen=True)
-class GaitSample:
+class GaitSample(NamedTuple):
     """The reference at one time (or arrays of times).
 
     Attributes

@@ -40,7 +40,7 @@ The arithmetic is in ``components.kernels`` (``plant_accelerations``,
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -55,8 +55,7 @@ __all__ = ["PlantConstants", "PlantOutputs", "plant_rhs", "plant_outputs", "Plan
 DEFAULT_SUBSTEP = 2.5e-4
 
 
-@dataclass(frozen=True)
-class PlantOutputs:
+class PlantOutputs(NamedTuple):
     """Outputs of the plant at one state (DESIGN.md Plant outputs besides the state).
 
     Attributes
