@@ -297,7 +297,9 @@ def _run_mypyc(tmp: Path, data: bytes, suffix: str) -> tuple[list[Path], str]:
     package.mkdir()
     (package / "__init__.py").write_bytes(b"")
     (package / f"{_COMPILED_MODULE}.py").write_bytes(data)
-    env = dict(os.environ, CFLAGS=(os.environ.get("CFLAGS", "") + " -g0").strip())
+    # the temporary folder must not enter the binaries: same sources, same bytes
+    flags = f"{os.environ.get('CFLAGS', '')} -ffile-prefix-map={tmp}=.".strip()
+    env = dict(os.environ, CFLAGS=flags)
     try:
         run = subprocess.run([sys.executable, "-m", "mypyc", f"components/{_COMPILED_MODULE}.py"],
                              cwd=tmp, env=env, capture_output=True, text=True)
@@ -305,8 +307,10 @@ def _run_mypyc(tmp: Path, data: bytes, suffix: str) -> tuple[list[Path], str]:
         return [], f"mypyc could not start: {error}"
     built = sorted(package.glob(f"{_COMPILED_MODULE}*{suffix}"))
     if run.returncode != 0 or not built:
-        lines = [line for line in (run.stderr + run.stdout).splitlines() if line.strip()]
-        return [], "mypyc failed: " + (lines[-1].strip() if lines else f"exit {run.returncode}")
+        lines = [line.strip() for line in run.stderr.splitlines() if line.strip()]
+        errors = [line for line in lines if line.lower().startswith("error")]
+        reason = (errors or lines or [f"exit status {run.returncode}"])[-1][:200]
+        return [], f"mypyc failed: {reason}"
     return built, ""
 
 
