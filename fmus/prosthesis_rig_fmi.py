@@ -57,8 +57,10 @@ This module is bundled into every FMU next to its script, together with the
 ``components`` package.  pythonfmu runs all FMUs of a process in one Python
 interpreter, so a module loaded by one FMU is seen by all: at instantiation
 each FMU compares the source stamp written into its own ``resources/`` at build
-time with the stamp of the ``components`` package and of this module actually
-loaded in the process, and refuses to run on a mismatch.
+time with the stamp of the ``components`` package (its sources and the manifest
+of its compiled kernels) and of this module actually loaded in the process, and
+refuses to run on a mismatch (``prosthesis_rig_bundle`` makes an FMU load its
+own copy when the one loaded is not another FMU's).
 """
 
 from __future__ import annotations
