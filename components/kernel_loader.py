@@ -32,7 +32,7 @@ from types import ModuleType
 from . import kernels as _interpreted
 
 __all__ = ["KERNELS", "COMPILED", "NOTE", "IDENTITY", "MANIFEST", "COMPILED_MODULE",
-           "load_kernels"]
+           "load_kernels", "manifest_stamp", "compatibility"]
 
 #: File beside ``kernels.py`` that lists the compiled copies (JSON).
 MANIFEST = "kernels_compiled.json"
@@ -133,6 +133,50 @@ def _fallback(reason: str) -> str:
     return f"compiled kernels not used, running the interpreted ones: {reason}"
 
 
-KERNELS, NOTE, IDENTITY = load_kernels(os.path.dirname(os.path.abspath(__file__)))
+_FOLDER = os.path.dirname(os.path.abspath(__file__))
+KERNELS, NOTE, IDENTITY = load_kernels(_FOLDER)
 #: True when :data:`KERNELS` is the compiled copy.
 COMPILED = KERNELS is not _interpreted
+
+
+def manifest_stamp(manifest: bytes | None) -> str:
+    """The build stamp's word for the compiled kernels: ``compiled-<sha>`` or ``interpreted``."""
+    if manifest is None:
+        return "interpreted"
+    return "compiled-" + hashlib.sha256(manifest).hexdigest()[:16]
+
+
+def _running_stamp() -> str:
+    if not COMPILED:
+        return "interpreted"
+    with open(os.path.join(_FOLDER, MANIFEST), "rb") as handle:
+        return manifest_stamp(handle.read())
+
+
+def compatibility(expected: str) -> tuple[str, str]:
+    """Whether code built with kernels ``expected`` may run on the kernels running here.
+
+    Parameters
+    ----------
+    expected : str
+        A :func:`manifest_stamp` recorded at build time.
+
+    Returns
+    -------
+    (error, note) : tuple of str
+        ``error`` is non-empty when two different compiled copies would meet
+        (refuse); ``note`` is non-empty when compiled kernels were expected but
+        the interpreted ones run (one line saying why).
+    """
+    running = _RUNNING
+    if expected == running or not expected.startswith("compiled-"):
+        return "", ""
+    if running != "interpreted":
+        return (f"this FMU was built with compiled kernels {expected}, but kernels {running} "
+                f"are already running in this process (components from {_FOLDER}); rebuild "
+                f"the FMUs with one build or run them in separate processes"), ""
+    return "", NOTE or _fallback(f"components were already loaded in this process from "
+                                 f"{_FOLDER}")
+
+
+_RUNNING = _running_stamp()  # read now: an FMU's folder may be deleted while its code runs

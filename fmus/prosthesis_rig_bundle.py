@@ -9,11 +9,12 @@ pythonfmu runs every FMU of a process in one interpreter with one
 project's ``components`` (and helper modules) from a source checkout before it
 instantiates an FMU; the FMU would then run that copy, interpreted, instead of
 the one it carries (with its compiled kernels). So at every instantiation the
-script drops from ``sys.modules`` each module it bundles, and ``components``,
-unless the copy loaded is another FMU's (a live ``resources/`` folder with a
-build stamp): the import that follows loads its own. Two FMUs in one process
-therefore share the first one's copy, and the build stamp check of the adapter
-base refuses an FMU built from other sources (or other compiled kernels).
+script drops from ``sys.modules`` the modules it bundles and ``components``,
+all of them, unless every copy loaded is an FMU's (in a live ``resources/``
+folder with a build stamp): the imports that follow load its own. Two FMUs in
+one process therefore share the first one's copy, and the build stamp check of
+the adapter base refuses an FMU built from other sources (or other compiled
+kernels).
 """
 
 from __future__ import annotations
@@ -48,8 +49,11 @@ def use_bundled_modules(script: str) -> None:
     if not os.path.exists(os.path.join(resources, _STAMP)):
         return
     bundled = {name[:-3] for name in os.listdir(resources) if name.endswith(".py")}
-    for name, module in list(sys.modules.items()):
-        top = name.partition(".")[0]
-        if (top == "components" or name in bundled) and name != __name__ \
-                and not _in_live_fmu(getattr(module, "__file__", None)):
+    script = os.path.abspath(script)
+    ours = [name for name, module in sys.modules.items()
+            if (name.partition(".")[0] == "components" or name in bundled) and name != __name__
+            and getattr(module, "__file__", None) != script]  # not the script being executed
+    # all or nothing: the adapter base caches the stamp of the components it saw
+    if not all(_in_live_fmu(getattr(sys.modules[name], "__file__", None)) for name in ours):
+        for name in ours:
             del sys.modules[name]

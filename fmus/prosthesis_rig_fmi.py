@@ -57,10 +57,10 @@ This module is bundled into every FMU next to its script, together with the
 ``components`` package.  pythonfmu runs all FMUs of a process in one Python
 interpreter, so a module loaded by one FMU is seen by all: at instantiation
 each FMU compares the source stamp written into its own ``resources/`` at build
-time with the stamp of the ``components`` package (its sources and the manifest
-of its compiled kernels) and of this module actually loaded in the process, and
-refuses to run on a mismatch (``prosthesis_rig_bundle`` makes an FMU load its
-own copy when the one loaded is not another FMU's).
+time with the stamp of the ``components`` package and of this module actually
+loaded in the process, and refuses to run on a mismatch; the stamp's second
+word names the compiled kernels built in, which must not differ from compiled
+kernels already running (``components.kernel_loader.compatibility``).
 """
 
 from __future__ import annotations
@@ -413,9 +413,8 @@ def source_stamp(paths: Iterable[str]) -> str:
 
 
 def _package_files(package_dir: str) -> list[str]:
-    # the sources, and the manifest that binds the compiled kernels to them (by hash)
     return [os.path.join(package_dir, name) for name in os.listdir(package_dir)
-            if name.endswith(".py") or name == "kernels_compiled.json"]
+            if name.endswith(".py")]
 
 
 def loaded_stamp() -> str:
@@ -429,14 +428,15 @@ def loaded_stamp() -> str:
 _STAMP_CACHE: dict[str, str] = {}
 
 
-def _check_stamp(resources: str | None) -> None:
+def _check_stamp(resources: str | None) -> str:
+    """Refuse other sources or other compiled kernels; return a note to log, or ''."""
     if not resources:
-        return
+        return ""
     stamp_path = os.path.join(resources, BUILD_STAMP_FILE)
     if not os.path.exists(stamp_path):
-        return
+        return ""
     with open(stamp_path, encoding="utf-8") as handle:
-        expected = handle.read().strip()
+        expected, _, kernels = handle.read().strip().partition(" ")
     if "loaded" not in _STAMP_CACHE:
         _STAMP_CACHE["loaded"] = loaded_stamp()
     actual = _STAMP_CACHE["loaded"]
@@ -448,6 +448,12 @@ def _check_stamp(resources: str | None) -> None:
             f"{actual} are already loaded in this process (components from "
             f"{os.path.dirname(components.__file__)}); rebuild the FMUs from one checkout "
             f"(cosim build) or run them in separate processes")
+    from components import kernel_loader
+
+    error, note = kernel_loader.compatibility(kernels or "interpreted")
+    if error:
+        raise RuntimeError(error)
+    return note
 
 
 # ---------------------------------------------------------------------------
@@ -538,13 +544,11 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._dirty_tunables = False
         self.failure = ""                # why the FMU failed, once it has
         # At instantiation FMI has no other way to refuse than a failing call.
-        self._guarded(lambda: _check_stamp(self.resources), "instantiation")
-        if self.resources and "kernels" not in _STAMP_CACHE:  # once per process
-            from components import kernel_loader
-
-            _STAMP_CACHE["kernels"] = kernel_loader.IDENTITY
-            if kernel_loader.NOTE:
-                self.log(kernel_loader.NOTE.replace("%", "%%"), _pythonfmu()[1].Fmi2Status.warning)
+        notes = []
+        self._guarded(lambda: notes.append(_check_stamp(self.resources)), "instantiation")
+        if notes[0] and notes[0] not in _STAMP_CACHE:  # each note once per process
+            _STAMP_CACHE[notes[0]] = "logged"
+            self.log(notes[0].replace("%", "%%"), _pythonfmu()[1].Fmi2Status.warning)
 
     # -- registration -------------------------------------------------------
     def _register_table(self) -> None:

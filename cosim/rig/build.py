@@ -13,8 +13,8 @@ one, :func:`build_fmu` writes ``<MODEL_NAME>.fmu`` containing
   compiled by mypyc for the building Python where a C compiler works, see
   :func:`compile_kernels`), pythonfmu's Python package,
   ``slavemodule.txt`` (the module pythonfmu imports), ``build_stamp.txt``
-  (the runtime compatibility stamp of ``components``, the compiled kernels'
-  manifest and the adapter base) and
+  (the runtime compatibility stamp of ``components`` and the adapter base,
+  and a word naming the compiled kernels' manifest) and
   ``source_hash.txt`` (everything the FMU was built from, for staleness checks).
 
 The archive is deterministic: sorted members, fixed time stamps and a GUID
@@ -185,8 +185,8 @@ class CompiledKernels:
         File name (in ``components/``) -> content: the mypyc extension modules
         and their manifest; empty when the kernels stay interpreted.
     manifest : Path or None
-        The manifest on disk (its parent folder is named ``components``, as in
-        an FMU, so that it enters the build stamp the way the FMU hashes it).
+        The manifest on disk, in a folder that loads as it is
+        (``components.kernel_loader.load_kernels``).
     note : str
         '' when compiled, else one line saying why not and how to get the fast build.
     """
@@ -200,6 +200,12 @@ _COMPILED_MODULE = "kernels_compiled"      # components.kernel_loader.COMPILED_M
 _KERNEL_MANIFEST = "kernels_compiled.json"  # components.kernel_loader.MANIFEST
 _KERNELS_MEMO: dict[tuple, CompiledKernels] = {}
 _REPORTED_NOTES: set[str] = set()
+
+
+def _manifest_stamp(manifest: bytes | None) -> str:
+    from components.kernel_loader import manifest_stamp
+
+    return manifest_stamp(manifest)
 
 
 def _kernel_cache_dir() -> Path:
@@ -339,7 +345,8 @@ def _members_for(source: FmuSource, components_dir: Path) -> dict[str, bytes]:
     folder = source.script.parent
     _ensure_adapter_importable(_FMUS_DIR)
     adapter = sys.modules[_ADAPTER_MODULE]
-    adapter_file = Path(adapter.__file__).resolve()
+    # the checkout's file: the module loaded may be an FMU's own copy (prosthesis_rig_bundle)
+    adapter_file = (_FMUS_DIR / f"{_ADAPTER_MODULE}.py").resolve()
     scripts = {s.script for s in find_fmu_sources(folder)}
     helpers = [p for p in _helper_modules(folder, scripts) if p.stem != _ADAPTER_MODULE]
     members = _resource_members(source.script, helpers + [adapter_file], components_dir)
@@ -348,9 +355,9 @@ def _members_for(source: FmuSource, components_dir: Path) -> dict[str, bytes]:
         members[f"resources/components/{name}"] = data
     members.update(_binary_members(source.model_name))
     stamp_files = [str(p) for p in sorted(components_dir.glob("*.py"))] + [str(adapter_file)]
-    if kernels.manifest is not None:
-        stamp_files.append(str(kernels.manifest))
-    members[f"resources/{adapter.BUILD_STAMP_FILE}"] = adapter.source_stamp(stamp_files).encode()
+    kernels_word = _manifest_stamp(kernels.members.get(_KERNEL_MANIFEST))
+    members[f"resources/{adapter.BUILD_STAMP_FILE}"] = \
+        f"{adapter.source_stamp(stamp_files)} {kernels_word}".encode()
     source_hash = _hash_members(members)
     members["resources/source_hash.txt"] = source_hash.encode()
     cls = getattr(_import_script(source.script), source.class_name)
