@@ -191,3 +191,60 @@ def test_compiled_build_equals_interpreted_build_on_every_archive(compiled_folde
         for line, (a, b) in enumerate(rows, start=1):
             assert len(a) == len(b) and all(_equal_within(x, y, 1e-12) for x, y in zip(a, b)), \
                 f"{name}, line {line}: compiled {a} != interpreted {b}"
+
+
+_HOST = """
+import json, os, sys
+import components.plant  # the host's own checkout copy, imported first (as the cosim CLI does)
+from fmpy import simulate_fmu
+messages = []
+def logger(env, name, status, category, message):
+    messages.append([int(status), message.decode()])
+simulate_fmu(sys.argv[1], stop_time=0.01, logger=logger, debug_logging=True)  # as cosim does
+import components.kernel_loader as k
+print(json.dumps({"identity": k.IDENTITY, "file": k.__file__, "messages": messages}))
+sys.stdout.flush()
+os._exit(0)
+"""
+
+
+def _run_host(fmu):
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-c", _HOST, str(fmu)], capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    return json.loads(run.stdout.splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def plant_fmu(compiled_folder, tmp_path_factory):
+    from cosim.rig.build import build_fmu, project_root
+
+    return build_fmu(project_root() / "fmus" / "prosthesis_rig_plant.py",
+                     tmp_path_factory.mktemp("plant"))
+
+
+def test_fmu_runs_its_own_compiled_kernels_in_a_host_that_imported_the_checkout(plant_fmu):
+    seen = _run_host(plant_fmu)
+    assert seen["identity"].startswith("compiled ") and "/resources/components/" in seen["file"]
+    assert not [m for m in seen["messages"] if m[0] >= 1], seen["messages"]
+
+
+def test_fmu_with_a_damaged_compiled_file_runs_interpreted_with_one_warning(plant_fmu, tmp_path):
+    import zipfile
+
+    damaged = tmp_path / "Plant.fmu"
+    with zipfile.ZipFile(plant_fmu) as source, zipfile.ZipFile(damaged, "w") as target:
+        for item in source.infolist():
+            data = source.read(item)
+            if "kernels_compiled__mypyc" in item.filename:
+                data = data[:4096]
+            target.writestr(item, data)
+    seen = _run_host(damaged)
+    assert seen["identity"] == "interpreted" and "/resources/components/" in seen["file"]
+    warnings = [m for m in seen["messages"] if m[0] >= 1]
+    assert len(warnings) == 1 and warnings[0][0] == 1, seen["messages"]  # fmi2Warning
+    assert "compiled kernels not used, running the interpreted ones" in warnings[0][1]
+    assert "is damaged" in warnings[0][1]
