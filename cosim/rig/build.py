@@ -228,7 +228,8 @@ def compile_kernels(components_dir: Path | str | None = None, *, report=None) ->
     mypyc (from the ``mypy`` package, a dependency) turns the typed kernels
     into C unchanged, so the compiled copy computes what the source computes;
     the result is kept under ``build/kernels/<source hash>-<python tag>`` and
-    reused while ``kernels.py``, the Python and mypy stay the same.
+    reused while ``kernels.py``, the Python and mypy stay the same; so is a
+    failure, while the C compiler found stays the same.
 
     Parameters
     ----------
@@ -271,10 +272,17 @@ def _cached_or_compiled(data: bytes, source_sha: str, suffix: str) -> CompiledKe
         return _interpreted("mypy, which provides mypyc, is not installed")
     folder = _kernel_cache_dir() / f"{source_sha[:16]}-{sys.implementation.cache_tag}" / "components"
     manifest = folder / _KERNEL_MANIFEST
+    # a failure is remembered for the compiler found, so that each run does not retry it
+    toolchain = json.dumps([tag, os.environ.get("CC", ""), shutil.which("cc"), shutil.which("gcc")])
+    failed = folder.parent / f"failed-{hashlib.sha256(toolchain.encode()).hexdigest()[:16]}.txt"
+    if not manifest.exists() and failed.exists():
+        return _interpreted(failed.read_text().strip())
     if not manifest.exists():
         with tempfile.TemporaryDirectory(prefix="cosim-kernels-") as tmp:
             built, reason = _run_mypyc(Path(tmp), data, suffix)
             if reason:
+                failed.parent.mkdir(parents=True, exist_ok=True)
+                failed.write_text(reason + "\n")
                 return _interpreted(reason)
             files = {path.name: hashlib.sha256(path.read_bytes()).hexdigest() for path in built}
             (Path(tmp) / "components" / _KERNEL_MANIFEST).write_text(json.dumps(
