@@ -133,12 +133,6 @@ def _fallback(reason: str) -> str:
     return f"compiled kernels not used, running the interpreted ones: {reason}"
 
 
-_FOLDER = os.path.dirname(os.path.abspath(__file__))
-KERNELS, NOTE, IDENTITY = load_kernels(_FOLDER)
-#: True when :data:`KERNELS` is the compiled copy.
-COMPILED = KERNELS is not _interpreted
-
-
 def manifest_stamp(manifest: bytes | None) -> str:
     """The build stamp's word for the compiled kernels: ``compiled-<sha>`` or ``interpreted``."""
     if manifest is None:
@@ -179,4 +173,8 @@ def compatibility(expected: str) -> tuple[str, str]:
                                  f"{_FOLDER}")
 
 
+_FOLDER = os.path.dirname(os.path.abspath(__file__))
+KERNELS, NOTE, IDENTITY = load_kernels(_FOLDER)
+#: True when :data:`KERNELS` is the compiled copy.
+COMPILED = KERNELS is not _interpreted
 _RUNNING = _running_stamp()  # read now: an FMU's folder may be deleted while its code runs
