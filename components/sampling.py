@@ -1,8 +1,9 @@
 """Sampled-data timing shared by both controllers: the rig's sample period and the sample clock.
 
 The rig's controllers run at :data:`SAMPLE_PERIOD` (Sec. 5 of the paper: every
-5e-4 s); it is the default of every controller's ``sample_period``, of the
-SSP systems' communication step and of the tools that sample results.
+5e-4 s); it is the default of every controller's ``sample_period`` and of the
+rig's tools that step or sample results (the SSP systems carry the same value
+as data, ``baseStepSize="0.0005"`` in ``ssp/*.ssd``).
 """
 
 from __future__ import annotations
