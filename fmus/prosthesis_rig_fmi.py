@@ -64,7 +64,9 @@ This module is bundled into every FMU next to its script, together with the
 interpreter, so a module loaded by one FMU is seen by all: at instantiation
 each FMU compares the source stamp written into its own ``resources/`` at build
 time with the stamp of the ``components`` package and of this module actually
-loaded in the process, and refuses to run on a mismatch.
+loaded in the process, and refuses to run on a mismatch; the stamp's second
+word names the compiled kernels built in, which must not differ from compiled
+kernels already running (``components.kernel_loader.compatibility``).
 """
 
 from __future__ import annotations
@@ -432,14 +434,15 @@ def loaded_stamp() -> str:
 _STAMP_CACHE: dict[str, str] = {}
 
 
-def _check_stamp(resources: str | None) -> None:
+def _check_stamp(resources: str | None) -> str:
+    """Refuse other sources or other compiled kernels; return a note to log, or ''."""
     if not resources:
-        return
+        return ""
     stamp_path = os.path.join(resources, BUILD_STAMP_FILE)
     if not os.path.exists(stamp_path):
-        return
+        return ""
     with open(stamp_path, encoding="utf-8") as handle:
-        expected = handle.read().strip()
+        expected, _, kernels = handle.read().strip().partition(" ")
     if "loaded" not in _STAMP_CACHE:
         _STAMP_CACHE["loaded"] = loaded_stamp()
     actual = _STAMP_CACHE["loaded"]
@@ -451,6 +454,12 @@ def _check_stamp(resources: str | None) -> None:
             f"{actual} are already loaded in this process (components from "
             f"{os.path.dirname(components.__file__)}); rebuild the FMUs from one checkout "
             f"(cosim build) or run them in separate processes")
+    from components import kernel_loader
+
+    error, note = kernel_loader.compatibility(kernels or "interpreted")
+    if error:
+        raise RuntimeError(error)
+    return note
 
 
 # ---------------------------------------------------------------------------
@@ -556,7 +565,11 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self.failure = ""                # why the FMU failed, once it has
         self._host_logger = _HostLogger.find(kwargs.get("logger"), self.instance_name)
         # At instantiation FMI has no other way to refuse than a failing call.
-        self._guarded(lambda: _check_stamp(self.resources), "instantiation")
+        notes = []
+        self._guarded(lambda: notes.append(_check_stamp(self.resources)), "instantiation")
+        if notes[0] and notes[0] not in _STAMP_CACHE:  # each note once per process
+            _STAMP_CACHE[notes[0]] = "logged"
+            self.log(notes[0].replace("%", "%%"), _pythonfmu()[1].Fmi2Status.warning)
 
     # -- registration -------------------------------------------------------
     def _register_table(self) -> None:

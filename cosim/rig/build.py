@@ -13,9 +13,12 @@ one, :func:`build_fmu` writes ``<MODEL_NAME>.fmu`` containing
   dependencies: see ``prosthesis_rig_fmi.model_description_xml``);
 * ``binaries/<platform>/<MODEL_NAME>.so|.dll``: pythonfmu's native wrapper;
 * ``resources/``: the script, the non-FMU modules of ``fmus/`` (the adapter
-  base), the whole ``components`` package, pythonfmu's Python package,
+  base), the whole ``components`` package (with ``components/kernels.py``
+  compiled by mypyc for the building Python where a C compiler works, see
+  :func:`compile_kernels`), pythonfmu's Python package,
   ``slavemodule.txt`` (the module pythonfmu imports), ``build_stamp.txt``
-  (the runtime compatibility stamp of ``components`` + adapter base) and
+  (the runtime compatibility stamp of ``components`` and the adapter base,
+  and a word naming the compiled kernels' manifest) and
   ``source_hash.txt`` (everything the FMU was built from, for staleness checks).
 
 The archive is deterministic: sorted members, fixed time stamps and a GUID
@@ -27,11 +30,17 @@ importing the script to read its class attributes.
 from __future__ import annotations
 
 import hashlib
+import importlib.machinery
 import importlib.util
+import json
+import os
+import shutil
+import subprocess
 import sys
+import tempfile
 import uuid
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .locations import locations
@@ -45,6 +54,8 @@ __all__ = [
     "build_fmu",
     "build_all",
     "is_stale",
+    "CompiledKernels",
+    "compile_kernels",
 ]
 
 _ADAPTER_MODULE = "prosthesis_rig_fmi"
@@ -112,10 +123,15 @@ def _ensure_adapter_importable(folder: Path) -> None:
         spec.loader.exec_module(module)
 
 
+def _is_rig_slave(cls: type) -> bool:
+    # by name: an FMU run in this process may have loaded its own copy of the adapter base
+    return any(base.__name__ == "RigSlave" and base.__module__ == _ADAPTER_MODULE
+               for base in cls.__mro__)
+
+
 def _slave_class(module):
-    base = sys.modules[_ADAPTER_MODULE].RigSlave
     found = [obj for obj in vars(module).values()
-             if isinstance(obj, type) and issubclass(obj, base) and obj.__module__ == module.__name__
+             if isinstance(obj, type) and _is_rig_slave(obj) and obj.__module__ == module.__name__
              and getattr(obj, "MODEL_NAME", "")]
     if len(found) > 1:
         names = sorted(c.__name__ for c in found)
@@ -169,6 +185,159 @@ def _resource_members(script: Path, helpers: list[Path], components_dir: Path) -
     return members
 
 
+@dataclass(frozen=True)
+class CompiledKernels:
+    """The compiled copy of ``components/kernels.py`` for this Python, or why there is none.
+
+    Attributes
+    ----------
+    members : dict of str to bytes
+        File name (in ``components/``) -> content: the mypyc extension modules
+        and their manifest; empty when the kernels stay interpreted.
+    manifest : Path or None
+        The manifest on disk, in a folder that loads as it is
+        (``components.kernel_loader.load_kernels``).
+    note : str
+        '' when compiled, else one line saying why not and how to get the fast build.
+    """
+
+    members: dict[str, bytes] = field(default_factory=dict)
+    manifest: Path | None = None
+    note: str = ""
+
+
+_COMPILED_MODULE = "kernels_compiled"      # components.kernel_loader.COMPILED_MODULE
+_KERNEL_MANIFEST = "kernels_compiled.json"  # components.kernel_loader.MANIFEST
+_KERNELS_MEMO: dict[tuple, CompiledKernels] = {}
+_REPORTED_NOTES: set[str] = set()
+
+
+def _manifest_stamp(manifest: bytes | None) -> str:
+    from components.kernel_loader import manifest_stamp
+
+    return manifest_stamp(manifest)
+
+
+def _kernel_cache_dir() -> Path:
+    """Where compiled kernels are kept between builds (one folder per source and Python)."""
+    return default_fmu_dir().parent / "kernels"
+
+
+def _compiler_tag() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return f"mypyc {version('mypy')}"
+    except PackageNotFoundError:
+        return ""
+
+
+def compile_kernels(components_dir: Path | str | None = None, *, report=None) -> CompiledKernels:
+    """Compile ``components/kernels.py`` with mypyc for the running Python (cached).
+
+    mypyc (from the ``mypy`` package, a dependency) turns the typed kernels
+    into C unchanged, so the compiled copy computes what the source computes;
+    the result is kept under ``build/kernels/<source hash>-<python tag>`` and
+    reused while ``kernels.py``, the Python and mypy stay the same; so is a
+    failure, while the C compiler found stays the same.
+
+    Parameters
+    ----------
+    components_dir : path, optional
+        The ``components`` package; None means this project's.
+    report : callable, optional
+        Receives the one-line note when the kernels stay interpreted (once per
+        process); None prints it to stderr.
+
+    Returns
+    -------
+    CompiledKernels
+        Empty members and a note when mypy is missing or the C compiler fails
+        (e.g. none installed, or ``CC=/bin/false``): the FMUs then run the
+        interpreted kernels.
+    """
+    source = Path(components_dir or _COMPONENTS_DIR) / "kernels.py"
+    data = source.read_bytes()
+    source_sha = hashlib.sha256(data).hexdigest()
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    key = (source_sha, suffix, _compiler_tag(), os.environ.get("CC", ""))
+    if key not in _KERNELS_MEMO:
+        _KERNELS_MEMO[key] = _cached_or_compiled(data, source_sha, suffix)
+    result = _KERNELS_MEMO[key]
+    if result.note and result.note not in _REPORTED_NOTES:
+        _REPORTED_NOTES.add(result.note)
+        (report or (lambda line: print(line, file=sys.stderr)))(result.note)
+    return result
+
+
+def _interpreted(reason: str) -> CompiledKernels:
+    return CompiledKernels(note=f"cosim build: the FMUs run the interpreted kernels ({reason}); "
+                                f"for the fast build install a C compiler (e.g. apt-get install "
+                                f"gcc) and run `cosim build --force`")
+
+
+def _cached_or_compiled(data: bytes, source_sha: str, suffix: str) -> CompiledKernels:
+    tag = _compiler_tag()
+    if not tag:
+        return _interpreted("mypy, which provides mypyc, is not installed")
+    folder = _kernel_cache_dir() / f"{source_sha[:16]}-{sys.implementation.cache_tag}" / "components"
+    manifest = folder / _KERNEL_MANIFEST
+    # a failure is remembered for the compiler found, so that each run does not retry it
+    toolchain = json.dumps([tag, os.environ.get("CC", ""), shutil.which("cc"), shutil.which("gcc")])
+    failed = folder.parent / f"failed-{hashlib.sha256(toolchain.encode()).hexdigest()[:16]}.txt"
+    if not manifest.exists() and failed.exists():
+        return _interpreted(failed.read_text().strip())
+    if not manifest.exists():
+        with tempfile.TemporaryDirectory(prefix="cosim-kernels-") as tmp:
+            built, reason = _run_mypyc(Path(tmp), data, suffix)
+            if reason:
+                failed.parent.mkdir(parents=True, exist_ok=True)
+                failed.write_text(reason + "\n")
+                return _interpreted(reason)
+            files = {path.name: hashlib.sha256(path.read_bytes()).hexdigest() for path in built}
+            (Path(tmp) / "components" / _KERNEL_MANIFEST).write_text(json.dumps(
+                {"source_sha256": source_sha, "python": sys.implementation.cache_tag,
+                 "compiler": tag, "files": files}, indent=1, sort_keys=True) + "\n")
+            staged = Path(tmp) / "staged" / "components"
+            staged.mkdir(parents=True)
+            for path in built + [Path(tmp) / "components" / _KERNEL_MANIFEST]:
+                shutil.copy2(path, staged / path.name)
+            (staged / "kernels.py").write_bytes(data)  # so that the folder loads as it is
+            folder.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                os.replace(staged, folder)  # atomic: parallel builds never see half a folder
+            except OSError:
+                if not manifest.exists():
+                    raise
+    names = json.loads(manifest.read_text())["files"]
+    members = {name: (folder / name).read_bytes() for name in sorted(names)}
+    members[_KERNEL_MANIFEST] = manifest.read_bytes()
+    return CompiledKernels(members, manifest)
+
+
+def _run_mypyc(tmp: Path, data: bytes, suffix: str) -> tuple[list[Path], str]:
+    """Compile ``data`` as ``components.kernels_compiled`` in ``tmp``; (files, '' or why not)."""
+    package = tmp / "components"
+    package.mkdir()
+    (package / "__init__.py").write_bytes(b"")
+    (package / f"{_COMPILED_MODULE}.py").write_bytes(data)
+    # the temporary folder must not enter the binaries: same sources, same bytes
+    flags = f"{os.environ.get('CFLAGS', '')} -ffile-prefix-map={tmp}=.".strip()
+    env = dict(os.environ, CFLAGS=flags)
+    try:
+        run = subprocess.run([sys.executable, "-m", "mypyc", f"components/{_COMPILED_MODULE}.py"],
+                             cwd=tmp, env=env, capture_output=True, text=True)
+    except OSError as error:
+        return [], f"mypyc could not start: {error}"
+    built = sorted(package.glob(f"{_COMPILED_MODULE}*{suffix}"))
+    if run.returncode != 0 or not built:
+        lines = [line.strip() for line in run.stderr.splitlines() if line.strip()]
+        errors = [line for line in lines if line.lower().startswith("error")]
+        reason = (errors or lines or [f"exit status {run.returncode}"])[-1][:200]
+        return [], f"mypyc failed: {reason}"
+    return built, ""
+
+
 def _binary_members(model_name: str) -> dict[str, bytes]:
     binaries = _pythonfmu_dir() / "resources" / "binaries"
     members = {}
@@ -194,13 +363,19 @@ def _members_for(source: FmuSource, components_dir: Path) -> dict[str, bytes]:
     folder = source.script.parent
     _ensure_adapter_importable(_fmus_dir())
     adapter = sys.modules[_ADAPTER_MODULE]
-    adapter_file = Path(adapter.__file__).resolve()
+    # the checkout's file: the module loaded may be an FMU's own copy (prosthesis_rig_bundle)
+    adapter_file = (_FMUS_DIR / f"{_ADAPTER_MODULE}.py").resolve()
     scripts = {s.script for s in find_fmu_sources(folder)}
     helpers = [p for p in _helper_modules(folder, scripts) if p.stem != _ADAPTER_MODULE]
     members = _resource_members(source.script, helpers + [adapter_file], components_dir)
+    kernels = compile_kernels(components_dir)
+    for name, data in kernels.members.items():
+        members[f"resources/components/{name}"] = data
     members.update(_binary_members(source.model_name))
     stamp_files = [str(p) for p in sorted(components_dir.glob("*.py"))] + [str(adapter_file)]
-    members[f"resources/{adapter.BUILD_STAMP_FILE}"] = adapter.source_stamp(stamp_files).encode()
+    kernels_word = _manifest_stamp(kernels.members.get(_KERNEL_MANIFEST))
+    members[f"resources/{adapter.BUILD_STAMP_FILE}"] = \
+        f"{adapter.source_stamp(stamp_files)} {kernels_word}".encode()
     source_hash = _hash_members(members)
     members["resources/source_hash.txt"] = source_hash.encode()
     cls = getattr(_import_script(source.script), source.class_name)

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from components.sampling import SAMPLE_PERIOD
 from cosim.errors import CosimWarning
 
 from .commands import HelpFormatter, interruptible
@@ -237,7 +238,7 @@ def identify_simulated(channels: tuple[str, ...], output_dir: Path | str, *,
         if plots:
             report[channel]["plots"] = [str(p) for p in plot_channel(est, val, lin, output_dir)]
     report["source"] = {"data": "simulated rig", "estimation": "Schroeder multisine",
-                        "validation": "logarithmic chirp", "sample_time": 5e-4,
+                        "validation": "logarithmic chirp", "sample_time": SAMPLE_PERIOD,
                         "setup": f"belt_z = {BELT_CLEAR} m, knee damper {KNEE_LOCK_DAMPING} N.s/m"}
     _write_json(output_dir / "identify.json", report)
     return report

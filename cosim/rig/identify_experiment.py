@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from components.sampling import SAMPLE_PERIOD
 from cosim.errors import CosimError
 
 from .commands import raise_if_interrupted
@@ -248,7 +249,7 @@ def simulate_channel(archive: Path | str, channel: str, signal: str, *,
     if stop_time is not None:
         values["excitation.duration"] = float(stop_time)
     values.update(overrides or {})
-    result = simulate(archive, stop_time=stop_time, step_size=5e-4, set=values,
+    result = simulate(archive, stop_time=stop_time, step_size=SAMPLE_PERIOD, set=values,
                       record=[spec.position, spec.velocity, spec.voltage, "plant.q3"],
                       output_dir=output_dir, name=f"identify_{channel}_{signal}",
                       default_analysers=False)

@@ -55,6 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.analysers import AnalysisContext, Analyser, SystemView, VariableInfo
+from components.sampling import SAMPLE_PERIOD
 
 __all__ = [
     "WINDOW_START", "CHATTER_SAMPLE", "CHATTER_SEGMENT", "CHATTER_BAND_LOW", "DEFAULT_LIMITS",
@@ -66,7 +67,7 @@ __all__ = [
 #: Start of the metric window, s (ramp 1 s + about 2.6 strides).
 WINDOW_START = 4.0
 #: Sample interval of the chattering FFT, s (the paper's 5e-4 s controller rate).
-CHATTER_SAMPLE = 5e-4
+CHATTER_SAMPLE = SAMPLE_PERIOD
 #: Longest record of one chattering FFT, s (longer windows are cut into segments).
 CHATTER_SEGMENT = 10.0
 #: Lower edge of the chattering band, Hz (upper edge: Nyquist, 1 kHz).
