@@ -256,7 +256,7 @@ def compile_kernels(components_dir: Path | str | None = None, *, report=None) ->
         (e.g. none installed, or ``CC=/bin/false``): the FMUs then run the
         interpreted kernels.
     """
-    source = Path(components_dir or _COMPONENTS_DIR) / "kernels.py"
+    source = Path(components_dir or _components_dir()) / "kernels.py"
     data = source.read_bytes()
     source_sha = hashlib.sha256(data).hexdigest()
     suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
@@ -364,7 +364,7 @@ def _members_for(source: FmuSource, components_dir: Path) -> dict[str, bytes]:
     _ensure_adapter_importable(_fmus_dir())
     adapter = sys.modules[_ADAPTER_MODULE]
     # the checkout's file: the module loaded may be an FMU's own copy (prosthesis_rig_bundle)
-    adapter_file = (_FMUS_DIR / f"{_ADAPTER_MODULE}.py").resolve()
+    adapter_file = (_fmus_dir() / f"{_ADAPTER_MODULE}.py").resolve()
     scripts = {s.script for s in find_fmu_sources(folder)}
     helpers = [p for p in _helper_modules(folder, scripts) if p.stem != _ADAPTER_MODULE]
     members = _resource_members(source.script, helpers + [adapter_file], components_dir)
