@@ -43,6 +43,7 @@ import shutil
 import signal
 import sys
 import tempfile
+import threading
 import time as _time
 import uuid
 import warnings
@@ -54,7 +55,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-from . import plugins
+from .plugins import plugins as load_plugins
 from .errors import CosimWarning, ExperimentError
 
 __all__ = ["SpecError", "RunSettings", "Parameter", "SweepSpec", "RunSpec", "SweepResult",
@@ -561,8 +562,8 @@ def _preload() -> None:
 
     Loads no FMU.
     """
-    from . import master  # noqa: F401
-    plugins.plugins()
+    from .master import simulate  # noqa: F401  (imported to warm the worker)
+    load_plugins()
 
 
 def _row(run: RunSpec, out: dict) -> dict:
@@ -741,13 +742,32 @@ def _check_retries(client) -> None:
                       CosimWarning, stacklevel=3)
 
 
+#: Warning filter handed to multiprocessing's resource tracker: when the command
+#: leaves through ``os._exit`` (see ``cosim.cli.entry_point``) or Ctrl-C kills the
+#: workers, the tracker unlinks the semaphores they left and would say so in a
+#: multi-line warning after the command's last line.
+_TRACKER_FILTER = "ignore:resource_tracker:UserWarning"
+
+
 def _local_cluster(workers: int):
     import dask
     from distributed import LocalCluster
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
-        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                            host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                            silence_logs=logging.ERROR)
+    if _TRACKER_FILTER not in sys.warnoptions:  # read when the tracker process starts
+        sys.warnoptions.append(_TRACKER_FILTER)
+    # The worker processes ignore SIGINT, inherited from here while they start:
+    # Ctrl-C in a terminal reaches the whole process group, and the command, not
+    # each worker, ends the sweep.  (A Ctrl-C during these start-up seconds is
+    # lost; the next one ends the command.)
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+            return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                silence_logs=logging.ERROR)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
 
 
 # ---------------------------------------------------------------------------

@@ -212,7 +212,7 @@ def test_report_interrupted_writes_no_report_and_exits_130(tmp_path, sig, whole_
     lines += rest.splitlines(keepends=True)
     assert proc.returncode == 130, "".join(lines)
     assert lines[-1] == f"cosim: error: interrupted by {sig}; no report written\n", lines[-1]
-    assert not any("Traceback" in line for line in lines)
+    assert not any("Traceback" in line for line in lines), "".join(lines)
     assert not (out / "report.md").exists() and not (out / "report.json").exists()
     time.sleep(1.0)
     listed = subprocess.run(["ps", "-o", "stat=,pid=,args=", "-g", str(proc.pid)],
