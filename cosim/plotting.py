@@ -9,7 +9,6 @@ Plugins may draw a better figure for systems they know (hook ``plot`` of
 
 from __future__ import annotations
 
-import csv
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,26 +35,22 @@ def read_results(csv_path) -> Results:
         The file has no header, no time column or a non-numeric cell (the
         message names the file).
     """
+    from .results import read_columns
     path = Path(csv_path)
+    units = {}
     try:
-        with path.open(newline="", encoding="utf-8") as handle:
-            header = next(csv.reader(handle), None)
-            data = np.loadtxt(handle, delimiter=",", ndmin=2) if header else None
+        columns = read_columns(path, units=units)
     except OSError as e:
         raise ValueError(f"{path}: cannot read the file ({e.strerror})") from None
     except ValueError as e:
-        raise ValueError(f"{path}: not a results CSV ({e})") from None
-    if not header or header[0].split(" [")[0] != "time" or data is None or data.size == 0:
+        raise ValueError(f"not a results CSV: {e}") from None
+    names = list(columns)
+    if not names or names[0] != "time" or len(columns["time"]) == 0:
         raise ValueError(f"{path}: not a results CSV (expected a header starting with time "
                          f"and at least one row)")
-    if data.shape[1] != len(header):
-        raise ValueError(f"{path}: {data.shape[1]} values per row for {len(header)} columns")
-    names, units = [], {}
-    for cell in header[1:]:
-        name, _, unit = cell.partition(" [")
-        names.append(name)
-        units[name] = unit.rstrip("]") if unit else ""
-    return Results(data[:, 0], {n: data[:, i + 1] for i, n in enumerate(names)}, units)
+    time = columns.pop("time")
+    numeric = {n: v for n, v in columns.items() if v.dtype != object}
+    return Results(time, numeric, {n: units[n] for n in numeric})
 
 
 def varying(results: Results) -> list[str]:

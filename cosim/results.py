@@ -188,7 +188,7 @@ def read_csv(path, types=None):
     return columns.pop(first), columns
 
 
-def read_columns(path, types=None):
+def read_columns(path, types=None, *, units=None):
     """Read a CSV with a header line of names: ``{name: array}`` in file order.
 
     The one reader of the CSV files of :class:`CsvWriter` (and of any CSV
@@ -203,6 +203,8 @@ def read_columns(path, types=None):
         ``name -> FMI type`` ("Real", "Integer", "Boolean", "String", ...):
         those columns get the dtype of :data:`DTYPES`; the others are float
         arrays, or object arrays of str for columns of text.
+    units : dict, optional
+        Filled with ``name -> unit`` from the header ("" where none is given).
 
     Raises
     ------
@@ -217,6 +219,9 @@ def read_columns(path, types=None):
             raise ValueError(f"{path}: the file is empty; expected a header "
                              "line of column names")
         names = [_strip_unit(h) for h in header]
+        if units is not None:
+            units.update((n, h.strip()[len(n) + 2:-1] if h.strip() != n else "")
+                         for n, h in zip(names, header))
         reader = csv.reader(f, quoting=csv.QUOTE_NONNUMERIC)
         rows = []
         try:
