@@ -4,8 +4,9 @@
 other command comes from a plugin (:mod:`cosim.plugins`) whose ``register(subparsers) -> None`` adds its
 parser with ``set_defaults(handler=callable(args) -> int)``.
 
-Exit codes: 0 success, 1 simulation failure (or interruption), 2 invalid
-input.  Errors are one line ``cosim: error: ...`` on stderr, with a
+Exit codes: 0 success, 1 simulation failure (an FMU failed, a time limit
+struck, results could not be written), 2 invalid input, 130 interrupted
+(SIGINT or SIGTERM; 128 + SIGINT as shells report it).  Errors are one line ``cosim: error: ...`` on stderr, with a
 traceback only under ``--debug``; warnings are one line
 ``cosim: warning: ...`` each.
 """
@@ -67,9 +68,27 @@ def register(subparsers):
                         f"converging (default: {MAX_LOOP_ITERATIONS})")
     g.add_argument("--real-time", action="store_true",
                    help="pace the run to the wall clock")
-    o = run.add_argument_group("output")
+    g.add_argument("--timeout", type=float, metavar="SECONDS",
+                   help="wall-clock limit of the whole run; the run stops "
+                        "with the rows so far and exit 1 (default: none)")
+    g.add_argument("--call-timeout", type=float, metavar="SECONDS",
+                   help="wall-clock limit of any one FMU call, e.g. a doStep "
+                        "that never returns (default: none)")
+    g.add_argument("--allow-non-finite", action="store_true",
+                   help="let NaN and infinite values from the FMUs through "
+                        "(default: the first one is an error naming the "
+                        "instance, the variable and the time)")
+    o = run.add_argument_group(
+        "output", "Results go to OUTPUT_DIR/NAME.csv and NAME.json when the "
+        "run succeeds, else to NAME.failed.csv and NAME.failed.json, so a "
+        "failed run never replaces good results; they are written under "
+        "temporary names and renamed when the run ends.  One run at a time "
+        "per folder.  Ctrl-C or SIGTERM stops after the current step (exit "
+        "130); a second one stops at once, whatever the FMU does.")
+    o.add_argument("--name", help="stem of the result files (default: the "
+                   "system's file stem)")
     o.add_argument("--output-dir", type=Path,
-                   help="default: ./results/<ssp stem>")
+                   help="default: ./results/NAME")
     o.add_argument("--record", action="append", metavar="PATTERN",
                    help="glob of instance.variable to record (repeatable); "
                         "default: all outputs")
@@ -144,7 +163,7 @@ def _handle(args, debug):
     except (OSError, ValueError) as e:
         return _error(e, debug, 2)
     except KeyboardInterrupt:
-        return _error("interrupted", debug, 1)
+        return _error("interrupted", debug, 130)
 
 
 def _error(e, debug, code):
@@ -170,7 +189,7 @@ def _run(args):
     progress = None
     if not args.quiet and sys.stderr.isatty():
         progress = _Progress()
-    out_dir = args.output_dir or Path("results") / args.ssp.stem
+    out_dir = args.output_dir or Path("results") / (args.name or args.ssp.stem)
     result = simulate(args.ssp, start_time=args.start_time,
                       stop_time=args.stop_time, duration=args.duration,
                       step_size=args.step_size, algorithm=args.algorithm,
@@ -179,15 +198,19 @@ def _run(args):
                       set=_overrides(args.set), record=args.record,
                       output_interval=args.output_interval,
                       output_dir=out_dir, progress=progress,
-                      real_time=args.real_time, report=_report)
+                      real_time=args.real_time, report=_report,
+                      name=args.name, timeout=args.timeout,
+                      call_timeout=args.call_timeout,
+                      allow_non_finite=args.allow_non_finite)
     if progress:
         progress.done()
     if args.plot and result.csv_path is not None:
         _plot(result.csv_path)
     if not result.success:
         print(f"cosim: error: {result.message} (results so far in "
-              f"{result.csv_path})", file=sys.stderr)
-        return 1
+              f"{result.csv_path}, summary {result.summary_path})",
+              file=sys.stderr)
+        return 130 if result.interrupted else 1
     if not args.quiet:
         print(f"wrote {result.csv_path} ({result.summary['rows']} rows) and "
               f"{result.summary_path}")

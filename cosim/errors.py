@@ -22,6 +22,7 @@ __all__ = [
     "ExperimentError",
     "StepError",
     "InterruptedRun",
+    "NonFiniteValue",
     "CosimWarning",
     "STATUS_LABELS",
 ]
@@ -112,3 +113,22 @@ class InterruptedRun(CosimError):
         self.signal_name = signal_name
         super().__init__(f"run interrupted by {signal_name} at t = "
                          f"{self.time!r} s")
+
+
+class NonFiniteValue(CosimError, ValueError):
+    """An FMU gave NaN or an infinite value (exchanged or recorded).
+
+    Parameters
+    ----------
+    instance, variable : str
+    time : float
+        Simulation time at which the value was read (s).
+    value : float
+    """
+
+    def __init__(self, instance, variable, time, value):
+        self.instance, self.variable = instance, variable
+        self.time, self.value = float(time), float(value)
+        super().__init__(f"{instance}: {variable} is {self.value!r} at t = "
+                         f"{self.time!r} s (--allow-non-finite lets "
+                         "non-finite values through)")

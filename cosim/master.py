@@ -21,29 +21,34 @@ import logging
 import math
 import os
 import shutil
-import signal
 import tempfile
-import threading
 import time as _time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
+from . import watchdog
 from .plugins import hooks as plugin_hooks
 from .analysers import AnalysisContext, SystemView, VariableInfo
-from .errors import CosimError, CosimWarning, ExperimentError, InterruptedRun, SspError
+from .errors import (CosimError, CosimWarning, ExperimentError, InterruptedRun,
+                     NonFiniteValue, SspError)
 from .instances import Instance, check_binary, load_model_description, read_interface
 from .plan import (LOOP_TOLERANCE, MAX_LOOP_ITERATIONS, make_plan,
                    select_columns)
-from .results import (CsvWriter, MemoryStore, package_versions, read_csv,
-                      summary_json, write_summary)
+from .results import (CsvWriter, MemoryStore, ResultFiles, ResultsError,
+                      package_versions, read_csv, summary_json)
 from .ssp import extract_ssp, read_ssd, resolve_source
 from .stepping import Runner
+from .watchdog import GRACE
 
 __all__ = ["simulate", "Result", "prepare", "load_system", "TEMP_PREFIX"]
 
 #: Prefix of the master's temporary folders.
 TEMP_PREFIX = "cosim-"
+#: Wall-clock seconds after which the rows recorded so far go to disk.
+FLUSH_SECONDS = 1.0
 
 _log = logging.getLogger("cosim")
 
@@ -55,13 +60,16 @@ class Result:
     ----------
     success : bool
         False when the run stopped early (``message`` says why).
+    interrupted : bool
+        True when SIGINT or SIGTERM stopped it.
     message : str
     summary : dict
         Exactly what the JSON summary holds (also without an output folder).
     metrics : dict
         The analysers' metrics (``summary["metrics"]``).
     csv_path, summary_path : Path or None
-        The files written; None without an output folder.
+        The files written (``<name>.csv``, or ``<name>.failed.csv`` for a
+        failed run); None without an output folder.
     plan : Plan
         The exchange plan of the run.
     columns : list of Column
@@ -86,6 +94,11 @@ class Result:
     def success(self) -> bool:
         """True if the run completed."""
         return bool(self.summary["success"])
+
+    @property
+    def interrupted(self) -> bool:
+        """True if SIGINT or SIGTERM stopped the run."""
+        return bool(self.summary.get("interrupted"))
 
     @property
     def message(self) -> str:
@@ -246,7 +259,8 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None,
              progress=None, real_time=False, name=None,
              default_analysers=True, report=None, duration=None,
              loop_tolerance=LOOP_TOLERANCE,
-             max_loop_iterations=MAX_LOOP_ITERATIONS) -> Result:
+             max_loop_iterations=MAX_LOOP_ITERATIONS, timeout=None,
+             call_timeout=None, allow_non_finite=False) -> Result:
     """Run a co-simulation of an SSP system.
 
     Parameters
@@ -268,8 +282,10 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None,
     output_interval : float, optional
         s, an integer multiple of the step; None: every step.
     output_dir : str or Path, optional
-        Where ``<name>.csv`` (streamed) and ``<name>.json`` go; None: nothing
-        is written, the rows are kept in memory.
+        Where ``<name>.csv`` and ``<name>.json`` go (``<name>.failed.csv`` and
+        ``<name>.failed.json`` when the run fails: the last good results
+        stay; see :class:`~cosim.results.ResultFiles`); one run at a time per
+        folder.  None: nothing is written, the rows are kept in memory.
     analysers : list of Analyser, optional
         Streaming analysers (:mod:`cosim.analysers`) fed at every step, in
         addition to the plugins' ones for this system.
@@ -288,22 +304,46 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None,
         ``cosim`` log).
     loop_tolerance, max_loop_iterations : optional
         Fixed-point iteration of algebraic loops (see :mod:`cosim.loops`).
+    timeout, call_timeout : float, optional
+        Wall-clock limits (s) of the whole run and of any one FMU call.
+    allow_non_finite : bool, optional
+        Let NaN and infinite values from the FMUs through (default False: the
+        first one, exchanged or recorded, stops the run with an error naming
+        the instance, the variable and the time).
 
     Returns
     -------
     Result
         Also when the run fails after it started (``success`` False).
 
+    Hangs and signals: called from the main thread, ``simulate`` handles
+    SIGINT and SIGTERM itself (:mod:`cosim.watchdog`): the first stops the
+    run after the current step and returns a Result (``interrupted``); a
+    second one, the `timeout` when the run does not stop within a second,
+    or an FMU call longer than `call_timeout` cannot be answered by
+    returning, since the FMU call never comes back: the rows so far and the
+    summary are written, one line ``cosim: error: ...`` goes to stderr, and
+    the process ends with ``os._exit`` (130 after a signal, 1 after a time
+    limit).  Run ``simulate`` in a subprocess when the caller must survive
+    that.  From another thread no signal is handled; the time limits are.
+
     Raises
     ------
     SspError, ExperimentError
         Invalid input (before any FMU is instantiated).
     """
+    began = _time.monotonic()
+    timeout = _limit(timeout, "timeout")
+    call_timeout = _limit(call_timeout, "call timeout")
     path = prepare(system, report)
-    stem = name or path.stem
+    stem = _stem(name, path)
     out_dir = Path(output_dir) if output_dir is not None else None
     workdir = Path(tempfile.mkdtemp(prefix=TEMP_PREFIX))
+    emergency = _Emergency(workdir)
+    guard = watchdog.Watchdog(emergency, timeout, call_timeout,
+                              where=emergency.time, started=began)
     try:
+        guard.start()
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             loaded = load_system(path, workdir)
@@ -325,10 +365,36 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None,
             analysers or ())
         feeds = [_Feed(a, view, everything) for a in chosen]
         run = _Run(path, loaded, plan, columns, out_dir, stem,
-                   (start, stop, h, n_steps, every), feeds)
+                   (start, stop, h, n_steps, every), feeds,
+                   allow_non_finite, timeout)
+        emergency.run = run
         return run.execute(progress, real_time)
     finally:
+        guard.stop()
         shutil.rmtree(workdir, ignore_errors=True)
+
+
+def _limit(value, what):
+    """A wall-clock limit in s (positive, finite) or None."""
+    if value is None:
+        return None
+    value = float(value)
+    if not (math.isfinite(value) and value > 0):
+        raise ExperimentError(f"{what} must be a positive number of seconds;"
+                              f" got {value!r}")
+    return value
+
+
+def _stem(name, path):
+    """The stem of the result files: `name` (a plain file name) or the system's stem."""
+    if name is None:
+        return path.stem
+    name = str(name)
+    if (not name or name in (".", "..") or "/" in name or os.sep in name
+            or name.startswith(".") or "\0" in name):
+        raise ExperimentError(f"run name {name!r} must be a plain file name "
+                              "(no folders, not starting with '.')")
+    return name
 
 
 def _view(path, loaded, plan, experiment):
@@ -453,62 +519,75 @@ def _every(interval, h):
 
 
 class _Run:
-    """One run: instances, results, analysers, summary; cleans up on every path."""
+    """One run: instances, results, analysers, summary; cleans up on every path.
+
+    Result files go through :class:`~cosim.results.ResultFiles` (a lock, temp
+    names, renamed into place when the run ends).  The run's
+    :class:`~cosim.watchdog.Watchdog` may call :meth:`save_now` from its
+    thread while this one is stuck in an FMU.
+    """
 
     def __init__(self, ssp_path, system, plan, columns, out_dir, stem,
-                 experiment, feeds):
+                 experiment, feeds, allow_non_finite=False, timeout=None):
         self.ssp_path, self.system, self.plan = ssp_path, system, plan
         self.columns, self.out_dir, self.stem = columns, out_dir, stem
         self.start, self.stop, self.h, self.n_steps, self.every = experiment
         self.feeds = feeds
+        self.allow_non_finite, self.timeout = allow_non_finite, timeout
         self.instances = {}
         self.runner = None
+        self.files = self.writer = None
+        self.versions = package_versions()   # not at an emergency: imports
+        self.wall0 = _time.perf_counter()
 
     def execute(self, progress, real_time):
         if self.out_dir is None:
-            csv_path, writer = None, MemoryStore(self.columns)
+            writer = MemoryStore(self.columns)
         else:
-            csv_path = self.out_dir / f"{self.stem}.csv"
-            writer = CsvWriter(csv_path, self.columns)
-        wall0 = _time.perf_counter()
-        success, message, complete = True, "run complete", True
-        old = _install_sigterm()
-        try:
+            self.files = ResultFiles(self.out_dir, self.stem)
+            self.files.acquire()
             try:
-                self._instantiate()
-                self.runner = Runner(self.plan, self.instances, self.columns,
-                                     [(f.columns, f.update) for f in self.feeds])
-                self.runner.initialize(self.start, self.stop)
-                for feed in self.feeds:
-                    feed.start()
-                pace = _pacer(self.start) if real_time else None
-                self.runner.run(self.start, self.h, self.n_steps, writer,
-                                self.every, _checking_signals(progress), pace)
-            except CosimError as e:
-                success, complete, message = False, False, str(e)
-            except KeyboardInterrupt as e:
-                sig = getattr(e, "signal_name", "SIGINT")
-                t = self.runner.time if self.runner else self.start
-                success, complete = False, False
-                message = str(InterruptedRun(t if t is not None else self.start,
-                                             sig))
-            finally:
-                if self.runner is not None:
-                    self.runner.close()
-                for inst in self.instances.values():
-                    inst.close()
-                writer.close()
-            # still under the run's signal handlers: a second Ctrl-C cannot
-            # lose the metrics or the summary
-            metrics = {}
-            if self.runner is not None and self.runner.time is not None:
-                for feed in self.feeds:
-                    metrics.update(feed.finish())
-            wall = _time.perf_counter() - wall0
-            return self._finish(writer, csv_path, success, complete, message,
-                                wall, metrics)
+                writer = CsvWriter(self.files.csv_tmp, self.columns)
+            except OSError as e:
+                self.files.release()
+                raise ResultsError(f"cannot write the results to "
+                                   f"{self.out_dir}: {e.strerror or e}") \
+                    from None
+        self.writer = writer
+        self.wall0 = _time.perf_counter()
+        success, message, interrupted = True, "run complete", False
+        try:
+            self._raise_if_pending()
+            self._instantiate()
+            self.runner = Runner(self.plan, self.instances, self.columns,
+                                 [(f.columns, f.update) for f in self.feeds])
+            self.runner.initialize(self.start, self.stop)
+            self._check_exchange(self.start)
+            for feed in self.feeds:
+                feed.start()
+            pace = _pacer(self.start) if real_time else None
+            self.runner.run(self.start, self.h, self.n_steps,
+                            _CheckedSink(self), self.every,
+                            self._between_steps(progress), pace)
+        except CosimError as e:
+            success, message = False, str(e)
+        except KeyboardInterrupt as e:
+            success, message = False, self._stopped_message(e)
+            interrupted = getattr(e, "signal_name", "SIGINT") != "timeout"
         finally:
-            _restore_sigterm(old)
+            if self.runner is not None:
+                self.runner.close()
+            for inst in self.instances.values():
+                inst.close()
+            if self.files is None:
+                writer.close()
+        # still under the watchdog: a second Ctrl-C ends the run at once,
+        # with these rows and a summary
+        metrics = {}
+        if self.runner is not None and self.runner.time is not None:
+            for feed in self.feeds:
+                metrics.update(feed.finish())
+        return self._finish(success, message, interrupted, metrics)
 
     def _instantiate(self):
         for name in self.plan.instances:
@@ -517,80 +596,183 @@ class _Run:
             self.instances[name] = inst
             inst.instantiate()
 
-    def _finish(self, writer, csv_path, success, complete, message, wall,
-                metrics):
+    def _time_reached(self):
+        return self.runner.time if self.runner is not None else None
+
+    def _raise_if_pending(self):
+        why = watchdog.pending()
+        if why is not None:
+            raise _Interrupted(why)
+
+    def _stopped_message(self, e):
+        why = getattr(e, "signal_name", "SIGINT")
+        t = self._time_reached()
+        t = self.start if t is None else t
+        if why == "timeout":
+            return (f"run exceeded the time limit of {self.timeout:g} s "
+                    f"(--timeout) at t = {t!r} s")
+        return str(InterruptedRun(t, why))
+
+    def _between_steps(self, progress):
+        """The progress callback of the loop: stop on a signal or a time
+        limit, check the exchanged values, put the rows on disk each second."""
+        pending_list = watchdog._PENDING
+        runner, check = self.runner, not self.allow_non_finite
+        buf, add, isfinite = runner.buf, np.add.reduce, math.isfinite
+        flushed = [_time.perf_counter()]
+        clock = _time.perf_counter
+
+        def between(n, n_steps):
+            if pending_list:
+                raise _Interrupted(pending_list[0])
+            if check and not isfinite(add(buf)):
+                self._check_exchange(runner.time)
+            now = clock()
+            if now - flushed[0] >= FLUSH_SECONDS:
+                flushed[0] = now
+                runner.recorder.flush()
+            if progress is not None:
+                progress(n, n_steps)
+        return between
+
+    def _check_exchange(self, t):
+        """Raise :class:`NonFiniteValue` for the first exchanged value that is
+        NaN or infinite (values read from the FMUs at `t`)."""
+        if self.allow_non_finite:
+            return
+        bad = np.flatnonzero(~np.isfinite(self.runner.buf))
+        if bad.size:
+            instance, variable = self.plan.slots[int(bad[0])]
+            raise NonFiniteValue(instance, variable, t,
+                                 self.runner.buf[bad[0]])
+
+    def save_now(self, message, kind):
+        """The watchdog's emergency save: the rows the run holds (whole rows),
+        then the summary; from the watchdog's thread.  The result's paths."""
+        writer = self.writer
+        if writer is None:
+            return None
+        got = writer.lock.acquire(timeout=GRACE / 2) if hasattr(
+            writer, "lock") else False
+        try:
+            if got and self.runner is not None:
+                try:
+                    self.runner.recorder.flush()
+                except Exception:  # a NaN row or a full disk: rows so far stay
+                    pass
+            if hasattr(writer, "seal"):
+                writer.seal()
+        finally:
+            if got:
+                writer.lock.release()
+        return self._finish(False, message, kind == "signal", {})
+
+    def _finish(self, success, message, interrupted, metrics):
+        wall = _time.perf_counter() - self.wall0
         steps = self.runner.steps if self.runner else 0
-        reached = self.runner.time if self.runner else None
+        reached = self._time_reached()
         sim = (reached - self.start) if reached is not None else 0.0
-        summary = summary_json({
-            "success": success, "complete": complete, "message": message,
-            "ssp": str(self.ssp_path),
-            "csv": csv_path.name if csv_path is not None else None,
-            "algorithm": self.plan.algorithm,
-            "experiment": {"start_time": self.start, "stop_time": self.stop,
-                           "step_size": self.h,
-                           "output_every_steps": self.every},
-            "order": self.plan.order, "loops": self.plan.loops,
-            "parameters": {f"{a.instance}.{a.variable}": a.value
-                           for a in self.plan.assignments},
-            "parameter_origins": {f"{a.instance}.{a.variable}": a.origin
-                                  for a in self.plan.assignments},
-            "unconnected_inputs": [f"{i}.{v}" for i, v in
-                                   self.plan.unconnected],
-            "steps": steps, "time_reached": reached, "rows": writer.rows,
-            "wall_time": wall,
-            "real_time_factor": (sim / wall) if wall > 0 else None,
-            "versions": package_versions(), "metrics": metrics,
-        })
-        summary_path = None
-        data = writer.data() if csv_path is None else None
-        if self.out_dir is not None:
-            summary_path = self.out_dir / f"{self.stem}.json"
-            write_summary(summary_path, summary)
-        return Result(summary, self.columns, csv_path, summary_path,
-                      self.plan, data)
+        rows = self.writer.rows
+
+        def summary_of(csv_name):
+            return summary_json({
+                "success": success, "complete": success, "message": message,
+                "interrupted": interrupted, "name": self.stem,
+                "ssp": str(self.ssp_path), "csv": csv_name,
+                "algorithm": self.plan.algorithm,
+                "experiment": {"start_time": self.start,
+                               "stop_time": self.stop, "step_size": self.h,
+                               "output_every_steps": self.every},
+                "order": self.plan.order, "loops": self.plan.loops,
+                "parameters": {f"{a.instance}.{a.variable}": a.value
+                               for a in self.plan.assignments},
+                "parameter_origins": {f"{a.instance}.{a.variable}": a.origin
+                                      for a in self.plan.assignments},
+                "unconnected_inputs": [f"{i}.{v}" for i, v in
+                                       self.plan.unconnected],
+                "steps": steps, "time_reached": reached, "rows": rows,
+                "wall_time": wall,
+                "real_time_factor": (sim / wall) if wall > 0 else None,
+                "versions": self.versions, "metrics": metrics,
+            })
+        if self.files is None:
+            return Result(summary_of(None), self.columns, None, None,
+                          self.plan, self.writer.data())
+        self.writer.close()
+        done = self.files.commit(success, summary_of)
+        if done is None:   # the watchdog (or this thread) committed first
+            return None
+        csv_path, json_path, problem = done
+        summary = summary_of(csv_path.name if csv_path else None)
+        if problem is not None:
+            summary = dict(summary, success=False, complete=False,
+                           message=f"{message}; {problem}"
+                           if not success else problem)
+        return Result(summary, self.columns, csv_path, json_path, self.plan)
+
+
+class _CheckedSink:
+    """The loop's writer: rows go on only with finite Real values (unless
+    the run allows non-finite ones); the rows before a bad one are kept."""
+
+    def __init__(self, run):
+        self.run = run
+        self.reals = [i for i, c in enumerate(run.columns) if c.type == "Real"]
+
+    def write_block(self, times, columns):
+        writer = self.run.writer
+        if self.run.allow_non_finite or not self.reals:
+            return writer.write_block(times, columns)
+        block = np.asarray([columns[i] for i in self.reals], dtype=float)
+        finite = np.isfinite(block)
+        if finite.all():
+            return writer.write_block(times, columns)
+        row = int(np.flatnonzero(~finite.all(axis=0))[0])
+        col = int(np.flatnonzero(~finite[:, row])[0])
+        writer.write_block(times[:row], [c[:row] for c in columns])
+        bad = self.run.columns[self.reals[col]]
+        raise NonFiniteValue(bad.instance, bad.variable, float(times[row]),
+                             block[col, row])
 
 
 class _Interrupted(KeyboardInterrupt):
-    """Raised between two steps after SIGINT or SIGTERM arrived."""
+    """Raised between two steps after SIGINT, SIGTERM or the time limit."""
 
     def __init__(self, signal_name):
         super().__init__(signal_name)
         self.signal_name = signal_name
 
 
-_PENDING_SIGNAL: list = []
+class _Emergency:
+    """What the watchdog does when it ends a run at once (see
+    :mod:`cosim.watchdog`): save the run's results, remove the temporary
+    folder, print one line, ``os._exit`` (130 after a signal, else 1)."""
 
+    def __init__(self, workdir):
+        self.workdir = workdir
+        self.run = None
 
-def _install_sigterm():
-    """Make SIGINT and SIGTERM only set a flag, checked between steps.
+    def time(self):
+        """The simulation time the run has reached, or None."""
+        return self.run._time_reached() if self.run is not None else None
 
-    A handler that raised at once would usually raise inside an FMU's Python
-    code (pythonfmu runs it in this interpreter) and corrupt that FMU.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        return None
-    _PENDING_SIGNAL.clear()
-
-    def handler(signum, frame):
-        _PENDING_SIGNAL.append(signal.Signals(signum).name)
-    return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-
-
-def _restore_sigterm(old):
-    if old is not None:
-        for sig, previous in old.items():
-            signal.signal(sig, previous)
-
-
-def _checking_signals(progress):
-    """Wrap a progress callback so that a pending signal ends the run between steps."""
-    def check(n, n_steps):
-        if _PENDING_SIGNAL:
-            raise _Interrupted(_PENDING_SIGNAL[0])
-        if progress is not None:
-            progress(n, n_steps)
-    return check
+    def __call__(self, message, kind):
+        code = 130 if kind == "signal" else 1
+        where = ""
+        try:
+            result = self.run.save_now(message, kind) if self.run else None
+            if result is not None:
+                message = result.message
+                where = f" (results so far in {result.csv_path})"
+        except BaseException as e:  # nothing may stop the exit
+            where = f" (results not saved: {type(e).__name__}: {e})"
+        finally:
+            shutil.rmtree(self.workdir, ignore_errors=True)
+            text = f"cosim: error: {message}{where}".replace("\n", " ")
+            try:
+                os.write(2, (text + "\n").encode("utf-8", "replace"))
+            finally:
+                os._exit(code)
 
 
 def _pacer(start):

@@ -29,13 +29,26 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
+import threading
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["CsvWriter", "MemoryStore", "header_name", "format_value",
+__all__ = ["CsvWriter", "ResultFiles", "OutputLocked", "ResultsError", "MemoryStore", "header_name", "format_value",
            "typed_array", "write_summary", "read_csv", "read_columns", "package_versions",
            "summary_json"]
+
+from .errors import CosimError, ExperimentError
+
+
+class ResultsError(CosimError, RuntimeError):
+    """The results could not be written (full disk, folder gone, ...)."""
+
+
+class OutputLocked(ExperimentError):
+    """Another live run writes into the same output folder."""
+
 
 #: numpy dtype of each FMI type in results held in memory.
 DTYPES = {"Real": np.float64, "Integer": np.int64, "Enumeration": np.int64,
@@ -68,7 +81,14 @@ def typed_array(type_, values):
 
 
 class CsvWriter:
-    """Write rows to a CSV file as they come.
+    """Write rows to a CSV file as they come, whole rows only.
+
+    Each block of rows goes to the file in one unbuffered write, so the file
+    on disk always ends on a whole row, also when the process is ended at
+    once (``os._exit``); a write that fails part way (a full disk) is cut
+    back to the last whole row and raises :class:`ResultsError`.  The writer
+    is thread-safe (:attr:`lock`): the master's watchdog may write the last
+    rows and :meth:`seal` the file while the run's thread is stuck in an FMU.
 
     Parameters
     ----------
@@ -83,10 +103,14 @@ class CsvWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.columns = list(columns)
         self.rows = 0
-        self._file = open(self.path, "w", newline="\n", encoding="utf-8")
+        self.lock = threading.RLock()
+        self._sealed = False
+        self._size = 0
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC,
+                           0o666)
         head = ['"time"'] + [format_value(header_name(c))
                              for c in self.columns]
-        self._file.write(",".join(head) + "\n")
+        self._write(",".join(head) + "\n", 0)
 
     def write(self, time, values):
         """Write one row; `values` in column order (Python scalars)."""
@@ -109,17 +133,48 @@ class CsvWriter:
         text = [list(map(repr, _floats(times)))]
         for col, values in zip(self.columns, columns):
             text.append(_format_column(col.type, values))
-        self._file.write("\n".join(map(",".join, zip(*text))) + "\n")
-        self.rows += n
+        self._write("\n".join(map(",".join, zip(*text))) + "\n", n)
+
+    def _write(self, text, rows):
+        with self.lock:
+            if self._sealed:
+                return
+            data = memoryview(text.encode("utf-8"))
+            try:
+                while data:
+                    done = os.write(self._fd, data)
+                    data = data[done:]
+            except OSError as e:
+                self._cut_back()
+                raise ResultsError(f"cannot write the results to {self.path}: "
+                                   f"{e.strerror or e}") from None
+            self._size += len(data.obj)
+            self.rows += rows
+
+    def _cut_back(self):
+        """Cut the file back to its last whole row and stop writing."""
+        self._sealed = True
+        try:
+            os.ftruncate(self._fd, self._size)
+            os.lseek(self._fd, self._size, os.SEEK_SET)
+        except OSError:
+            pass
 
     def flush(self):
-        """Flush the file."""
-        self._file.flush()
+        """Nothing is buffered: every block is on disk once written."""
+
+    def seal(self):
+        """Write nothing more (the watchdog's last word; rows so far stay)."""
+        with self.lock:
+            self._sealed = True
 
     def close(self):
         """Close the file (twice is fine)."""
-        if not self._file.closed:
-            self._file.close()
+        with self.lock:
+            self._sealed = True
+            if self._fd is not None:
+                os.close(self._fd)
+                self._fd = None
 
 
 class MemoryStore:
@@ -273,10 +328,174 @@ def summary_json(summary):
     return _clean(summary)
 
 
+def summary_text(summary):
+    """The JSON text of a summary (sorted keys, non-finite numbers as null;
+    anything JSON cannot hold as its ``str``)."""
+    return json.dumps(_clean(summary), indent=2, sort_keys=True,
+                      default=str) + "\n"
+
+
 def write_summary(path, summary):
-    """Write the JSON summary (sorted keys, non-finite numbers as null)."""
-    Path(path).write_text(json.dumps(_clean(summary), indent=2,
-                                     sort_keys=True) + "\n", encoding="utf-8")
+    """Write the JSON summary atomically: a temporary file beside it, then a rename."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        _write_into(tmp, summary_text(summary).encode("utf-8"))
+        os.replace(tmp, path)
+    finally:
+        _remove(tmp)
+
+
+def _write_into(path, data, reuse=False):
+    """Write `data` to `path` and sync it; `reuse`: overwrite the file's
+    reserved bytes in place (needs no new space), then cut it to size."""
+    flags = os.O_WRONLY | os.O_CREAT | (0 if reuse else os.O_TRUNC)
+    fd = os.open(path, flags, 0o666)
+    try:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
+        os.ftruncate(fd, len(data))
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _remove(path):
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
+
+
+class ResultFiles:
+    """The result files of one run in its output folder.
+
+    While the run goes, ``.<stem>.csv.partial`` receives the rows and
+    ``.<stem>.json.partial`` holds :data:`SUMMARY_RESERVE` bytes set aside
+    at the start, so that the summary can be written on a disk that the
+    rows have filled.  :meth:`commit` renames them into place: ``<stem>.csv``
+    and ``<stem>.json`` when the run succeeded, else ``<stem>.failed.csv``
+    and ``<stem>.failed.json``, so a failed run never replaces the last good
+    results (a success removes an older run's ``.failed`` files).  The
+    summary is complete in its temporary file before the rename (atomic).
+
+    One run at a time per folder: :meth:`acquire` creates ``.cosim.lock``
+    holding the pid; a lock whose process is gone is taken over, a live one
+    raises :class:`OutputLocked`.
+    """
+
+    LOCK_NAME = ".cosim.lock"
+    #: Bytes reserved for the summary (a rig run's summary is ~10 kB).
+    SUMMARY_RESERVE = 256 * 1024
+
+    def __init__(self, folder, stem):
+        self.folder = Path(folder)
+        self.stem = stem
+        self.lock_path = self.folder / self.LOCK_NAME
+        self.csv_tmp = self.folder / f".{stem}.csv.partial"
+        self.json_tmp = self.folder / f".{stem}.json.partial"
+        self._locked = False
+        self._committed = threading.Lock()
+
+    def final(self, success):
+        """``(csv, json)`` paths the run's files get when it ends."""
+        suffix = "" if success else ".failed"
+        return (self.folder / f"{self.stem}{suffix}.csv",
+                self.folder / f"{self.stem}{suffix}.json")
+
+    def acquire(self):
+        """Take the folder's lock and reserve the summary's space."""
+        self.folder.mkdir(parents=True, exist_ok=True)
+        mine = self.folder / f"{self.LOCK_NAME}.{os.getpid()}"
+        _write_into(mine, f"{os.getpid()}\n".encode())
+        try:
+            for _ in range(2):
+                try:
+                    os.link(mine, self.lock_path)   # atomic: fails if taken
+                except FileExistsError:
+                    owner = _lock_owner(self.lock_path)
+                    if owner is not None and _alive(owner):
+                        raise OutputLocked(
+                            f"output folder {self.folder} is in use by "
+                            f"another run (pid {owner}, lock file "
+                            f"{self.lock_path}); choose another --output-dir"
+                            " or --name, or wait for that run") from None
+                    _remove(self.lock_path)   # its process is gone
+                    continue
+                self._locked = True
+                break
+            else:
+                raise OutputLocked(f"cannot lock the output folder "
+                                   f"{self.folder}: {self.lock_path} keeps "
+                                   "coming back")
+        finally:
+            _remove(mine)
+        try:
+            _write_into(self.json_tmp, b" " * self.SUMMARY_RESERVE)
+        except OSError as e:
+            self.release()
+            raise ResultsError(f"cannot write into {self.folder}: "
+                               f"{e.strerror or e}") from None
+
+    def commit(self, success, summary_of):
+        """Move the files into place; ``summary_of(csv_name)`` gives the summary.
+
+        Returns ``(csv_path, json_path, problem)``: the paths written (the
+        JSON None if it could not be written) and a one-line problem or None.
+        Only the first call does anything (the watchdog and the run's thread
+        may both try); later calls return None.
+        """
+        if not self._committed.acquire(blocking=False):
+            return None
+        csv_path, json_path = self.final(success)
+        problem = None
+        try:
+            os.replace(self.csv_tmp, csv_path)
+        except OSError as e:
+            problem = f"cannot rename {self.csv_tmp} to {csv_path}: " \
+                      f"{e.strerror or e}"
+            csv_path = self.csv_tmp if self.csv_tmp.exists() else None
+        data = summary_text(summary_of(csv_path.name if csv_path else None))
+        try:
+            _write_into(self.json_tmp, data.encode("utf-8"),
+                        reuse=self.json_tmp.exists())
+            os.replace(self.json_tmp, json_path)
+        except OSError as e:
+            problem = problem or (f"cannot write the summary {json_path}: "
+                                  f"{e.strerror or e}")
+            json_path = None
+            _remove(self.json_tmp)
+        if success and problem is None:
+            for stale in self.final(False):
+                _remove(stale)
+        self.release()
+        return csv_path, json_path, problem
+
+    def release(self):
+        """Remove the lock (if this run holds it) and the reserved space."""
+        if self._locked:
+            self._locked = False
+            _remove(self.lock_path)
+
+
+def _lock_owner(path):
+    try:
+        return int(Path(path).read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _alive(pid):
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _clean(x):
