@@ -490,7 +490,20 @@ def _experiment(system, start, stop, h, duration=None):
     if not (math.isfinite(start) and math.isfinite(stop) and stop > start):
         raise ExperimentError(f"stop time {stop!r} must be finite and greater"
                               f" than the start time {start!r}")
+    _check_resolution(start, stop, h)
     return start, stop, h
+
+
+def _check_resolution(start, stop, h):
+    """Reject times too large for the step: ``start + n * h`` must give
+    distinct time stamps, which needs the spacing of doubles there below h/2."""
+    spacing = math.ulp(max(abs(start), abs(stop)))
+    if spacing > h / 2:
+        raise ExperimentError(
+            f"step size {h!r} s is too fine for times near "
+            f"{max(abs(start), abs(stop))!r} s (doubles there are {spacing!r} s "
+            "apart, so time stamps would repeat); start nearer 0 or take a "
+            "larger step")
 
 
 def _n_steps(start, stop, h):

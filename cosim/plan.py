@@ -830,7 +830,15 @@ def _convert_value(v, unit, var_unit, ssd, itf, units):
     return a * v + b
 
 
+#: The range of an FMI 2.0 Integer (fmi2Integer is a C int).
+INT32_RANGE = (-2 ** 31, 2 ** 31 - 1)
+
+
 def _check_range(var, v):
+    if var.type in ("Integer", "Enumeration") and not (
+            INT32_RANGE[0] <= v <= INT32_RANGE[1]):
+        raise ValueError(f"value {v!r} is outside the 32-bit range of an "
+                         f"FMI Integer [{INT32_RANGE[0]}, {INT32_RANGE[1]}]")
     if var.type != "Real" and var.type != "Integer":
         return
     if var.type == "Real" and not math.isfinite(v):

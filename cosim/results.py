@@ -146,8 +146,9 @@ class CsvWriter:
                     data = data[done:]
             except OSError as e:
                 self._cut_back()
-                raise ResultsError(f"cannot write the results to {self.path}: "
-                                   f"{e.strerror or e}") from None
+                raise ResultsError(f"cannot write the results into "
+                                   f"{self.path.parent}: {e.strerror or e}"
+                                   ) from None
             self._size += len(data.obj)
             self.rows += rows
 
@@ -386,8 +387,8 @@ class ResultFiles:
     """
 
     LOCK_NAME = ".cosim.lock"
-    #: Bytes reserved for the summary (a rig run's summary is ~10 kB).
-    SUMMARY_RESERVE = 256 * 1024
+    #: Bytes reserved for the summary (a rig run's summary is ~2 kB).
+    SUMMARY_RESERVE = 32 * 1024
 
     def __init__(self, folder, stem):
         self.folder = Path(folder)
@@ -433,10 +434,8 @@ class ResultFiles:
             _remove(mine)
         try:
             _write_into(self.json_tmp, b" " * self.SUMMARY_RESERVE)
-        except OSError as e:
-            self.release()
-            raise ResultsError(f"cannot write into {self.folder}: "
-                               f"{e.strerror or e}") from None
+        except OSError:   # no room even now: the summary is tried at the end
+            _remove(self.json_tmp)
 
     def commit(self, success, summary_of):
         """Move the files into place; ``summary_of(csv_name)`` gives the summary.

@@ -152,8 +152,8 @@ class Watchdog:
                 if count == 1:
                     _PENDING.append(name)
                 else:
-                    self._end(f"run interrupted by {name} (a second signal) "
-                              f"at t = {self._t()!r} s", "signal")
+                    self._end(f"run interrupted by {name} (a second signal)"
+                              f"{self._at()}", "signal")
             now = _time.monotonic()
             if self.timeout is not None and now - self.started > self.timeout:
                 if stop_asked is None:
@@ -171,21 +171,22 @@ class Watchdog:
     def _end(self, message, kind):
         self.emergency(message, kind)
 
-    def _t(self):
+    def _at(self):
+        """`` at t = ... s`` where the run has a time yet."""
         t = self.where()
-        return float("nan") if t is None else t
+        return "" if t is None else f" at t = {t!r} s"
 
     def _timeout_message(self):
         doing = _doing(self._frame())
         where = f" in {doing[0]}: {doing[1]}" if doing else ""
         return (f"run exceeded the time limit of {self.timeout:g} s "
-                f"(--timeout){where} at t = {self._t()!r} s")
+                f"(--timeout){where}{self._at()}")
 
     def _hung_message(self):
         doing = _doing(self._frame())
         what = f"{doing[0]}: {doing[1]}" if doing else "a call"
         return (f"{what} did not return within {self.call_timeout:g} s "
-                f"(--call-timeout) at t = {self._t()!r} s")
+                f"(--call-timeout){self._at()}")
 
     def _frame(self):
         """The run thread's innermost frame in the master, or None."""
