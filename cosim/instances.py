@@ -88,7 +88,19 @@ def load_model_description(fmu_path, where=""):
     if md.fmiVersion != "2.0" or md.coSimulation is None:
         raise SspError([f"{where}{fmu_path}: not an FMI 2.0 co-simulation "
                         "FMU"])
+    _check_value_references(md, f"{where}{fmu_path}")
     return md
+
+
+def _check_value_references(md, where):
+    """Refuse valueReferences an fmi2ValueReference (32-bit unsigned) cannot
+    hold: passed to the FMU they would wrap and name another variable."""
+    bad = [f"{v.name} ({v.valueReference})" for v in md.modelVariables
+           if not 0 <= int(v.valueReference) < 2 ** 32]
+    if bad:
+        raise SspError([f"{where}: valueReference outside 0 .. 2**32 - 1 of "
+                        + ", ".join(bad[:5])
+                        + (f" and {len(bad) - 5} more" if len(bad) > 5 else "")])
 
 
 def _fmi_version(fmu_path):

@@ -687,9 +687,12 @@ class _Run:
         sim = (reached - self.start) if reached is not None else 0.0
         rows = self.writer.rows
 
-        def summary_of(csv_name):
+        def summary_of(csv_name, problem=None):
+            ok = success and problem is None
+            text = message if problem is None else (
+                problem if success else f"{message}; {problem}")
             return summary_json({
-                "success": success, "complete": success, "message": message,
+                "success": ok, "complete": success, "message": text,
                 "interrupted": interrupted, "name": self.stem,
                 "ssp": str(self.ssp_path), "csv": csv_name,
                 "algorithm": self.plan.algorithm,
@@ -716,11 +719,7 @@ class _Run:
         if done is None:   # the watchdog (or this thread) committed first
             return None
         csv_path, json_path, problem = done
-        summary = summary_of(csv_path.name if csv_path else None)
-        if problem is not None:
-            summary = dict(summary, success=False, complete=False,
-                           message=f"{message}; {problem}"
-                           if not success else problem)
+        summary = summary_of(csv_path.name if csv_path else None, problem)
         return Result(summary, self.columns, csv_path, json_path, self.plan)
 
 

@@ -438,38 +438,41 @@ class ResultFiles:
             _remove(self.json_tmp)
 
     def commit(self, success, summary_of):
-        """Move the files into place; ``summary_of(csv_name)`` gives the summary.
+        """Move the files into place; ``summary_of(csv_name, problem)`` gives
+        the summary (``problem``: why the files could not go where a success
+        puts them, or None).
 
-        Returns ``(csv_path, json_path, problem)``: the paths written (the
-        JSON None if it could not be written) and a one-line problem or None.
-        Only the first call does anything (the watchdog and the run's thread
-        may both try); later calls return None.
+        Returns ``(csv_path, json_path, problem)``: where the files are (the
+        JSON None if it could not be written anywhere) and a one-line problem
+        or None.  Only the first call does anything (the watchdog and the
+        run's thread may both try); later calls return None.
         """
         if not self._committed.acquire(blocking=False):
             return None
-        csv_path, json_path = self.final(success)
-        problem = None
+        problem, csv_at = None, self.csv_tmp
         try:
-            os.replace(self.csv_tmp, csv_path)
-        except OSError as e:
-            problem = f"cannot rename {self.csv_tmp} to {csv_path}: " \
-                      f"{e.strerror or e}"
-            csv_path = self.csv_tmp if self.csv_tmp.exists() else None
-        data = summary_text(summary_of(csv_path.name if csv_path else None))
-        try:
-            _write_into(self.json_tmp, data.encode("utf-8"),
-                        reuse=self.json_tmp.exists())
-            os.replace(self.json_tmp, json_path)
-        except OSError as e:
-            problem = problem or (f"cannot write the summary {json_path}: "
-                                  f"{e.strerror or e}")
-            json_path = None
+            for ok in ((True, False) if success else (False,)):
+                csv_path, json_path = self.final(ok)
+                try:
+                    text = summary_text(summary_of(csv_path.name, problem))
+                    _write_into(self.json_tmp, text.encode("utf-8"),
+                                reuse=self.json_tmp.exists())
+                    os.replace(csv_at, csv_path)
+                    csv_at = csv_path
+                    os.replace(self.json_tmp, json_path)
+                except OSError as e:
+                    problem = (f"cannot write the results {csv_path.name} and "
+                               f"{json_path.name} in {self.folder}: "
+                               f"{e.strerror or e}")
+                    continue
+                if ok:
+                    for stale in self.final(False):
+                        _remove(stale)
+                return csv_path, json_path, problem
             _remove(self.json_tmp)
-        if success and problem is None:
-            for stale in self.final(False):
-                _remove(stale)
-        self.release()
-        return csv_path, json_path, problem
+            return csv_at, None, problem
+        finally:
+            self.release()
 
     def release(self):
         """Remove the lock (if this run holds it) and the reserved space."""

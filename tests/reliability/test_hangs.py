@@ -1,0 +1,128 @@
+"""Hangs and signals, through ``cosim run`` in a subprocess (issue 15 item 2).
+
+FMUs that sleep or loop forever in doStep, or while pythonfmu imports their
+module: ``--call-timeout`` and ``--timeout`` end the run near their limit, a
+second SIGINT or SIGTERM ends it within 2 s, each with exit 1 (limits) or 130
+(signals), one line naming the instance and the FMI call, the rows up to the
+hang in the CSV (whole rows), a valid summary and no temporary file or folder.
+"""
+
+import json
+import signal
+import time
+
+import pytest
+
+import ssd_writer as w
+from cosim.results import read_csv
+
+
+def _system(tmp_path, fmus, name, params=(), model="ReliabilityTestHostile", stop=1.0,
+            step=0.125):
+    comp = w.component("f", f"resources/{model}.fmu", [("y", "output")], [w.binding(list(params))])
+    text = w.ssd([comp], [], start=0, stop=stop, step=step)
+    return w.write_ssp(tmp_path / f"{name}.ssp", text, {f"resources/{model}.fmu": fmus[model]})
+
+
+def _error_line(err):
+    lines = [ln for ln in err.splitlines() if ln.startswith("cosim: error: ")]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+def _outcome(out, stem):
+    """The failed run's rows and summary; nothing else left in the folder."""
+    assert sorted(p.name for p in out.iterdir()) == [f"{stem}.failed.csv",
+                                                      f"{stem}.failed.json"]
+    summary = json.loads((out / f"{stem}.failed.json").read_text())
+    time_, cols = read_csv(out / f"{stem}.failed.csv")
+    assert (out / f"{stem}.failed.csv").read_text().endswith("\n"), "a whole last row"
+    assert len(time_) == summary["rows"]
+    return time_, cols, summary
+
+
+@pytest.mark.parametrize("mode", [1, 2], ids=["sleeps", "loops"])
+def test_call_timeout_ends_a_hanging_do_step(tmp_path, fmus, cli, mode):
+    path = _system(tmp_path, fmus, "hang", [("mode", "Integer", mode),
+                                            ("event_time", "Real", 0.5)])
+    out = tmp_path / "out"
+    began = time.monotonic()
+    rc, _, err = cli("run", path, "--output-dir", out, "--quiet", "--call-timeout", "1",
+                     timeout=60)
+    elapsed = time.monotonic() - began
+    assert rc == 1, err
+    line = _error_line(err)
+    assert line.startswith("cosim: error: f: fmi2DoStep did not return within 1 s "
+                           "(--call-timeout) at t = 0.5 s"), line
+    assert elapsed < 20, "ended near its limit (start-up included, under load)"
+    time_, cols, summary = _outcome(out, "hang")
+    assert time_.tolist() == [0.0, 0.125, 0.25, 0.375, 0.5], "rows up to the hang"
+    assert cols["f.y"].tolist() == [0.0, 1.0, 2.0, 3.0, 4.0]
+    assert summary["success"] is False and summary["interrupted"] is False
+    assert summary["time_reached"] == 0.5 and "--call-timeout" in summary["message"]
+    assert cli.leftovers() == []
+
+
+def test_timeout_ends_a_hang_at_import(tmp_path, fmus, cli):
+    path = _system(tmp_path, fmus, "imp", model="ReliabilityTestImportHang")
+    out = tmp_path / "out"
+    began = time.monotonic()
+    rc, _, err = cli("run", path, "--output-dir", out, "--quiet", "--timeout", "2", timeout=60)
+    elapsed = time.monotonic() - began
+    assert rc == 1, err
+    line = _error_line(err)
+    assert line.startswith("cosim: error: run exceeded the time limit of 2 s (--timeout) "
+                           "in f: fmi2Instantiate"), line
+    assert 2 <= elapsed < 20
+    time_, _, summary = _outcome(out, "imp")
+    assert len(time_) == 0 and summary["steps"] == 0 and summary["time_reached"] is None
+    assert cli.leftovers() == []
+
+
+def test_timeout_stops_a_long_run_after_a_step(tmp_path, fmus, cli):
+    path = _system(tmp_path, fmus, "long", [("step_sleep", "Real", 0.001)], stop=1e4, step=1e-3)
+    out = tmp_path / "out"
+    rc, _, err = cli("run", path, "--output-dir", out, "--quiet", "--timeout", "3", timeout=60)
+    assert rc == 1, err
+    assert "run exceeded the time limit of 3 s (--timeout) at t = " in _error_line(err)
+    time_, cols, summary = _outcome(out, "long")
+    assert len(time_) > 10 and time_[-1] == pytest.approx(summary["time_reached"])
+    assert cols["f.y"][-1] == pytest.approx(len(time_) - 1), "last row complete"
+    assert cli.leftovers() == []
+
+
+@pytest.mark.parametrize("first, second", [(signal.SIGINT, signal.SIGINT),
+                                           (signal.SIGINT, signal.SIGTERM),
+                                           (signal.SIGTERM, signal.SIGTERM)],
+                         ids=["int-int", "int-term", "term-term"])
+def test_second_signal_ends_a_hanging_run_within_2_s(tmp_path, fmus, cli, first, second):
+    path = _system(tmp_path, fmus, "hang", [("mode", "Integer", 1),
+                                            ("event_time", "Real", 0.5)])
+    out = tmp_path / "out"
+    proc = cli.popen("run", path, "--output-dir", out, "--quiet")
+    _wait(lambda: (out / ".hang.csv.partial").exists())
+    time.sleep(1.0)                    # the FMU sleeps in doStep by now
+    proc.send_signal(first)
+    time.sleep(0.5)
+    assert proc.poll() is None, "the first signal waits for the step to end"
+    sent = time.monotonic()
+    proc.send_signal(second)
+    _, err = proc.communicate(timeout=30)
+    assert time.monotonic() - sent < 2.0
+    assert proc.returncode == 130, err
+    name = signal.Signals(second).name
+    assert _error_line(err).startswith(
+        f"cosim: error: run interrupted by {name} (a second signal) at t = 0.5 s"), err
+    time_, _, summary = _outcome(out, "hang")
+    assert time_.tolist() == [0.0, 0.125, 0.25, 0.375, 0.5], "the rows the master held"
+    assert summary["interrupted"] is True and summary["success"] is False
+    assert cli.leftovers() == []
+
+
+def _wait(condition, timeout=60.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if condition():
+            return
+        time.sleep(0.05)
+    raise AssertionError("condition not met")
