@@ -547,6 +547,7 @@ class _Run:
         self.start, self.stop, self.h, self.n_steps, self.every = experiment
         self.feeds = feeds
         self.allow_non_finite, self.timeout = allow_non_finite, timeout
+        self.non_finite = None   # the first bad exchanged value
         self.instances = {}
         self.runner = None
         self.files = self.writer = None
@@ -656,8 +657,9 @@ class _Run:
         bad = np.flatnonzero(~np.isfinite(self.runner.buf))
         if bad.size:
             instance, variable = self.plan.slots[int(bad[0])]
-            raise NonFiniteValue(instance, variable, t,
-                                 self.runner.buf[bad[0]])
+            self.non_finite = NonFiniteValue(instance, variable, t,
+                                             self.runner.buf[bad[0]])
+            raise self.non_finite
 
     def save_now(self, message, kind):
         """The watchdog's emergency save: the rows the run holds (whole rows),
@@ -732,16 +734,23 @@ class _CheckedSink:
         self.reals = [i for i, c in enumerate(run.columns) if c.type == "Real"]
 
     def write_block(self, times, columns):
-        writer = self.run.writer
-        if self.run.allow_non_finite or not self.reals:
+        writer, earlier = self.run.writer, self.run.non_finite
+        if self.run.allow_non_finite:
             return writer.write_block(times, columns)
-        block = np.asarray([columns[i] for i in self.reals], dtype=float)
-        finite = np.isfinite(block)
-        if finite.all():
+        n = len(times)
+        if earlier is not None:   # an exchanged value went bad at that time
+            n = int(np.searchsorted(np.asarray(times, dtype=float),
+                                    earlier.time))
+        block = np.asarray([columns[i][:n] for i in self.reals], dtype=float)
+        finite = np.isfinite(block).all(axis=0) if self.reals else [True] * n
+        if n == len(times) and np.all(finite):
             return writer.write_block(times, columns)
-        row = int(np.flatnonzero(~finite.all(axis=0))[0])
-        col = int(np.flatnonzero(~finite[:, row])[0])
+        bad_rows = np.flatnonzero(~np.asarray(finite, dtype=bool))
+        row = int(bad_rows[0]) if bad_rows.size else n
         writer.write_block(times[:row], [c[:row] for c in columns])
+        if earlier is not None:
+            raise earlier
+        col = int(np.flatnonzero(~np.isfinite(block[:, row]))[0])
         bad = self.run.columns[self.reals[col]]
         raise NonFiniteValue(bad.instance, bad.variable, float(times[row]),
                              block[col, row])

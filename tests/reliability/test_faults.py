@@ -5,6 +5,8 @@ SIGINT and SIGTERM to a running process, and a step that does not divide the
 RPBC's sample period.  Each must end with exit 1 and one line naming the
 instance, the time and the status; the rows up to the failure are on disk;
 the JSON summary says the run is incomplete; no temporary folder is left.
+A failed run's files are ``<stem>.failed.csv`` and ``<stem>.failed.json``;
+an interrupted run exits 130.
 """
 
 import json
@@ -30,8 +32,8 @@ def _one(tmp_path, fmus, model, connectors, params, name, stop=1.0, step=0.125):
 def _run(cli, tmp_path, path, *extra):
     out = tmp_path / "out"
     rc, _, err = cli("run", path, "--output-dir", out, "--quiet", *extra)
-    summary = json.loads((out / f"{path.stem}.json").read_text())
-    return rc, err, out / f"{path.stem}.csv", summary
+    summary = json.loads((out / f"{path.stem}.failed.json").read_text())
+    return rc, err, out / f"{path.stem}.failed.csv", summary
 
 
 def _error_line(err):
@@ -92,14 +94,15 @@ def test_signal_stops_cleanly(tmp_path, fmus, cli, sig, name):
                 stop=1e5, step=1e-3)
     out = tmp_path / "out"
     proc = cli.popen("run", path, "--output-dir", out, "--quiet")
-    csv = out / "long.csv"
-    _wait_rows(csv, 200)
+    _wait_rows(out / ".long.csv.partial", 200)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 1, err
+    assert proc.returncode == 130, err
     line = _error_line(err)
     assert f"run interrupted by {name} at t = " in line
-    summary = json.loads((out / "long.json").read_text())
+    csv = out / "long.failed.csv"
+    summary = json.loads((out / "long.failed.json").read_text())
+    assert summary["interrupted"] is True
     assert summary["success"] is False and summary["complete"] is False
     time_, cols = read_csv(csv)
     assert len(time_) == summary["rows"] >= 200
