@@ -29,7 +29,6 @@ from pathlib import Path
 
 import numpy as np
 
-from . import watchdog
 from .plugins import hooks as plugin_hooks
 from .analysers import AnalysisContext, SystemView, VariableInfo
 from .errors import (CosimError, CosimWarning, ExperimentError, InterruptedRun,
@@ -41,7 +40,7 @@ from .results import (CsvWriter, MemoryStore, ResultFiles, ResultsError,
                       package_versions, read_csv, summary_json)
 from .ssp import extract_ssp, read_ssd, resolve_source
 from .stepping import Runner
-from .watchdog import GRACE
+from .watchdog import GRACE, PENDING, Watchdog, pending
 
 __all__ = ["simulate", "Result", "prepare", "load_system", "TEMP_PREFIX"]
 
@@ -340,7 +339,7 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None,
     out_dir = Path(output_dir) if output_dir is not None else None
     workdir = Path(tempfile.mkdtemp(prefix=TEMP_PREFIX))
     emergency = _Emergency(workdir)
-    guard = watchdog.Watchdog(emergency, timeout, call_timeout,
+    guard = Watchdog(emergency, timeout, call_timeout,
                               where=emergency.time, started=began)
     try:
         guard.start()
@@ -614,7 +613,7 @@ class _Run:
         return self.runner.time if self.runner is not None else None
 
     def _raise_if_pending(self):
-        why = watchdog.pending()
+        why = pending()
         if why is not None:
             raise _Interrupted(why)
 
@@ -630,7 +629,7 @@ class _Run:
     def _between_steps(self, progress):
         """The progress callback of the loop: stop on a signal or a time
         limit, check the exchanged values, put the rows on disk each second."""
-        pending_list = watchdog._PENDING
+        pending_list = PENDING
         runner, check = self.runner, not self.allow_non_finite
         buf, add, isfinite = runner.buf, np.add.reduce, math.isfinite
         flushed = [_time.perf_counter()]
@@ -784,7 +783,8 @@ class _Emergency:
             result = self.run.save_now(message, kind) if self.run else None
             if result is not None:
                 message = result.message
-                where = f" (results so far in {result.csv_path})"
+                if result.csv_path is not None:
+                    where = f" (results so far in {result.csv_path})"
         except BaseException as e:  # nothing may stop the exit
             where = f" (results not saved: {type(e).__name__}: {e})"
         finally:

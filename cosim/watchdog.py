@@ -33,7 +33,7 @@ import threading
 import time as _time
 from pathlib import Path
 
-__all__ = ["Watchdog", "pending", "GRACE", "TICK"]
+__all__ = ["Watchdog", "pending", "PENDING", "GRACE", "TICK"]
 
 #: Seconds between the watchdog's looks at the run.
 TICK = 0.05
@@ -41,7 +41,8 @@ TICK = 0.05
 GRACE = 1.0
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
-_PENDING: list = []
+#: Why the run should stop after the current step, first reason first.
+PENDING: list = []
 _COSIM_DIR = str(Path(__file__).resolve().parent)
 
 # what a frame of the master is doing: method name -> FMI function
@@ -54,7 +55,7 @@ _CALLS = {"instantiate": "fmi2Instantiate", "do_step": "fmi2DoStep",
 
 def pending():
     """Why the run should stop after this step ("SIGINT", "SIGTERM", "timeout"), or None."""
-    return _PENDING[0] if _PENDING else None
+    return PENDING[0] if PENDING else None
 
 
 class Watchdog:
@@ -88,7 +89,7 @@ class Watchdog:
 
     def start(self):
         """Take over SIGINT and SIGTERM (main thread only) and start watching."""
-        _PENDING.clear()
+        PENDING.clear()
         if self.run_thread is threading.main_thread():
             self._install_signals()
         if self._pipe is not None or self.timeout or self.call_timeout:
@@ -111,7 +112,7 @@ class Watchdog:
         self._pipe = (r, w)
 
         def note(signum, frame):   # the run's thread, between two bytecodes
-            _PENDING.append(signal.Signals(signum).name)
+            PENDING.append(signal.Signals(signum).name)
         self._signals = {s: signal.signal(s, note) for s in _SIGNALS}
         self._old_fd = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
 
@@ -150,7 +151,7 @@ class Watchdog:
             for name in names:
                 count += 1
                 if count == 1:
-                    _PENDING.append(name)
+                    PENDING.append(name)
                 else:
                     self._end(f"run interrupted by {name} (a second signal)"
                               f"{self._at()}", "signal")
@@ -158,7 +159,7 @@ class Watchdog:
             if self.timeout is not None and now - self.started > self.timeout:
                 if stop_asked is None:
                     stop_asked = now
-                    _PENDING.append("timeout")
+                    PENDING.append("timeout")
                 elif now - stop_asked > GRACE:
                     self._end(self._timeout_message(), "timeout")
             if self.call_timeout is not None:
