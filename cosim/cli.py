@@ -200,11 +200,10 @@ def _run(args):
 
 
 def _info(args):
-    import tempfile
     import shutil
-    from .master import load_system
+    from .master import load_system, make_workdir
     from .plan import make_plan
-    work = Path(tempfile.mkdtemp(prefix="cosim-"))
+    work = make_workdir()
     try:
         system = load_system(_prepare(args.ssp), work)
         findings = _findings(system.ssd.filename)

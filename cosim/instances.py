@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import logging
 import ctypes
+import re
 import zipfile
 from pathlib import Path
 
@@ -66,12 +67,61 @@ def load_model_description(fmu_path, where=""):
     try:
         md = read_model_description(str(fmu_path), validate=False)
     except Exception as e:  # fmpy raises bare Exceptions
+        detail = (number_problem(fmu_path) if isinstance(e, ValueError)
+                  else None) or str(e)
         raise SspError([f"{where}{fmu_path}: cannot read the model "
-                        f"description ({e})"]) from None
+                        f"description ({detail})"]) from None
     if md.fmiVersion != "2.0" or md.coSimulation is None:
         raise SspError([f"{where}{fmu_path}: not an FMI 2.0 co-simulation "
                         "FMU"])
     return md
+
+
+#: Numeric attributes of modelDescription.xml and their conversion; by
+#: element for ``start``/``min``/``max``/``nominal`` (the variable's type).
+_NUMBER_ATTRIBUTES = {
+    "valueReference": int, "numberOfEventIndicators": int, "derivative": int,
+    "index": int, "factor": float, "offset": float, "startTime": float,
+    "stopTime": float, "tolerance": float, "stepSize": float,
+    **{k: int for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad")},
+}
+_TYPED_ATTRIBUTES = ("start", "min", "max", "nominal")
+_TYPE_CONVERSION = {"Real": float, "Integer": int, "Enumeration": int,
+                    "Boolean": lambda s: {"true": 1, "false": 0, "1": 1,
+                                          "0": 0}[s]}
+
+
+def number_problem(fmu_path):
+    """The first number of the FMU's modelDescription.xml that is none, or None.
+
+    ``modelDescription.xml (line 12): attribute start='abc' of Real is not a
+    valid number``: what fmpy's "could not convert string to float" lacks.
+    """
+    try:
+        with zipfile.ZipFile(fmu_path) as zf, zf.open("modelDescription.xml") as f:
+            for _, el in etree.iterparse(f, events=("start",)):
+                problem = _element_number_problem(el)
+                if problem:
+                    return f"modelDescription.xml (line {el.sourceline}): {problem}"
+    except (OSError, KeyError, zipfile.BadZipFile, etree.XMLSyntaxError):
+        return None
+    return None
+
+
+def _element_number_problem(el):
+    tag = etree.QName(el).localname
+    for attr, raw in el.attrib.items():
+        conv = _NUMBER_ATTRIBUTES.get(attr)
+        if attr in _TYPED_ATTRIBUTES:
+            conv = _TYPE_CONVERSION.get(tag)
+        if conv is None:
+            continue
+        try:
+            conv(raw)
+        except (KeyError, ValueError):
+            return (f"attribute {attr}={raw!r} of {tag} is not a valid "
+                    f"{'Boolean' if tag == 'Boolean' else 'number'}")
+    return None
 
 
 def _fmi_version(fmu_path):
@@ -165,13 +215,70 @@ def _experiment(de):
     return DefaultExperiment(f(de.startTime), f(de.stopTime), f(de.stepSize))
 
 
+#: What a modelIdentifier may be: a C identifier (FMI 2.0, 2.2.1), so never a path.
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+#: The first bytes of a shared library, by platform prefix.
+_LIBRARY_MAGIC = {"linux": (b"\x7fELF",), "win": (b"MZ",),
+                  "darwin": (b"\xcf\xfa\xed\xfe", b"\xca\xfe\xba\xbe")}
+#: A library exported by PythonFMU reads this file of resources/ (and crashes without it).
+PYTHONFMU_MODULE_FILE = "slavemodule.txt"
+
+
 def check_binary(name, unzip_dir, model_description):
-    """Raise SspError unless the extracted FMU has a binary for this platform."""
-    identifier = model_description.coSimulation.modelIdentifier
-    library = Path(unzip_dir) / "binaries" / fmpy_platform / f"{identifier}{sharedLibraryExtension}"
+    """Raise SspError unless the extracted FMU has a loadable-looking binary for this platform.
+
+    Checked before any library is loaded: the modelIdentifier is a C
+    identifier (so the library cannot lie outside the FMU), the library is a
+    file that starts like a shared library of this platform, and a library
+    exported by PythonFMU finds ``resources/slavemodule.txt`` and the module
+    that file names.
+    """
+    where = f"component {name!r}: "
+    identifier = model_description.coSimulation.modelIdentifier or ""
+    if not _IDENTIFIER.match(identifier):
+        raise SspError([f"{where}modelIdentifier {identifier!r} is not a C "
+                        "identifier (FMI 2.0); refused"])
+    library = _library(unzip_dir, model_description)
+    relative = library.relative_to(unzip_dir).as_posix()
     if not library.is_file():
-        raise SspError([f"component {name!r}: the FMU has no binary for {fmpy_platform} "
-                        f"(expected binaries/{fmpy_platform}/{library.name})"])
+        raise SspError([f"{where}the FMU has no binary for {fmpy_platform} "
+                        f"(expected {relative})"])
+    head = library.read_bytes()[:4] if library.stat().st_size else b""
+    magic = next((m for p, m in _LIBRARY_MAGIC.items()
+                  if fmpy_platform.startswith(p)), None)
+    if magic and not head.startswith(magic):
+        raise SspError([f"{where}{relative} is not a shared library for "
+                        f"{fmpy_platform}"])
+    if _is_pythonfmu(library):
+        _check_pythonfmu_resources(where, Path(unzip_dir) / "resources")
+
+
+def _library(unzip_dir, model_description):
+    """Path of the FMU's co-simulation library for this platform."""
+    identifier = model_description.coSimulation.modelIdentifier
+    return (Path(unzip_dir) / "binaries" / fmpy_platform
+            / f"{identifier}{sharedLibraryExtension}")
+
+
+def _is_pythonfmu(library):
+    """Whether the library is PythonFMU's export layer (it names slavemodule.txt)."""
+    return PYTHONFMU_MODULE_FILE.encode() in library.read_bytes()
+
+
+def _check_pythonfmu_resources(where, resources):
+    listing = resources / PYTHONFMU_MODULE_FILE
+    if not listing.is_file():
+        raise SspError([f"{where}the FMU was exported by PythonFMU but has no "
+                        f"resources/{PYTHONFMU_MODULE_FILE}"])
+    try:
+        module = listing.read_text("utf-8").strip()
+    except (OSError, UnicodeDecodeError):
+        module = ""
+    if not (_IDENTIFIER.match(module) and (
+            (resources / f"{module}.py").is_file()
+            or (resources / module / "__init__.py").is_file())):
+        raise SspError([f"{where}resources/{PYTHONFMU_MODULE_FILE} names "
+                        f"{module!r}, which is no Python module in resources/"])
 
 
 class Instance:
@@ -191,6 +298,10 @@ class Instance:
         self.md = model_description
         self.unzip_dir = Path(unzip_dir)
         check_binary(name, self.unzip_dir, model_description)
+        # PythonFMU passes each message as a printf format without arguments:
+        # formatting it in C would read arguments that do not exist.
+        self.printf_messages = not _is_pythonfmu(
+            _library(self.unzip_dir, model_description))
         self.fmu = FMU2Slave(
             guid=model_description.guid, unzipDirectory=str(unzip_dir),
             modelIdentifier=model_description.coSimulation.modelIdentifier,
@@ -286,6 +397,8 @@ class Instance:
     def _make_callbacks(self):
         def logger(env, instance_name, status, category, message):
             text = message.decode("utf-8", "replace") if message else ""
+            if not self.printf_messages:
+                text = text.replace("%%", "%")
             self.last_message = text
             if status >= 3:  # fmi2Error, fmi2Fatal
                 self.errors_logged += 1
@@ -297,11 +410,12 @@ class Instance:
         cb.logger = fmi2CallbackLoggerTYPE(logger)
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        try:  # fmpy's C shim formats the printf-style message
-            from fmpy.logging import addLoggerProxy
-            addLoggerProxy(ctypes.byref(cb))
-        except Exception:
-            pass
+        if self.printf_messages:
+            try:  # fmpy's C shim formats the printf-style message
+                from fmpy.logging import addLoggerProxy
+                addLoggerProxy(ctypes.byref(cb))
+            except Exception:
+                pass
         # Kept for the life of the process, not of this instance: pythonfmu 0.7.0
         # may call the logger of an instance after that instance was freed.
         _KEPT_CALLBACKS.append((cb, logger))

@@ -19,11 +19,13 @@ summary's ``metrics``.
 
 from __future__ import annotations
 
+import contextlib
 import fnmatch
 import math
 import os
 import shutil
 import signal
+import string
 import tempfile
 import threading
 import time as _time
@@ -33,20 +35,61 @@ from pathlib import Path
 
 from . import plugins
 from .errors import CosimError, ExperimentError, InterruptedRun, SspError
-from .instances import Instance, check_binary, load_model_description, read_interface
+from .instances import (Instance, check_binary, load_model_description,
+                        number_problem, read_interface)
 from .plan import (LOOP_TOLERANCE, MAX_LOOP_ITERATIONS, make_plan,
                    select_columns)
 from .results import CsvWriter, package_versions, read_csv, write_summary
-from .ssp import extract_ssp, read_ssd, resolve_source
+from .ssp import ExtractionBudget, extract_ssp, read_ssd, resolve_source
 from .stepping import Runner
 
 __all__ = ["simulate", "RunResult", "MetricContext", "METRIC_PROVIDERS",
-           "load_system", "TEMP_PREFIX"]
+           "load_system", "make_workdir", "TEMP_PREFIX"]
 
 #: Metric functions ``f(columns, time, context) -> dict`` run after each run.
 METRIC_PROVIDERS = []
 #: Prefix of the master's temporary folders.
 TEMP_PREFIX = "cosim-"
+#: Characters a work folder's path may hold (see :func:`make_workdir`).
+_URI_SAFE = frozenset(string.ascii_letters + string.digits + "/_.-~ ")
+#: Where a work folder goes when the temporary folder's path is not URI-safe.
+_FALLBACK_BASES = ("/tmp", "/var/tmp", "/dev/shm")
+
+
+def make_workdir():
+    """A new, empty temporary folder for one run's extracted archives.
+
+    Its path holds only letters, digits, ``/_.-~`` and the space: fmpy passes
+    an FMU its resource folder as a ``file:`` URI that percent-encodes every
+    other character, and pythonfmu 0.7.0 decodes only ``%20``, so an FMU in a
+    folder named with ``+ % # @ = , & ' [`` or a non-ASCII letter would look
+    for its resources in a folder that does not exist (and crash).  The
+    folder is made in the usual temporary folder (``TMPDIR``) when that path
+    is safe, else in the first safe and writable one of
+    :data:`_FALLBACK_BASES`, else in the working directory.
+
+    Raises
+    ------
+    CosimError
+        If none of these places takes a new folder.
+    """
+    tried = []
+    for base in _work_bases():
+        try:
+            return Path(tempfile.mkdtemp(prefix=TEMP_PREFIX, dir=base))
+        except OSError as e:
+            tried.append(f"{base} ({e.strerror or e})")
+    raise CosimError("cannot create a temporary folder in "
+                     + ", ".join(tried) if tried else
+                     "no temporary folder with a path of plain characters")
+
+
+def _work_bases():
+    """Candidate parents of the work folder, URI-safe ones only, in order."""
+    bases = [tempfile.gettempdir(), *_FALLBACK_BASES, os.getcwd()]
+    for base in dict.fromkeys(os.path.abspath(b) for b in bases):
+        if set(base) <= _URI_SAFE and os.path.isdir(base):
+            yield base
 
 
 @dataclass
@@ -95,7 +138,10 @@ def load_system(path, workdir):
 
     Problems and warnings about a file extracted from an archive name the
     archive and the member (``sys.ssp!/resources/p.ssv``), not the temporary
-    folder.
+    folder.  Everything one call extracts (the archive and its FMUs) shares
+    one cap, :data:`~cosim.ssp.MAX_UNCOMPRESSED_SIZE`.  SIGTERM while it runs
+    raises ``KeyboardInterrupt`` (no FMU code runs here), so that the
+    caller's cleanup removes what was extracted.
 
     Returns
     -------
@@ -105,7 +151,7 @@ def load_system(path, workdir):
     root = Path(workdir) / "ssp"
     rename = _Renamer(root, path)
     system = error = None
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings(record=True) as caught, _sigterm_raises():
         warnings.simplefilter("always")
         try:
             system = _load_system(path, workdir, root)
@@ -135,6 +181,7 @@ class _Renamer:
 
 
 def _load_system(path, workdir, root):
+    budget = ExtractionBudget()
     if not path.exists():
         raise SspError([f"{path}: no such file or folder"])
     contained = False   # a loose SSD's relative sources may leave its folder
@@ -145,35 +192,47 @@ def _load_system(path, workdir, root):
     else:
         contained = True
         root.mkdir()
-        extract_ssp(path, root)
+        extract_ssp(path, root, budget=budget)
         ssd_file = root / "SystemStructure.ssd"
         if not ssd_file.exists():
             raise SspError([f"{path}: archive has no SystemStructure.ssd at "
                             "its root"])
     ssd = read_ssd(ssd_file, contained=contained)
     problems, interfaces, dirs, models, seen = [], {}, {}, {}, {}
+    sources = {}            # source attribute -> FMU file
     for i, comp in enumerate(ssd.components):
         try:
-            fmu = resolve_source(ssd_file.parent, comp.source,
-                                 what=f"component {comp.name!r} source",
-                                 contained=contained)
+            if comp.source not in sources:
+                sources[comp.source] = resolve_source(
+                    ssd_file.parent, comp.source,
+                    what=f"component {comp.name!r} source",
+                    contained=contained)
+            fmu = sources[comp.source]
             if not fmu.is_file():
                 raise SspError([f"component {comp.name!r}: FMU {comp.source!r}"
                                 " not found"])
             if fmu not in seen:
                 d = Path(workdir) / f"fmu{i}"
                 d.mkdir()
-                extract_ssp(fmu, d)
-                seen[fmu] = (d, load_model_description(
-                    fmu, f"component {comp.name!r}: "))
-            dirs[comp.name], models[comp.name] = seen[fmu]
-            check_binary(comp.name, dirs[comp.name], models[comp.name])
-            interfaces[comp.name] = read_interface(models[comp.name])
+                extract_ssp(fmu, d, budget=budget)
+                md = load_model_description(fmu, f"component {comp.name!r}: ")
+                check_binary(comp.name, d, md)
+                seen[fmu] = (d, md, _interface(comp.name, fmu, md))
+            dirs[comp.name], models[comp.name], interfaces[comp.name] = seen[fmu]
         except SspError as e:
             problems.extend(e.problems)
     if problems:
         raise SspError(problems)
     return _System(ssd, interfaces, dirs, models)
+
+
+def _interface(name, fmu, md):
+    """:func:`read_interface`, with a malformed number named by line and attribute."""
+    try:
+        return read_interface(md)
+    except (ValueError, TypeError) as e:
+        detail = number_problem(fmu) or str(e)
+        raise SspError([f"component {name!r}: {fmu}: {detail}"]) from None
 
 
 def simulate(ssp_path, *, start_time=None, stop_time=None, step_size=None,
@@ -232,7 +291,7 @@ def simulate(ssp_path, *, start_time=None, stop_time=None, step_size=None,
     plugins.plugins()
     stem = name or ssp_path.stem
     out_dir = Path(output_dir) if output_dir else Path("results") / stem
-    workdir = Path(tempfile.mkdtemp(prefix=TEMP_PREFIX))
+    workdir = make_workdir()
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -437,6 +496,22 @@ def _install_sigterm():
     def handler(signum, frame):
         _PENDING_SIGNAL.append(signal.Signals(signum).name)
     return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+
+@contextlib.contextmanager
+def _sigterm_raises():
+    """SIGTERM raises :class:`_Interrupted` at once, as SIGINT does (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise _Interrupted(signal.Signals(signum).name)
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def _restore_sigterm(old):

@@ -100,6 +100,7 @@ outputs, and a group that is a loop is iterated to a fixed point
 from __future__ import annotations
 
 import fnmatch
+import heapq
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -378,7 +379,8 @@ def make_plan(ssd, interfaces, *, algorithm="gauss-seidel", overrides=None,
         raise SspError(problems)
     names = [c.name for c in ssd.components]
     order, loops = _stepping_order(names, links, ssd.stepping_order)
-    ft = _feedthrough(names, links, interfaces, order)
+    ft = _feedthrough(names, links, interfaces, order,
+                      {n for loop in loops for n in loop})
     init_groups = _init_groups(names, links, interfaces, order, ft.cut)
     unconnected = _unconnected(ssd, interfaces, links, assignments)
     slots, exchanges, delays = _exchanges(names, links, interfaces, ft.cut)
@@ -425,11 +427,19 @@ def unit_conversion(source_unit, target_unit):
     Raises
     ------
     ValueError
-        If the units are not of the same dimension.
+        If the units are not of the same dimension, or the target unit's
+        factor is 0 or not finite (no value in it has a unique SI value).
     """
     if _exps(source_unit) != _exps(target_unit):
         raise ValueError(f"unit {source_unit.name!r} cannot be converted to "
                          f"{target_unit.name!r}")
+    for u in (source_unit, target_unit):
+        if not (math.isfinite(u.factor) and math.isfinite(u.offset)):
+            raise ValueError(f"unit {u.name!r} has a non-finite factor or "
+                             "offset")
+    if target_unit.factor == 0:
+        raise ValueError(f"unit {source_unit.name!r} cannot be converted to "
+                         f"{target_unit.name!r}, whose BaseUnit factor is 0")
     a = source_unit.factor / target_unit.factor
     b = (source_unit.offset - target_unit.offset) / target_unit.factor
     return a, b
@@ -877,48 +887,55 @@ def _ordered_sccs(names, edges):
             if a != b and b not in succ[a]:
                 succ[a].add(b)
                 indeg[b] += 1
-    ready = sorted((c for c in members if indeg[c] == 0),
-                   key=lambda c: min(decl[n] for n in members[c]))
+    first = {c: min(decl[n] for n in m) for c, m in members.items()}
+    ready = [(first[c], c) for c in members if indeg[c] == 0]
+    heapq.heapify(ready)
     out = []
     while ready:
-        c = ready.pop(0)
+        _, c = heapq.heappop(ready)
         out.append(members[c])
         for d in succ[c]:
             indeg[d] -= 1
             if indeg[d] == 0:
-                ready.append(d)
-        ready.sort(key=lambda c: min(decl[n] for n in members[c]))
+                heapq.heappush(ready, (first[d], d))
     return out
 
 
 def _tarjan(nodes, edges):
+    """Strongly connected components, each as it completes (Tarjan), without recursion."""
     index, low, stack, on, out = {}, {}, [], set(), []
-    counter = [0]
-
-    def visit(v):
-        index[v] = low[v] = counter[0]
-        counter[0] += 1
-        stack.append(v)
-        on.add(v)
-        for w in sorted(edges.get(v, ()), key=str):
-            if w not in index:
-                visit(w)
-                low[v] = min(low[v], low[w])
-            elif w in on:
-                low[v] = min(low[v], index[w])
-        if low[v] == index[v]:
-            scc = []
-            while True:
-                w = stack.pop()
-                on.discard(w)
-                scc.append(w)
-                if w == v:
-                    break
-            out.append(scc)
-
-    for v in nodes:
-        if v not in index:
-            visit(v)
+    for root in nodes:
+        if root in index:
+            continue
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on.add(root)
+        work = [(root, iter(sorted(edges.get(root, ()), key=str)))]
+        while work:
+            v, successors = work[-1]
+            w = next(successors, None)
+            if w is not None:
+                if w not in index:
+                    index[w] = low[w] = len(index)
+                    stack.append(w)
+                    on.add(w)
+                    work.append((w, iter(sorted(edges.get(w, ()), key=str))))
+                elif w in on:
+                    low[v] = min(low[v], index[w])
+                continue
+            work.pop()
+            if work:
+                parent = work[-1][0]
+                low[parent] = min(low[parent], low[v])
+            if low[v] == index[v]:
+                scc = []
+                while True:
+                    w = stack.pop()
+                    on.discard(w)
+                    scc.append(w)
+                    if w == v:
+                        break
+                out.append(scc)
     return out
 
 
@@ -943,41 +960,53 @@ class _Feedthrough:
     cut: list               # link numbers broken with a one-step delay
 
 
-def _feedthrough(names, links, interfaces, order):
+def _feedthrough(names, links, interfaces, order, looped):
     """Refresh lists for algebraic outputs; break or group feedback loops.
 
     A loop that exists only through assumed dependencies is broken at a
     link (the target then reads the source's previous-step value; one
     warning per loop).  What is left of loops becomes algebraic-loop groups
     that the runner iterates to a fixed point.
+
+    A refresh list leaves out each instance outside every feedback loop
+    (`looped` holds those inside one) that steps before its owner, with
+    the chain behind it: everything that feeds such an instance steps before
+    it, and its own refresh ran just before its step, so its outputs are
+    settled when the owner reads them (refreshing it again would change
+    nothing).  This keeps the lists of a long feedthrough chain short
+    instead of quadratic.
     """
     rank = {n: i for i, n in enumerate(order)}
     df, edges = _feedthrough_edges(links, interfaces)
     cut = _cut_assumed_loops(edges, links, rank)
     live = [e for e in edges if e.link not in cut]
     dep = {n: [] for n in names}
+    feeds = {n: set() for n in names}
     for e in live:
         if e.src[0] not in dep[e.dst[0]]:
             dep[e.dst[0]].append(e.src[0])
-    groups = [sorted(g, key=rank.get) for g in _ordered_sccs(names, {
-        n: {t for t in names if n in dep[t]} for n in names})
-        if len(g) > 1 or g[0] in dep[g[0]]]
+            feeds[e.src[0]].add(e.dst[0])
+    groups = [sorted(g, key=rank.get) for g in _ordered_sccs(names, feeds)
+              if len(g) > 1 or g[0] in dep[g[0]]]
     group_of = {n: g for g in groups for n in g}
+    incoming = {n: [] for n in names}
+    for k, lk in enumerate(links):
+        if k not in cut and lk.source_variable in df.get(lk.source, ()):
+            incoming[lk.target].append(lk.source)
     refresh = {}
-    for i, n in enumerate(names):
-        seq = []
-        for k, lk in enumerate(links):
-            if (lk.target == n and k not in cut
-                    and lk.source_variable in df.get(lk.source, ())):
-                _chain(lk.source, dep, group_of, seq)
+    for n in names:
+        seq, done = [], set()
+        settled = _settled_before(n, rank, looped)
+        for source in incoming[n]:
+            _chain(source, dep, group_of, seq, done, settled)
         own = group_of.get(n)
         if own is not None and own[0] != n:
             seq = [m for m in seq if m not in own]
         refresh[n] = seq
-    ft_order = []
+    ft_order, done = [], set()
     for n in names:
         if n in df:
-            _chain(n, dep, group_of, ft_order)
+            _chain(n, dep, group_of, ft_order, done)
     cycles = [_cycle_label(g, live, links) for g in groups]
     return _Feedthrough(refresh, ft_order, groups, cycles, sorted(cut))
 
@@ -1087,16 +1116,37 @@ def _find_cycle(start, node, graph, path, seen):
     return None
 
 
-def _chain(inst, dep, group_of, seq):
-    """Append to `seq` what must be refreshed, in order, to read `inst`."""
-    members = group_of.get(inst, [inst])
-    if all(m in seq for m in members):
-        return
-    for m in members:
-        for d in dep[m]:
-            if d not in members:
-                _chain(d, dep, group_of, seq)
-    seq.extend(m for m in members if m not in seq)
+def _settled_before(owner, rank, looped):
+    """Whether an instance is settled when `owner` reads it (see :func:`_feedthrough`)."""
+    return lambda m: m not in looped and rank[m] < rank[owner]
+
+
+def _chain(inst, dep, group_of, seq, done, settled=None):
+    """Append to `seq` what must be refreshed, in order, to read `inst`.
+
+    Depth first, sources before what they feed (each loop group whole), and
+    without recursion, so that long chains of feedthrough plan too.  `done`
+    is the set of what `seq` holds (kept by the caller across calls); an
+    instance for which `settled` is true is skipped with its own chain.
+    """
+    work = [(inst, None)]
+    while work:
+        node, pending = work.pop()
+        members = group_of.get(node, [node])
+        if pending is None:
+            if all(m in done for m in members) or (
+                    settled is not None and settled(node)):
+                continue
+            pending = iter([d for m in members for d in dep[m]
+                            if d not in members])
+        d = next(pending, None)
+        if d is not None:
+            work.append((node, pending))
+            work.append((d, None))
+            continue
+        new = [m for m in members if m not in done]
+        seq.extend(new)
+        done.update(new)
 
 
 def _init_groups(names, links, interfaces, order, cut=()):
@@ -1120,12 +1170,20 @@ def _init_groups(names, links, interfaces, order, cut=()):
 
 def _exchanges(names, links, interfaces, cut=()):
     slots, slot_of = [], {}
-    outs = {n: [] for n in names}
+    outs = {n: {} for n in names}
+    into = {n: [] for n in names}
     for lk in links:
-        if lk.type == "Real" and (lk.source, lk.source_variable) not in [
-                (n, v) for n, v, _ in outs[lk.source]]:
-            outs[lk.source].append((lk.source, lk.source_variable,
-                                    lk.source_vr))
+        into[lk.target].append(lk)
+        if lk.type == "Real":
+            outs[lk.source].setdefault(
+                lk.source_variable,
+                (lk.source, lk.source_variable, lk.source_vr))
+    outs = {n: list(o.values()) for n, o in outs.items()}
+    other_out = {n: {} for n in names}
+    for lk in links:
+        if lk.type != "Real":
+            key = (lk.source_variable, lk.source_vr, lk.type)
+            other_out[lk.source].setdefault(key, key)
     exchanges = {}
     for n in names:
         start = len(slots)
@@ -1145,14 +1203,8 @@ def _exchanges(names, links, interfaces, cut=()):
             delays.append((delayed[key], slot_of[key], float(start or 0.0)))
     cut_links = {id(links[k]) for k in cut}
     for n in names:
-        real = [lk for lk in links if lk.target == n and lk.type == "Real"]
-        other = tuple(lk for lk in links if lk.target == n
-                      and lk.type != "Real")
-        other_out = []
-        for lk in links:
-            key = (lk.source_variable, lk.source_vr, lk.type)
-            if lk.source == n and lk.type != "Real" and key not in other_out:
-                other_out.append(key)
+        real = [lk for lk in into[n] if lk.type == "Real"]
+        other = tuple(lk for lk in into[n] if lk.type != "Real")
         ex = exchanges[n]
         ex.in_vrs = tuple(lk.target_vr for lk in real)
         ex.in_slots = tuple(
@@ -1161,5 +1213,5 @@ def _exchanges(names, links, interfaces, cut=()):
         ex.in_factor = tuple(lk.factor for lk in real)
         ex.in_offset = tuple(lk.offset for lk in real)
         ex.other_in = other
-        ex.other_out = tuple(other_out)
+        ex.other_out = tuple(other_out[n])
     return slots, exchanges, delays

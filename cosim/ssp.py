@@ -51,9 +51,11 @@ Stepping order annotation (read by :mod:`cosim.plan`) on the system:
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import posixpath
+import re
 import urllib.parse
 import warnings
 import zipfile
@@ -85,6 +87,7 @@ __all__ = [
     "read_ssv",
     "read_ssm",
     "extract_ssp",
+    "ExtractionBudget",
     "resolve_source",
 ]
 
@@ -114,6 +117,10 @@ MAX_UNCOMPRESSED_SIZE = 2 * 1024**3
 
 _SCHEMA_DIR = None
 _SCHEMAS = {}
+#: A Windows drive path (``C:\\x``, ``C:/x``).
+_DRIVE = re.compile(r"[A-Za-z]:([\\/]|$)")
+#: The encoding named in an XML declaration.
+_ENCODING = re.compile(rb"\s*<\?xml[^>]*?encoding\s*=\s*[\"']([A-Za-z0-9._-]+)")
 _TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration", "Binary")
 _KINDS = ("input", "output", "parameter", "calculatedParameter", "inout")
 _BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
@@ -328,13 +335,17 @@ class SystemStructure:
     system_connectors: dict = field(default_factory=dict)
     connector_targets: dict = field(default_factory=dict)
     tree: SystemNode | None = None
+    _by_name: dict = field(default_factory=dict, repr=False, compare=False)
 
     def component(self, name):
-        """The component called `name`, or None."""
-        for c in self.components:
-            if c.name == name:
-                return c
-        return None
+        """The component called `name` (the first, if two share it), or None."""
+        found = self._by_name.get(name)
+        if found is None or found.name != name:
+            self._by_name.clear()
+            for c in self.components:
+                self._by_name.setdefault(c.name, c)
+            found = self._by_name.get(name)
+        return found
 
 
 # -- public functions --------------------------------------------------------
@@ -419,7 +430,28 @@ def read_ssm(filename, *, validate=True):
     return entries
 
 
-def extract_ssp(archive, dest, *, max_size=MAX_UNCOMPRESSED_SIZE):
+@dataclass
+class ExtractionBudget:
+    """The uncompressed bytes several extractions may still write together.
+
+    One budget shared by every :func:`extract_ssp` of a run caps the sum, so
+    that a small archive cannot unpack gigabytes through many FMUs.
+    """
+
+    limit: int = MAX_UNCOMPRESSED_SIZE
+    used: int = 0
+
+    def take(self, archive, size):
+        """Reserve `size` bytes for `archive`; SspError if over the limit."""
+        if self.used + size > self.limit:
+            raise SspError([f"{archive}: uncompressed size {size} bytes would "
+                            f"bring what this run extracts to "
+                            f"{self.used + size} bytes, over the limit of "
+                            f"{self.limit} bytes"])
+        self.used += size
+
+
+def extract_ssp(archive, dest, *, max_size=MAX_UNCOMPRESSED_SIZE, budget=None):
     """Extract an ``.ssp`` (or ``.fmu``) archive safely into `dest`.
 
     Parameters
@@ -430,6 +462,8 @@ def extract_ssp(archive, dest, *, max_size=MAX_UNCOMPRESSED_SIZE):
         An existing, empty folder.
     max_size : int, optional
         Cap on the total uncompressed size in bytes.
+    budget : ExtractionBudget, optional
+        Shared with other extractions (their sum is capped too).
 
     Raises
     ------
@@ -441,19 +475,32 @@ def extract_ssp(archive, dest, *, max_size=MAX_UNCOMPRESSED_SIZE):
     try:
         zf = zipfile.ZipFile(archive)
     except (OSError, zipfile.BadZipFile) as e:
-        raise SspError([f"{archive}: not a readable zip archive ({e})"])
+        raise SspError([f"{archive}: not a readable zip archive "
+                        f"({_os_reason(e)})"]) from None
     with zf:
         infos = zf.infolist()
         problems = _check_members(archive, infos, dest, max_size)
         if problems:
             raise SspError(problems)
+        if budget is not None:
+            budget.take(archive, sum(i.file_size for i in infos))
         for info in infos:
             try:
                 zf.extract(info, dest)
             except (zipfile.BadZipFile, zlib.error, EOFError) as e:
                 raise SspError([f"{Path(archive).name}: member {info.filename!r} is "
                                 f"corrupt ({e})"]) from None
+            except OSError as e:
+                raise SspError([f"{archive}: cannot extract member "
+                                f"{info.filename!r} ({_os_reason(e)})"]) from None
     return dest
+
+
+def _os_reason(error):
+    """An OSError's reason without errno and file name; other errors as they are."""
+    if isinstance(error, OSError) and error.strerror:
+        return error.strerror[:1].lower() + error.strerror[1:]
+    return str(error)
 
 
 def resolve_source(base_dir, source, *, what="source", contained=True):
@@ -504,10 +551,19 @@ def _schema(name):
 def _load_xml(path, schema_name, problems, validate=True, warn=None):
     """Parse `path`, validate it; None if it cannot be parsed."""
     try:
-        tree = etree.parse(str(path))
-    except OSError:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
         problems.append(f"{path}: file not found")
         return None
+    except OSError as e:
+        problems.append(f"{path}: cannot read the file ({_os_reason(e)})")
+        return None
+    bad = _utf8_error(data)
+    if bad:
+        problems.append(f"{path} {bad}")
+        return None
+    try:
+        tree = etree.parse(io.BytesIO(data), base_url=str(path))
     except etree.XMLSyntaxError as e:
         problems.append(f"{path}: not well-formed XML ({e})")
         return None
@@ -516,6 +572,27 @@ def _load_xml(path, schema_name, problems, validate=True, warn=None):
         _validate_element(root, schema_name, str(path), problems,
                           warn or _Ignored(path.name))
     return root
+
+
+def _utf8_error(data):
+    """``(line L, column C): not valid UTF-8 ...`` for a file meant as UTF-8, else None.
+
+    A file is meant as UTF-8 when its XML declaration names no encoding or
+    UTF-8 (XML 1.0, 4.3.3); the column counts characters from 1.
+    """
+    declared = _ENCODING.match(data)
+    if declared and declared.group(1).lower().replace(b"_", b"-") not in (
+            b"utf-8", b"utf8"):
+        return None
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line_start = data.rfind(b"\n", 0, e.start) + 1
+        line = data.count(b"\n", 0, e.start) + 1
+        column = len(data[line_start:e.start].decode("utf-8", "replace")) + 1
+        return (f"(line {line}, column {column}): not valid UTF-8 (byte "
+                f"0x{data[e.start]:02x})")
+    return None
 
 
 def _validate_element(element, schema_name, where, problems, ignored):
@@ -936,6 +1013,8 @@ def _parse_bindings(el, owner, level, ctx):
             ctx.problems.append(f"{where}: sourceBase=\"component\" is not "
                                 "supported")
         b.parameters, b.units = _binding_values(pb, where, ctx)
+        if ctx.contained:
+            _contain_paths(b.parameters, ctx)
         b.mapping = _binding_mapping(pb, where, ctx)
         out.append(b)
     return out
@@ -949,6 +1028,36 @@ def _binding_file(pb, what, where, ctx):
     except SspError as e:
         ctx.problems.extend(f"{where}: {p}" for p in e.problems)
         return None
+
+
+def _contain_paths(params, ctx):
+    """Keep the file paths of an archive's String parameters inside it.
+
+    A String value from an archive that is an absolute path or ``file:``
+    URI is refused, and so is a relative one whose ``..`` leaves the
+    archive; a relative one naming a file of the archive becomes that
+    file's absolute path (relative to the SSD, as ``source`` attributes
+    are), so that the FMU reads the archive's file, not one of the working
+    directory.  Other values stay as they are.  A path given on the command
+    line (``--set``) may point anywhere.
+    """
+    base = ctx.path.parent.resolve()
+    for p in params:
+        if p.type != "String" or not p.value:
+            continue
+        text = p.value
+        what = f"{p.origin}: String parameter {p.name!r} = {text!r}"
+        if (text.startswith(("/", "\\", "~", "file:"))
+                or os.path.isabs(text) or _DRIVE.match(text)):
+            ctx.problems.append(f"{what} is an absolute path; an archive may "
+                                "only name its own files (give a file outside "
+                                "it with --set)")
+            continue
+        target = (base / text.replace("\\", "/")).resolve()
+        if target != base and base not in target.parents:
+            ctx.problems.append(f"{what} points outside the archive")
+        elif target.is_file():
+            p.value = str(target)
 
 
 def _binding_values(pb, where, ctx):

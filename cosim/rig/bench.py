@@ -56,7 +56,6 @@ import resource
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from ctypes import POINTER, c_double, c_uint, cast
 from pathlib import Path
@@ -197,11 +196,11 @@ def floor_run(ssp_path, duration, step_size, *, refresh=False, timed=False):
     import shutil
 
     from cosim.instances import Instance
-    from cosim.master import TEMP_PREFIX, load_system
+    from cosim.master import load_system, make_workdir
     from cosim.plan import make_plan
     from cosim.stepping import Runner
 
-    work = Path(tempfile.mkdtemp(prefix=TEMP_PREFIX))
+    work = make_workdir()
     instances = {}
     try:
         system = load_system(ssp_path, work)

@@ -153,3 +153,15 @@ def write_ssp(path, ssd_text, files=None):
             else:
                 zf.writestr(arc, src)
     return path
+
+
+def gain_chain(n, source="resources/CosimTestGain.fmu", step=0.01, stop=0.02):
+    """An SSD of `n` gains ``g0 -> g1 -> ... -> g{n-1}`` (``y`` to ``u``, units as they are), all one FMU.
+
+    For the planning's size limits: ``n`` of 16000 is the largest system the
+    issue names, 1000 the chain that once hit Python's recursion limit.
+    """
+    comps = [component(f"g{i}", source, [("u", "input"), ("y", "output")])
+             for i in range(n)]
+    conns = [connection(f"g{i}.y", f"g{i + 1}.u", suppress=True) for i in range(n - 1)]
+    return ssd(comps, conns, start=0, stop=stop, step=step)
