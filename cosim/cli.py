@@ -139,14 +139,27 @@ def _handle(args, debug):
         return _error(e, debug, 2)
     except CosimError as e:
         return _error(e, debug, 1)
-    except (OSError, ValueError) as e:
+    except OSError as e:
+        return _error(_os_message(e), debug, 2)
+    except ValueError as e:
         return _error(e, debug, 2)
-    except KeyboardInterrupt:
-        return _error("interrupted", debug, 1)
+    except KeyboardInterrupt as e:
+        return _error(f"interrupted by {getattr(e, 'signal_name', 'SIGINT')}",
+                      debug, 1)
+    except Exception as e:  # a bug of ours or of a library: still one line
+        return _error(f"unexpected {type(e).__name__}: {e} (run with --debug "
+                      "for the traceback)", debug, 1)
+
+
+def _os_message(e):
+    """``path: reason`` of an OSError, without the errno."""
+    reason = e.strerror or str(e)
+    name = e.filename if e.filename is not None else ""
+    return f"{name}: {reason}" if name else reason
 
 
 def _error(e, debug, code):
-    if debug and isinstance(e, BaseException):
+    if debug and sys.exc_info()[0] is not None:
         import traceback
         traceback.print_exc()
     text = str(e).replace("\n", " ")
@@ -167,12 +180,13 @@ def _prepare(path):
 
 
 def _run(args):
-    from .master import simulate
+    from .master import check_result_paths, simulate
     path = _prepare(args.ssp)
     progress = None
     if not args.quiet and sys.stderr.isatty():
         progress = _Progress()
     out_dir = args.output_dir or Path("results") / path.stem
+    check_result_paths(out_dir, path.stem)
     result = simulate(path, start_time=args.start_time,
                       stop_time=args.stop_time, duration=args.duration,
                       step_size=args.step_size, algorithm=args.algorithm,

@@ -51,12 +51,17 @@ class SspError(CosimError, ValueError):
         self.problems = list(problems)
         super().__init__(self._message())
 
+    #: Problems listed in the message at most (all stay in ``problems``).
+    MAX_LISTED = 20
+
     def _message(self):
         if len(self.problems) == 1:
             return self.problems[0]
         n = len(self.problems)
+        shown = self.problems[:self.MAX_LISTED]
+        more = ([f"... and {n - len(shown)} more"] if n > len(shown) else [])
         return f"{n} problems were found:\n" + "\n".join(
-            "- " + p for p in self.problems)
+            "- " + p for p in shown + more)
 
 
 class ExperimentError(CosimError, ValueError):

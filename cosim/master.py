@@ -44,7 +44,7 @@ from .ssp import ExtractionBudget, extract_ssp, read_ssd, resolve_source
 from .stepping import Runner
 
 __all__ = ["simulate", "RunResult", "MetricContext", "METRIC_PROVIDERS",
-           "load_system", "make_workdir", "TEMP_PREFIX"]
+           "load_system", "make_workdir", "check_result_paths", "TEMP_PREFIX"]
 
 #: Metric functions ``f(columns, time, context) -> dict`` run after each run.
 METRIC_PROVIDERS = []
@@ -163,6 +163,29 @@ def load_system(path, workdir):
     if error is not None:
         raise error
     return system
+
+
+#: Suffixes of the result files a run writes into its output folder.
+RESULT_SUFFIXES = (".csv", ".json", ".png")
+
+
+def check_result_paths(out_dir, stem):
+    """Refuse result files that are symbolic links (a run would write through them).
+
+    Raises
+    ------
+    ExperimentError
+        Naming the first ``<out_dir>/<stem><suffix>`` that is a link, or a
+        result path that exists and is not a regular file.
+    """
+    for suffix in RESULT_SUFFIXES:
+        path = Path(out_dir) / f"{stem}{suffix}"
+        if path.is_symlink():
+            raise ExperimentError(f"{path} is a symbolic link; results are "
+                                  "never written through one (remove it or "
+                                  "choose another --output-dir)")
+        if path.exists() and not path.is_file():
+            raise ExperimentError(f"{path} exists and is not a file")
 
 
 class _Renamer:
@@ -365,9 +388,11 @@ def _every(interval, h):
     if interval is None:
         return 1
     interval = float(interval)
+    if not (math.isfinite(interval) and interval > 0):
+        raise ExperimentError(f"output interval must be positive and finite; "
+                              f"got {interval!r}")
     k = round(interval / h)
-    if k < 1 or not math.isfinite(interval) or (
-            abs(interval / h - k) > 1e-9 * k):
+    if k < 1 or abs(interval / h - k) > 1e-9 * k:
         raise ExperimentError(f"output interval {interval!r} is not an "
                               f"integer multiple of the step size {h!r}")
     return k
