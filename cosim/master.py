@@ -157,6 +157,9 @@ def load_system(path, workdir):
             system = _load_system(path, workdir, root)
         except SspError as e:
             error = SspError([rename(m) for m in e.problems])
+        except _UNFORESEEN as e:    # content the reader did not foresee
+            error = SspError([rename(f"{path}: cannot be read "
+                                     f"({type(e).__name__}: {e})")])
     for w in caught:
         warnings.warn_explicit(w.category(rename(str(w.message))),
                                w.category, w.filename, w.lineno)
@@ -186,6 +189,11 @@ def check_result_paths(out_dir, stem):
                                   "choose another --output-dir)")
         if path.exists() and not path.is_file():
             raise ExperimentError(f"{path} exists and is not a file")
+
+
+#: Errors that reading a malformed system may raise besides SspError.
+_UNFORESEEN = (KeyError, IndexError, TypeError, AttributeError, ValueError,
+               RecursionError, UnicodeError)
 
 
 class _Renamer:

@@ -583,7 +583,7 @@ def _transform(ssd, interfaces, conn, sv, tv, link):
         if t is None:
             continue
         if t.kind not in want.get(link.type, ()):
-            raise ValueError(f"a {t.kind} transformation cannot be applied "
+            raise ValueError(f"{_article(t.kind)} {t.kind} transformation cannot be applied "
                              f"to {sv.type} values")
         step = (_enum_mapping(t.mapping, sv, tv) if t.kind == "enumeration"
                 else dict(t.mapping))
@@ -599,10 +599,14 @@ def _real_piece(a, b, su, tu, piece, ssd, interfaces, conn):
             a, b = ca * a, ca * b + cb
     if t is not None:
         if t.kind != "linear":
-            raise ValueError(f"a {t.kind} mapping cannot transform Real "
+            raise ValueError(f"{_article(t.kind)} {t.kind} mapping cannot transform Real "
                              "values")
         a, b = t.factor * a, t.factor * b + t.offset
     return a, b
+
+
+def _article(word):
+    return "an" if word[:1] in "aeiou" else "a"
 
 
 def _compose_maps(first, then):

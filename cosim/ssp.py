@@ -1075,7 +1075,7 @@ def _binding_values(pb, where, ctx):
         problems.append(f"{where}: ParameterBinding has neither a source nor "
                         "an inline ssv:ParameterSet")
         return [], {}
-    _validate_element(ps, "SystemStructureParameterValues.xsd", where,
+    _validate_element(ps, "SystemStructureParameterValues.xsd", str(ctx.path),
                       problems, ctx.ignored)
     return _parse_parameter_set(ps, where, problems)
 
@@ -1095,7 +1095,7 @@ def _binding_mapping(pb, where, ctx):
         problems.append(f"{where}: ParameterMapping has neither a source nor "
                         "an inline ssm:ParameterMapping")
         return []
-    _validate_element(inline, "SystemStructureParameterMapping.xsd", where,
+    _validate_element(inline, "SystemStructureParameterMapping.xsd", str(ctx.path),
                       problems, ctx.ignored)
     return _parse_mapping(inline, where, problems)
 
@@ -1118,6 +1118,10 @@ def _parse_parameter_set(ps, where, problems):
 
 def _parameter(name, v, where, problems):
     typ = _local(v.tag)
+    if typ == "Binary":
+        problems.append(f"{where}: parameter {name!r} is Binary, which FMI 2.0 "
+                        "has no variables of")
+        return None
     raw = v.get("name") if typ == "Enumeration" else v.get("value")
     try:
         value = {"Real": float, "Integer": int, "Boolean": _bool,

@@ -342,3 +342,25 @@ def test_result_file_that_is_a_symlink_is_refused(tmp_path, fmus, cli, suffix):
     rc, _, err = cli("run", _good(tmp_path, fmus), "--output-dir", out, "--quiet")
     _assert_bad_input(cli, rc, err, f"good{suffix} is a symbolic link")
     assert victim.read_text() == "keep me\n"
+
+
+# -- messages: a state-capable FMU that failed for good ---------------------------------
+
+def test_state_capable_fmu_that_failed_for_good_is_not_retried(tmp_path, fmus, cli):
+    """Its error message is its own (not the instance set up after it), so the
+    discard is final: no rollback and halving, one failing attempt."""
+    comps = [w.component("f", "resources/B.fmu", [("y", "output")]),
+             w.component("g", "resources/G.fmu", [("u", "input"), ("y", "output")])]
+    text = w.ssd(comps, [w.connection("f.y", "g.u", suppress=True)], start=0, stop=1,
+                 step=0.125)
+    path = w.write_ssp(tmp_path / "broken.ssp", text,
+                       {"resources/B.fmu": fmus["ReliabilityTestBrokenState"],
+                        "resources/G.fmu": fmus["CosimTestGain"]})
+    rc, _, err = cli("run", path, "--output-dir", tmp_path / "out", "--quiet")
+    assert rc == 1, err
+    line = _error_line(err)
+    assert line.startswith("cosim: error: f: fmi2DoStep failed with status 2 (discard) at "
+                           "t = 0.5 s: ReliabilityTestBrokenState instance 'f'"), line
+    assert "failing attempt 1)" in line and "attempt 2" not in err, err
+    time_, cols = read_csv(tmp_path / "out" / "broken.csv")
+    assert time_.tolist() == [0.0, 0.125, 0.25, 0.375, 0.5]
