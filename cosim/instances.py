@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import logging
 import ctypes
+import mmap
+import os
 import re
 import zipfile
 from pathlib import Path
@@ -243,7 +245,8 @@ def check_binary(name, unzip_dir, model_description):
     if not library.is_file():
         raise SspError([f"{where}the FMU has no binary for {fmpy_platform} "
                         f"(expected {relative})"])
-    head = library.read_bytes()[:4] if library.stat().st_size else b""
+    with open(library, "rb") as f:
+        head = f.read(4)
     magic = next((m for p, m in _LIBRARY_MAGIC.items()
                   if fmpy_platform.startswith(p)), None)
     if magic and not head.startswith(magic):
@@ -262,7 +265,11 @@ def _library(unzip_dir, model_description):
 
 def _is_pythonfmu(library):
     """Whether the library is PythonFMU's export layer (it names slavemodule.txt)."""
-    return PYTHONFMU_MODULE_FILE.encode() in library.read_bytes()
+    with open(library, "rb") as f:
+        if not os.fstat(f.fileno()).st_size:
+            return False
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            return data.find(PYTHONFMU_MODULE_FILE.encode()) >= 0
 
 
 def _check_pythonfmu_resources(where, resources):

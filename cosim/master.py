@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import fnmatch
 import math
+import multiprocessing
 import os
 import shutil
 import signal
@@ -79,8 +80,8 @@ def make_workdir():
             return Path(tempfile.mkdtemp(prefix=TEMP_PREFIX, dir=base))
         except OSError as e:
             tried.append(f"{base} ({e.strerror or e})")
-    raise CosimError("cannot create a temporary folder in "
-                     + ", ".join(tried) if tried else
+    raise CosimError(("cannot create a temporary folder in "
+                      + ", ".join(tried)) if tried else
                      "no temporary folder with a path of plain characters")
 
 
@@ -141,7 +142,8 @@ def load_system(path, workdir):
     folder.  Everything one call extracts (the archive and its FMUs) shares
     one cap, :data:`~cosim.ssp.MAX_UNCOMPRESSED_SIZE`.  SIGTERM while it runs
     raises ``KeyboardInterrupt`` (no FMU code runs here), so that the
-    caller's cleanup removes what was extracted.
+    caller's cleanup removes what was extracted (in a multiprocessing worker
+    it removes `workdir` and ends the process, see :func:`_sigterm_cleans_up`).
 
     Returns
     -------
@@ -151,7 +153,8 @@ def load_system(path, workdir):
     root = Path(workdir) / "ssp"
     rename = _Renamer(root, path)
     system = error = None
-    with warnings.catch_warnings(record=True) as caught, _sigterm_raises():
+    with warnings.catch_warnings(record=True) as caught, \
+            _sigterm_cleans_up(workdir):
         warnings.simplefilter("always")
         try:
             system = _load_system(path, workdir, root)
@@ -532,19 +535,32 @@ def _install_sigterm():
 
 
 @contextlib.contextmanager
-def _sigterm_raises():
-    """SIGTERM raises :class:`_Interrupted` at once, as SIGINT does (main thread only)."""
-    if threading.current_thread() is not threading.main_thread():
+def _sigterm_cleans_up(workdir):
+    """While loading, SIGTERM with its default action first removes `workdir`.
+
+    In a process of its own (the command line) it then raises
+    :class:`_Interrupted`, so the caller's cleanup and message follow; in a
+    worker of :mod:`multiprocessing` it ends the process by the same signal,
+    as the default action would (a pool's terminate expects that).  A SIGTERM
+    handler of the application, or SIGTERM ignored, is left alone.  Main
+    thread only.
+    """
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL):
         yield
         return
 
     def handler(signum, frame):
-        raise _Interrupted(signal.Signals(signum).name)
-    old = signal.signal(signal.SIGTERM, handler)
+        if multiprocessing.parent_process() is None:
+            raise _Interrupted(signal.Signals(signum).name)
+        shutil.rmtree(workdir, ignore_errors=True)
+        signal.signal(signum, signal.SIG_DFL)
+        os.kill(os.getpid(), signum)
+    signal.signal(signal.SIGTERM, handler)
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _restore_sigterm(old):
