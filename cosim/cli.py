@@ -215,11 +215,13 @@ def _run(args):
 
 def _info(args):
     import shutil
-    from .master import load_system, make_workdir
+    from .master import load_system, make_workdir, member_names
     from .plan import make_plan
     work = make_workdir()
     try:
-        system = load_system(_prepare(args.ssp), work)
+        path = _prepare(args.ssp)
+        shown = member_names(work, path)
+        system = load_system(path, work)
         findings = _findings(system.ssd.filename)
         plan = make_plan(system.ssd, system.interfaces,
                          algorithm=args.algorithm)
@@ -238,7 +240,8 @@ def _info(args):
         print(f"  {lk.label}{extra}")
     print("parameters:")
     for a in plan.assignments:
-        print(f"  {a.instance}.{a.variable} = {a.value!r}  ({a.origin})")
+        print(f"  {a.instance}.{a.variable} = {shown(repr(a.value))}  "
+              f"({shown(a.origin)})")
     print(f"stepping order ({plan.algorithm}): {', '.join(plan.order)}")
     for loop in plan.loops:
         print(f"  feedback loop: {', '.join(loop)}")

@@ -171,6 +171,15 @@ def load_system(path, workdir):
     return system
 
 
+def member_names(workdir, path):
+    """A function rewriting paths extracted into `workdir` as ``archive!/member``.
+
+    For what is shown after the work folder is gone (e.g. a String parameter
+    that names a file of the archive).
+    """
+    return _Renamer(Path(workdir) / "ssp", Path(path))
+
+
 #: Suffixes of the result files a run writes into its output folder.
 RESULT_SUFFIXES = (".csv", ".json", ".png")
 

@@ -1035,11 +1035,12 @@ def _contain_paths(params, ctx):
 
     A String value from an archive that is an absolute path or ``file:``
     URI is refused, and so is a relative one whose ``..`` leaves the
-    archive; a relative one naming a file of the archive becomes that
-    file's absolute path (relative to the SSD, as ``source`` attributes
-    are), so that the FMU reads the archive's file, not one of the working
-    directory.  Other values stay as they are.  A path given on the command
-    line (``--set``) may point anywhere.
+    archive; a relative one naming a file or folder of the archive becomes
+    its absolute path (relative to the SSD, as ``source`` attributes are),
+    so that the FMU reads the archive's file, not one of the working
+    directory; one naming only a file of the working directory is refused.
+    Other values stay as they are.  A path given on the command line
+    (``--set``) may point anywhere.
     """
     base = ctx.path.parent.resolve()
     for p in params:
@@ -1056,8 +1057,11 @@ def _contain_paths(params, ctx):
         target = (base / text.replace("\\", "/")).resolve()
         if target != base and base not in target.parents:
             ctx.problems.append(f"{what} points outside the archive")
-        elif target.is_file():
+        elif target.exists():
             p.value = str(target)
+        elif os.path.exists(text):
+            ctx.problems.append(f"{what} names a file of the working "
+                                "directory, not of the archive")
 
 
 def _binding_values(pb, where, ctx):

@@ -364,3 +364,21 @@ def test_state_capable_fmu_that_failed_for_good_is_not_retried(tmp_path, fmus, c
     assert "failing attempt 1)" in line and "attempt 2" not in err, err
     time_, cols = read_csv(tmp_path / "out" / "broken.csv")
     assert time_.tolist() == [0.0, 0.125, 0.25, 0.375, 0.5]
+
+
+def test_archive_parameter_naming_a_file_of_the_working_directory_is_refused(
+        tmp_path, gait_fmu, cli):
+    (cli.cwd / "secret.csv").write_text(_walk_csv())
+    rc, _, err = cli("run", _gait_system(tmp_path, gait_fmu, "secret.csv"),
+                     "--output-dir", tmp_path / "out", "--quiet")
+    _assert_bad_input(cli, rc, err, "'secret.csv' names a file of the working directory, "
+                      "not of the archive")
+
+
+def test_info_shows_an_archive_file_parameter_as_a_member(tmp_path, gait_fmu, cli):
+    path = _gait_system(tmp_path, gait_fmu, "resources/walk.csv",
+                        {"resources/walk.csv": _walk_csv()})
+    rc, out, err = cli("info", path)
+    assert rc == 0, err
+    shown = [ln for ln in out.splitlines() if "gait.profile" in ln]
+    assert len(shown) == 1 and f"= '{path}!/resources/walk.csv'" in shown[0], out
