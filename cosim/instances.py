@@ -256,6 +256,21 @@ def check_binary(name, unzip_dir, model_description):
         _check_pythonfmu_resources(where, Path(unzip_dir) / "resources")
 
 
+def _load_library(name, unzip_dir, model_description):
+    """fmpy's ``FMU2Slave`` (it loads the library); SspError naming the member if that fails."""
+    try:
+        return FMU2Slave(
+            guid=model_description.guid, unzipDirectory=str(unzip_dir),
+            modelIdentifier=model_description.coSimulation.modelIdentifier,
+            instanceName=name)
+    except Exception as e:  # fmpy raises a bare Exception holding dlopen's text
+        library = _library(unzip_dir, model_description)
+        reason = str(e).rpartition(f"{library}: ")[2] or str(e)
+        raise SspError([f"component {name!r}: cannot load "
+                        f"{library.relative_to(unzip_dir).as_posix()} "
+                        f"({reason.replace(str(unzip_dir), '')})"]) from None
+
+
 def _library(unzip_dir, model_description):
     """Path of the FMU's co-simulation library for this platform."""
     identifier = model_description.coSimulation.modelIdentifier
@@ -309,10 +324,7 @@ class Instance:
         # formatting it in C would read arguments that do not exist.
         self.printf_messages = not _is_pythonfmu(
             _library(self.unzip_dir, model_description))
-        self.fmu = FMU2Slave(
-            guid=model_description.guid, unzipDirectory=str(unzip_dir),
-            modelIdentifier=model_description.coSimulation.modelIdentifier,
-            instanceName=name)
+        self.fmu = _load_library(name, self.unzip_dir, model_description)
         self.instantiated = False
         self.initialized = False
         self.last_message = None

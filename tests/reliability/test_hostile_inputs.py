@@ -14,6 +14,7 @@ as output interval).  Bad input must end with exit 2, one line
 folder left behind.
 """
 
+import json
 import math
 import signal
 import time
@@ -382,3 +383,19 @@ def test_info_shows_an_archive_file_parameter_as_a_member(tmp_path, gait_fmu, cl
     assert rc == 0, err
     shown = [ln for ln in out.splitlines() if "gait.profile" in ln]
     assert len(shown) == 1 and f"= '{path}!/resources/walk.csv'" in shown[0], out
+
+
+def test_library_that_does_not_load_fails_the_run_naming_the_member(tmp_path, fmus, cli):
+    """An ELF executable passes the header check; dlopen's refusal is reported
+    without the vanished temporary path, and the run's summary is written."""
+    path = _replaced_member(tmp_path, fmus, "binaries/linux64/CosimTestGain.so",
+                            Path("/bin/true").read_bytes())
+    rc, _, err = cli("run", path, "--output-dir", tmp_path / "out", "--quiet")
+    assert rc == 1, err
+    line = _error_line(err)
+    assert line.startswith("cosim: error: component 'gain': cannot load "
+                           "binaries/linux64/CosimTestGain.so ("), line
+    assert str(cli.tmpdir) not in line and "cosim-" not in line.split("results so far")[0]
+    summary = json.loads((tmp_path / "out" / "bad.json").read_text())
+    assert summary["success"] is False and "cannot load" in summary["message"]
+    assert cli.leftovers() == []
