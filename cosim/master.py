@@ -253,7 +253,8 @@ def _load_system(path, workdir, root):
             fmu = sources[comp.source]
             if not fmu.is_file():
                 raise SspError([f"component {comp.name!r}: FMU {comp.source!r}"
-                                " not found"])
+                                + (" is a folder, not a file" if fmu.is_dir()
+                                   else " not found")])
             if fmu not in seen:
                 d = Path(workdir) / f"fmu{i}"
                 d.mkdir()
