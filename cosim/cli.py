@@ -160,14 +160,27 @@ def _handle(args, debug):
         return _error(e, debug, 2)
     except CosimError as e:
         return _error(e, debug, 1)
-    except (OSError, ValueError) as e:
+    except OSError as e:
+        return _error(_os_message(e), debug, 2)
+    except ValueError as e:
         return _error(e, debug, 2)
-    except KeyboardInterrupt:
-        return _error("interrupted", debug, 130)
+    except KeyboardInterrupt as e:
+        return _error(f"interrupted by {getattr(e, 'signal_name', 'SIGINT')}",
+                      debug, 130)
+    except Exception as e:  # a bug of ours or of a library: still one line
+        return _error(f"unexpected {type(e).__name__}: {e} (run with --debug "
+                      "for the traceback)", debug, 1)
+
+
+def _os_message(e):
+    """``path: reason`` of an OSError, without the errno."""
+    reason = e.strerror or str(e)
+    name = e.filename if e.filename is not None else ""
+    return f"{name}: {reason}" if name else reason
 
 
 def _error(e, debug, code):
-    if debug and isinstance(e, BaseException):
+    if debug and sys.exc_info()[0] is not None:
         import traceback
         traceback.print_exc()
     text = str(e).replace("\n", " ")
@@ -185,11 +198,12 @@ def _report(text):
 
 
 def _run(args):
-    from .master import simulate
+    from .master import check_result_paths, simulate
     progress = None
     if not args.quiet and sys.stderr.isatty():
         progress = _Progress()
     out_dir = args.output_dir or Path("results") / (args.name or args.ssp.stem)
+    check_result_paths(out_dir, args.name or args.ssp.stem)
     result = simulate(args.ssp, start_time=args.start_time,
                       stop_time=args.stop_time, duration=args.duration,
                       step_size=args.step_size, algorithm=args.algorithm,
@@ -221,13 +235,14 @@ def _run(args):
 
 
 def _info(args):
-    import tempfile
     import shutil
-    from .master import load_system, prepare
+    from .master import load_system, make_workdir, member_names, prepare
     from .plan import make_plan
-    work = Path(tempfile.mkdtemp(prefix="cosim-"))
+    work = make_workdir()
     try:
-        system = load_system(prepare(args.ssp, _report), work)
+        path = prepare(args.ssp, _report)
+        shown = member_names(work, path)
+        system = load_system(path, work)
         findings = _findings(system.ssd.filename)
         plan = make_plan(system.ssd, system.interfaces,
                          algorithm=args.algorithm)
@@ -246,7 +261,8 @@ def _info(args):
         print(f"  {lk.label}{extra}")
     print("parameters:")
     for a in plan.assignments:
-        print(f"  {a.instance}.{a.variable} = {a.value!r}  ({a.origin})")
+        print(f"  {a.instance}.{a.variable} = {shown(repr(a.value))}  "
+              f"({shown(a.origin)})")
     print(f"stepping order ({plan.algorithm}): {', '.join(plan.order)}")
     for loop in plan.loops:
         print(f"  feedback loop: {', '.join(loop)}")

@@ -21,6 +21,7 @@ import logging
 import math
 import os
 import shutil
+import string
 import tempfile
 import time as _time
 import warnings
@@ -33,16 +34,18 @@ from .plugins import hooks as plugin_hooks
 from .analysers import AnalysisContext, SystemView, VariableInfo
 from .errors import (CosimError, CosimWarning, ExperimentError, InterruptedRun,
                      NonFiniteValue, SspError)
-from .instances import Instance, check_binary, load_model_description, read_interface
+from .instances import (Instance, check_binary, load_model_description,
+                        number_problem, read_interface)
 from .plan import (LOOP_TOLERANCE, MAX_LOOP_ITERATIONS, make_plan,
                    select_columns)
 from .results import (CsvWriter, MemoryStore, ResultFiles, ResultsError,
                       package_versions, read_csv, summary_json)
-from .ssp import extract_ssp, read_ssd, resolve_source
+from .ssp import ExtractionBudget, extract_ssp, read_ssd, resolve_source
 from .stepping import Runner
 from .watchdog import GRACE, PENDING, Watchdog, pending
 
-__all__ = ["simulate", "Result", "prepare", "load_system", "TEMP_PREFIX"]
+__all__ = ["simulate", "Result", "prepare", "load_system", "make_workdir",
+           "check_result_paths", "member_names", "TEMP_PREFIX"]
 
 #: Prefix of the master's temporary folders.
 TEMP_PREFIX = "cosim-"
@@ -50,6 +53,48 @@ TEMP_PREFIX = "cosim-"
 FLUSH_SECONDS = 1.0
 
 _log = logging.getLogger("cosim")
+
+
+#: Characters a work folder's path may hold (see :func:`make_workdir`).
+_URI_SAFE = frozenset(string.ascii_letters + string.digits + "/_.-~ ")
+#: Where a work folder goes when the temporary folder's path is not URI-safe.
+_FALLBACK_BASES = ("/tmp", "/var/tmp", "/dev/shm")
+
+
+def make_workdir():
+    """A new, empty temporary folder for one run's extracted archives.
+
+    Its path holds only letters, digits, ``/_.-~`` and the space: fmpy passes
+    an FMU its resource folder as a ``file:`` URI that percent-encodes every
+    other character, and pythonfmu 0.7.0 decodes only ``%20``, so an FMU in a
+    folder named with ``+ % # @ = , & ' [`` or a non-ASCII letter would look
+    for its resources in a folder that does not exist (and crash).  The
+    folder is made in the usual temporary folder (``TMPDIR``) when that path
+    is safe, else in the first safe and writable one of
+    :data:`_FALLBACK_BASES`, else in the working directory.
+
+    Raises
+    ------
+    CosimError
+        If none of these places takes a new folder.
+    """
+    tried = []
+    for base in _work_bases():
+        try:
+            return Path(tempfile.mkdtemp(prefix=TEMP_PREFIX, dir=base))
+        except OSError as e:
+            tried.append(f"{base} ({e.strerror or e})")
+    raise CosimError(("cannot create a temporary folder in "
+                      + ", ".join(tried)) if tried else
+                     "no temporary folder with a path of plain characters")
+
+
+def _work_bases():
+    """Candidate parents of the work folder, URI-safe ones only, in order."""
+    bases = [tempfile.gettempdir(), *_FALLBACK_BASES, os.getcwd()]
+    for base in dict.fromkeys(os.path.abspath(b) for b in bases):
+        if set(base) <= _URI_SAFE and os.path.isdir(base):
+            yield base
 
 
 class Result:
@@ -158,7 +203,8 @@ def load_system(path, workdir):
 
     Problems and warnings about a file extracted from an archive name the
     archive and the member (``sys.ssp!/resources/p.ssv``), not the temporary
-    folder.
+    folder.  Everything one call extracts (the archive and its FMUs) shares
+    one cap, :data:`~cosim.ssp.MAX_UNCOMPRESSED_SIZE`.
 
     Returns
     -------
@@ -174,12 +220,52 @@ def load_system(path, workdir):
             system = _load_system(path, workdir, root)
         except SspError as e:
             error = SspError([rename(m) for m in e.problems])
+        except _UNFORESEEN as e:    # content the reader did not foresee
+            error = SspError([rename(f"{path}: cannot be read "
+                                     f"({type(e).__name__}: {e})")])
     for w in caught:
         warnings.warn_explicit(w.category(rename(str(w.message))),
                                w.category, w.filename, w.lineno)
     if error is not None:
         raise error
     return system
+
+
+def member_names(workdir, path):
+    """A function rewriting paths extracted into `workdir` as ``archive!/member``.
+
+    For what is shown after the work folder is gone (e.g. a String parameter
+    that names a file of the archive).
+    """
+    return _Renamer(Path(workdir) / "ssp", Path(path))
+
+
+#: Suffixes of the result files a run writes into its output folder.
+RESULT_SUFFIXES = (".csv", ".json", ".png")
+
+
+def check_result_paths(out_dir, stem):
+    """Refuse result files that are symbolic links (a run would write through them).
+
+    Raises
+    ------
+    ExperimentError
+        Naming the first ``<out_dir>/<stem><suffix>`` that is a link, or a
+        result path that exists and is not a regular file.
+    """
+    for suffix in RESULT_SUFFIXES:
+        path = Path(out_dir) / f"{stem}{suffix}"
+        if path.is_symlink():
+            raise ExperimentError(f"{path} is a symbolic link; results are "
+                                  "never written through one (remove it or "
+                                  "choose another --output-dir)")
+        if path.exists() and not path.is_file():
+            raise ExperimentError(f"{path} exists and is not a file")
+
+
+#: Errors that reading a malformed system may raise besides SspError.
+_UNFORESEEN = (KeyError, IndexError, TypeError, AttributeError, ValueError,
+               RecursionError, UnicodeError)
 
 
 class _Renamer:
@@ -198,6 +284,7 @@ class _Renamer:
 
 
 def _load_system(path, workdir, root):
+    budget = ExtractionBudget()
     if not path.exists():
         raise SspError([f"{path}: no such file or folder"])
     contained = False   # a loose SSD's relative sources may leave its folder
@@ -208,35 +295,48 @@ def _load_system(path, workdir, root):
     else:
         contained = True
         root.mkdir()
-        extract_ssp(path, root)
+        extract_ssp(path, root, budget=budget)
         ssd_file = root / "SystemStructure.ssd"
         if not ssd_file.exists():
             raise SspError([f"{path}: archive has no SystemStructure.ssd at "
                             "its root"])
     ssd = read_ssd(ssd_file, contained=contained)
     problems, interfaces, dirs, models, seen = [], {}, {}, {}, {}
+    sources = {}            # source attribute -> FMU file
     for i, comp in enumerate(ssd.components):
         try:
-            fmu = resolve_source(ssd_file.parent, comp.source,
-                                 what=f"component {comp.name!r} source",
-                                 contained=contained)
+            if comp.source not in sources:
+                sources[comp.source] = resolve_source(
+                    ssd_file.parent, comp.source,
+                    what=f"component {comp.name!r} source",
+                    contained=contained)
+            fmu = sources[comp.source]
             if not fmu.is_file():
                 raise SspError([f"component {comp.name!r}: FMU {comp.source!r}"
-                                " not found"])
+                                + (" is a folder, not a file" if fmu.is_dir()
+                                   else " not found")])
             if fmu not in seen:
                 d = Path(workdir) / f"fmu{i}"
                 d.mkdir()
-                extract_ssp(fmu, d)
-                seen[fmu] = (d, load_model_description(
-                    fmu, f"component {comp.name!r}: "))
-            dirs[comp.name], models[comp.name] = seen[fmu]
-            check_binary(comp.name, dirs[comp.name], models[comp.name])
-            interfaces[comp.name] = read_interface(models[comp.name])
+                extract_ssp(fmu, d, budget=budget)
+                md = load_model_description(fmu, f"component {comp.name!r}: ")
+                check_binary(comp.name, d, md)
+                seen[fmu] = (d, md, _interface(comp.name, fmu, md))
+            dirs[comp.name], models[comp.name], interfaces[comp.name] = seen[fmu]
         except SspError as e:
             problems.extend(e.problems)
     if problems:
         raise SspError(problems)
     return _System(ssd, interfaces, dirs, models)
+
+
+def _interface(name, fmu, md):
+    """:func:`read_interface`, with a malformed number named by line and attribute."""
+    try:
+        return read_interface(md)
+    except (ValueError, TypeError) as e:
+        detail = number_problem(fmu) or str(e)
+        raise SspError([f"component {name!r}: {fmu}: {detail}"]) from None
 
 
 def prepare(path, report=None):
@@ -337,7 +437,7 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None,
     path = prepare(system, report)
     stem = _stem(name, path)
     out_dir = Path(output_dir) if output_dir is not None else None
-    workdir = Path(tempfile.mkdtemp(prefix=TEMP_PREFIX))
+    workdir = make_workdir()
     emergency = _Emergency(workdir)
     guard = Watchdog(emergency, timeout, call_timeout,
                               where=emergency.time, started=began)
@@ -522,9 +622,11 @@ def _every(interval, h):
     if interval is None:
         return 1
     interval = float(interval)
+    if not (math.isfinite(interval) and interval > 0):
+        raise ExperimentError(f"output interval must be positive and finite; "
+                              f"got {interval!r}")
     k = round(interval / h)
-    if k < 1 or not math.isfinite(interval) or (
-            abs(interval / h - k) > 1e-9 * k):
+    if k < 1 or abs(interval / h - k) > 1e-9 * k:
         raise ExperimentError(f"output interval {interval!r} is not an "
                               f"integer multiple of the step size {h!r}")
     return k
