@@ -57,6 +57,7 @@ __all__ = [
     "fourier_fit",
     "load_gait_profile",
     "quintic_ramp",
+    "applied_scales",
 ]
 
 #: Fundamental of the paper's gait, Hz (Sec. 5: 0.87 Hz at 2.6 mph).
@@ -137,7 +138,9 @@ class GaitParameters:
     thigh_offset : float, optional
         Added to the thigh angle from the vertical, rad. Default 0.
     hip_scale, thigh_scale : float, optional
-        Factors on the oscillation about the mean, >= 0. Default 1.
+        Factors on the oscillation about the mean, >= 0. Default 1.  The
+        GaitReference FMU applies them to the built-in walk only
+        (:func:`applied_scales`).
     ramp_time : float, optional
         Duration of the amplitude ramp from rest, s, >= 0 (0: no ramp).
         Default 1.
@@ -183,6 +186,17 @@ class GaitSample(NamedTuple):
     q2_ref_dot: float
     q2_ref_ddot: float
     phase: float
+
+
+def applied_scales(profile: str, hip_scale: float, thigh_scale: float) -> tuple[float, float]:
+    """The ``(hip_scale, thigh_scale)`` a reference applies: as given for the built-in
+    walk (``profile`` empty), ``(1, 1)`` for a user's profile, which runs as given.
+
+    The scales exist to match the built-in cycle to the paper's motion (every scenario
+    scales its thigh deviation to the paper's 47 deg range); a user's own cycle is taken
+    to be the motion they mean, so a scenario's scaling never changes it.
+    """
+    return (hip_scale, thigh_scale) if not profile else (1.0, 1.0)
 
 
 def quintic_ramp(t, ramp_time: float):

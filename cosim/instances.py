@@ -154,6 +154,12 @@ def _num(value, dt, attr):
 
 
 def _units(md):
+    """The FMU's units by name: each Unit, then each DisplayUnit not named like a Unit.
+
+    A DisplayUnit ``d`` of unit ``u`` (FMI 2.0: ``v_d = factor * v_u + offset``)
+    becomes a unit of ``u``'s base units with SI value
+    ``f_u * (v_d - offset) / factor + o_u``.
+    """
     out = {}
     for u in md.unitDefinitions:
         b = u.baseUnit
@@ -163,6 +169,15 @@ def _units(md):
         exps = {k: getattr(b, k) for k in ("kg", "m", "s", "A", "K", "mol",
                                            "cd", "rad") if getattr(b, k)}
         out[u.name] = Unit(u.name, exps, float(b.factor), float(b.offset))
+    for u in md.unitDefinitions:
+        base = out[u.name]
+        for d in u.displayUnits:
+            if d.name in out:
+                continue
+            factor, offset = float(d.factor), float(d.offset)
+            out[d.name] = Unit(d.name, dict(base.exponents),
+                               base.factor / factor,
+                               base.offset - base.factor * offset / factor)
     return out
 
 

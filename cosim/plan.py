@@ -101,6 +101,7 @@ from __future__ import annotations
 
 import fnmatch
 import math
+import re
 import warnings
 from dataclasses import dataclass, field
 
@@ -117,6 +118,7 @@ __all__ = [
     "Plan",
     "make_plan",
     "parse_override",
+    "split_quantity",
     "unit_conversion",
     "select_columns",
     "ALGORITHMS",
@@ -409,6 +411,25 @@ def parse_override(text):
     return name, value.strip()
 
 
+#: A number followed by an optional unit: ``"0.75deg"``, ``"5 N.s/m"``, ``"-1e-3"``.
+_QUANTITY = re.compile(
+    r"\s*([-+]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|inf(?:inity)?|nan))"
+    r"\s*(.*?)\s*$", re.IGNORECASE)
+
+
+def split_quantity(text):
+    """Split ``"VALUE[UNIT]"`` into the number's text and the unit name.
+
+    ``"0.75deg"`` -> ``("0.75", "deg")``, ``"5 N.s/m"`` -> ``("5", "N.s/m")``,
+    ``"2.5"`` -> ``("2.5", "")``; text that does not start with a number is
+    returned whole with no unit (the type's parser then names it).
+    """
+    m = _QUANTITY.fullmatch(text)
+    if m is None:
+        return text, ""
+    return m.group(1), m.group(2)
+
+
 def unit_conversion(source_unit, target_unit):
     """Factor and offset converting a value from one unit to another.
 
@@ -677,7 +698,9 @@ def _resolve_parameters(ssd, interfaces, overrides, problems):
             problems.append(f"override {full!r}: unknown component {inst!r} "
                             f"(components: {names})")
         for inst, name, _ in targets:
-            _assign(values, inst, name, None, raw, None, "override",
+            origin = (f"override {raw!r}" if isinstance(raw, str)
+                      and split_quantity(raw)[1] else "override")
+            _assign(values, inst, name, None, raw, None, origin,
                     ssd, interfaces[inst], problems)
     return list(values.values())
 
@@ -755,6 +778,9 @@ def _assign(values, inst, name, ptype, value, unit, origin, ssd, itf,
                         "cannot be set")
         return
     try:
+        if ptype is None and isinstance(value, str) and var.type in ("Real",
+                                                                    "Integer"):
+            value, unit = _override_unit(var, value, itf)
         v = _coerce(var, ptype, value)
         if unit and var.unit and unit != var.unit:
             v = _convert_value(v, unit, var.unit, ssd, itf, units)
@@ -818,6 +844,37 @@ def _parse_text(var, text):
     return text
 
 
+def _override_unit(var, text, itf):
+    """The number's text and unit of an override ``VALUE[UNIT]``.
+
+    A plain number is in the variable's own unit.  A unit must be one the
+    FMU defines (a Unit or a DisplayUnit of its UnitDefinitions) with the
+    base units of the variable's unit; the conversion is then done by
+    :func:`_convert_value` through those definitions.
+    """
+    number, unit = split_quantity(text)
+    if not unit or unit == var.unit:
+        return number, ""
+    if var.type != "Real" or not var.unit:
+        raise ValueError(f"unit {unit!r} given, but the {var.type} variable "
+                         "has no unit; give a plain number")
+    user, own = itf.units.get(unit), itf.units.get(var.unit)
+    if user is None:
+        known = ", ".join(sorted(itf.units)) or "none"
+        raise ValueError(f"unit {unit!r} is not defined by FMU "
+                         f"{itf.model_name!r} (its units: {known})")
+    if own is not None and _exps(user) != _exps(own):
+        raise ValueError(f"unit {unit!r} ({_base_text(user)}) does not fit the "
+                         f"variable's unit {var.unit!r} ({_base_text(own)})")
+    return number, unit
+
+
+def _base_text(u):
+    """SI base units of `u` as text: ``kg.m2.s-2``, ``1`` when dimensionless."""
+    return ".".join(k if e == 1 else f"{k}{e}"
+                    for k, e in sorted(_exps(u).items())) or "1"
+
+
 def _convert_value(v, unit, var_unit, ssd, itf, units):
     us, ut = _unit(unit, ssd, itf, units), _unit(var_unit, ssd, itf, units)
     missing = [n for n, u in ((unit, us), (var_unit, ut)) if u is None]
@@ -836,9 +893,19 @@ def _check_range(var, v):
     if var.type == "Real" and not math.isfinite(v):
         raise ValueError(f"value {v!r} is not finite")
     if var.min is not None and v < var.min:
-        raise ValueError(f"value {v!r} is below the minimum {var.min!r}")
+        raise ValueError(f"value {v!r} is below the minimum {var.min!r} "
+                         f"{_range_text(var)}")
     if var.max is not None and v > var.max:
-        raise ValueError(f"value {v!r} is above the maximum {var.max!r}")
+        raise ValueError(f"value {v!r} is above the maximum {var.max!r} "
+                         f"{_range_text(var)}")
+
+
+def _range_text(var):
+    """``(range [min, max] unit)``, an open end as -inf or inf."""
+    low = -math.inf if var.min is None else var.min
+    high = math.inf if var.max is None else var.max
+    unit = f" {var.unit}" if var.unit else ""
+    return f"(range [{low:.6g}, {high:.6g}]{unit})"
 
 
 # -- ordering -----------------------------------------------------------------

@@ -62,11 +62,27 @@ class DriveUnits:
     damping: str
     stiffness: str
     effort_word: str
+    #: Declared [min, max] of the parameters in these units (see :data:`_COMMON_RANGES`).
+    ranges: dict
 
 
-LINEAR_UNITS = DriveUnits("N", "m", "m/s", "mm", "mm/s", "N/V", "kg", "N.s/m", "N/m", "force")
+#: Ranges shared by both drives: the rig's amplifiers take +-10 V at most; friction
+#: per unit effort is a fraction.
+_COMMON_RANGES = {"u_max": (0.0, 10.0), "backdrive_friction": (0.0, 1.0)}
+
+#: The hip's ballscrew: backlash up to 5 mm, a reflected mass up to 500 kg.
+LINEAR_UNITS = DriveUnits("N", "m", "m/s", "mm", "mm/s", "N/V", "kg", "N.s/m", "N/m", "force",
+                          {"gain": (0.0, 1e5), "backlash": (0.0, 0.005),
+                           "drive_inertia": (0.0, 500.0), "drive_damping": (0.0, 1e5),
+                           "mesh_stiffness": (0.0, 1e9), "mesh_damping": (0.0, 1e6),
+                           **_COMMON_RANGES})
+#: The thigh's worm gear: backlash up to 5 deg (the paper's is 0.75 deg).
 ROTARY_UNITS = DriveUnits("N.m", "rad", "rad/s", "deg", "deg/s", "N.m/V", "kg.m2",
-                          "N.m.s/rad", "N.m/rad", "torque")
+                          "N.m.s/rad", "N.m/rad", "torque",
+                          {"gain": (0.0, 1e4), "backlash": (0.0, 0.08726646259971647),
+                           "drive_inertia": (0.0, 10.0), "drive_damping": (0.0, 1e4),
+                           "mesh_stiffness": (0.0, 1e8), "mesh_damping": (0.0, 1e5),
+                           **_COMMON_RANGES})
 
 
 def actuator_variables(units: DriveUnits, defaults: ActuatorParameters,
@@ -84,6 +100,12 @@ def actuator_variables(units: DriveUnits, defaults: ActuatorParameters,
         (m or rad), so that start values alone begin in mesh.
     """
     u, word = units, units.effort_word
+
+    def parameter(name, description, unit, **kw):
+        low, high = u.ranges[name]
+        return Var(name, "parameter", description, unit=unit, start=getattr(defaults, name),
+                   min=low, max=high, **kw)
+
     return (
         Var("u", "input", "Amplifier command voltage", unit="V", start=0.0),
         Var("x_load", "input", "Load-side position (from the plant)", unit=u.position,
@@ -100,22 +122,20 @@ def actuator_variables(units: DriveUnits, defaults: ActuatorParameters,
             display_unit=u.velocity_display, start=0.0, depends_on=("v_load",)),
         Var("engaged", "output", "True while the gear flanks touch (always without backlash)",
             type="Boolean", start=True),
-        Var("gain", "parameter", f"Amplifier and motor gain, {word} per volt", unit=u.gain,
-            start=defaults.gain, variability="tunable"),
-        Var("u_max", "parameter", "Amplifier input limit (symmetric)", unit="V",
-            start=defaults.u_max, variability="tunable"),
-        Var("backlash", "parameter", "Total width of the transmission dead zone",
-            unit=u.position, display_unit=u.position_display, start=defaults.backlash),
-        Var("drive_inertia", "parameter", "Drive-side inertia reflected to the load "
-            "(0 with backlash 0: ideal drive)", unit=u.inertia, start=defaults.drive_inertia),
-        Var("drive_damping", "parameter", "Drive-side viscous damping reflected to the load",
-            unit=u.damping, start=defaults.drive_damping),
-        Var("mesh_stiffness", "parameter", "Stiffness of the engaged mesh", unit=u.stiffness,
-            start=defaults.mesh_stiffness),
-        Var("mesh_damping", "parameter", "Damping of the engaged mesh (one-sided, never pulls)",
-            unit=u.damping, start=defaults.mesh_damping),
-        Var("backdrive_friction", "parameter", "Worm-gear back-drive Coulomb friction per "
-            "unit transmitted effort (0: off)", unit="1", start=defaults.backdrive_friction),
+        parameter("gain", f"Amplifier and motor gain, {word} per volt", u.gain,
+                  variability="tunable"),
+        parameter("u_max", "Amplifier input limit (symmetric)", "V", variability="tunable"),
+        parameter("backlash", "Total width of the transmission dead zone", u.position,
+                  display_unit=u.position_display),
+        parameter("drive_inertia", "Drive-side inertia reflected to the load (0 with "
+                  "backlash 0: ideal drive)", u.inertia),
+        parameter("drive_damping", "Drive-side viscous damping reflected to the load",
+                  u.damping),
+        parameter("mesh_stiffness", "Stiffness of the engaged mesh", u.stiffness),
+        parameter("mesh_damping", "Damping of the engaged mesh (one-sided, never pulls)",
+                  u.damping),
+        parameter("backdrive_friction", "Worm-gear back-drive Coulomb friction per unit "
+                  "transmitted effort (0: off)", "1"),
     )
 
 

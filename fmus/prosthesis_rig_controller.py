@@ -67,7 +67,7 @@ def held_output(name: str, description: str, unit: str, inputs: tuple[Var, ...])
 def sample_period_parameter() -> Var:
     """The controller's sample period (default: the rig's, ``SAMPLE_PERIOD``)."""
     return Var("sample_period", "parameter", "Controller sample period (integer multiple of "
-               "the communication step)", unit="s", start=SAMPLE_PERIOD)
+               "the communication step)", unit="s", start=SAMPLE_PERIOD, min=0.0, max=1.0)
 
 
 class SampledController(RigSlave):

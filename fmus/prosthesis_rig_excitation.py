@@ -42,7 +42,7 @@ from prosthesis_rig_bundle import use_bundled_modules
 
 use_bundled_modules(__file__)  # before any other import of this project (see there)
 
-from prosthesis_rig_fmi import RigSlave, Var
+from prosthesis_rig_fmi import RigSlave, Var, with_ranges
 
 __all__ = ["ExcitationFmu", "multisine_table", "chirp", "prbs_bits"]
 
@@ -110,12 +110,26 @@ def _real(name, description, unit, start, variability=""):
     return Var(name, "parameter", description, unit=unit, start=start, variability=variability)
 
 
+#: Declared [min, max], SI: the rig's amplifiers take +-10 V; frequencies within the
+#: 1 kHz Nyquist limit of the 5e-4 s sample; the hold positions within the slide's
+#: travel and the thigh's half turn.
+_RANGES = {
+    "channel": (1, 2), "signal": (0, 2), "seed": (1, 32767),
+    "amplitude": (0.0, 10.0), "offset": (-10.0, 10.0),
+    "f_min": (0.0, 1000.0), "f_max": (0.0, 1000.0), "f_res": (0.0, 100.0),
+    "duration": (0.0, 1e5), "prbs_period": (0.0, 10.0),
+    "kp1": (0.0, 1e6), "kd1": (0.0, 1e5), "kp2": (0.0, 1e4), "kd2": (0.0, 1e3),
+    "q1_hold": (-0.3, 0.95), "q2_hold": (0.0, math.pi),
+    "u1_max": (0.0, 10.0), "u2_max": (0.0, 10.0),
+}
+
+
 class ExcitationFmu(RigSlave):
     """Identification excitation of one drive with a PD hold of the other."""
 
     MODEL_NAME = "Excitation"
     DESCRIPTION = "Multisine, chirp or PRBS drive voltage for actuator identification, PD hold"
-    VARIABLES = (
+    VARIABLES = with_ranges((
         Var("q1", "input", "Measured hip slide position (positive down)", unit="m",
             display_unit="mm", start=0.0),
         Var("q2", "input", "Measured thigh angle from the horizontal", unit="rad",
@@ -148,7 +162,7 @@ class ExcitationFmu(RigSlave):
         _real("q2_hold", "Thigh angle the loop holds", "rad", math.pi / 2),
         _real("u1_max", "Vertical voltage limit", "V", 8.0),
         _real("u2_max", "Thigh voltage limit", "V", 10.0),
-    )
+    ), _RANGES)
 
     def configure(self) -> None:
         if self.channel not in (1, 2):

@@ -83,6 +83,7 @@ from xml.etree.ElementTree import Element, SubElement, tostring
 
 __all__ = [
     "Var",
+    "with_ranges",
     "RigSlave",
     "UNITS",
     "DISPLAY_UNITS",
@@ -174,7 +175,10 @@ class Var:
         mode.  ``None`` means the same as ``depends_on``.  Parameters (and
         calculated parameters) are always added.
     min, max : float, optional
-        Declared range (Real and Integer).
+        Declared range (Real and Integer), inclusive: where physics or the rig
+        bounds a parameter.  The master refuses a value outside it before
+        initialization, and the FMU refuses it too when initialization ends
+        (or a tunable one changes).
     """
 
     name: str
@@ -209,6 +213,10 @@ class Var:
             if base != self.unit:
                 problems.append(
                     f"display unit {self.display_unit!r} does not display unit {self.unit!r}")
+        low = -math.inf if self.min is None else self.min
+        high = math.inf if self.max is None else self.max
+        if (self.min is not None or self.max is not None) and not low <= self.start <= high:
+            problems.append(f"start {self.start!r} is outside its range [{low!r}, {high!r}]")
         if (self.depends_on or self.initial_depends_on) and self.causality != "output":
             problems.append("only outputs can declare dependencies")
         if problems:
@@ -222,6 +230,19 @@ class Var:
         if self.causality in ("parameter", "calculatedParameter"):
             return "fixed"
         return "continuous" if self.type == "Real" else "discrete"
+
+
+def with_ranges(variables: Iterable[Var], ranges: dict[str, tuple[float, float]]) -> tuple[Var, ...]:
+    """`variables` with ``min``/``max`` set from ``ranges`` (name -> (min, max)).
+
+    Raises ``ValueError`` for a name of ``ranges`` that is not in the table.
+    """
+    table = tuple(variables)
+    unknown = sorted(set(ranges) - {v.name for v in table})
+    if unknown:
+        raise ValueError(f"ranges for unknown variables {unknown}")
+    return tuple(dataclasses.replace(v, min=ranges[v.name][0], max=ranges[v.name][1])
+                 if v.name in ranges else v for v in table)
 
 
 def _check_table(variables: Sequence[Var]) -> None:
@@ -551,6 +572,8 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._real_inputs = [v.name for v in table if v.causality == "input" and v.type == "Real"]
         self._read_real_outputs = _tuple_getter(self._real_outputs)
         self._read_real_inputs = _tuple_getter(self._real_inputs)
+        self._ranged = [v for v in table if v.causality == "parameter"
+                        and (v.min is not None or v.max is not None)]
         for var in table:
             setattr(self, var.name, var.start)
         self._register_table()
@@ -757,7 +780,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._dirty_inputs = False
 
     def _prepare(self) -> None:
-        self.configure()
+        self._configure_in_range()
         self.start()
         self._dirty_init = False
 
@@ -788,7 +811,8 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
                        f"stop time {self._stop_time!r} s given to setupExperiment")
         if self._dirty_tunables:
             self._dirty_tunables = False
-            self._guarded(self.configure, f"t = {current_time!r} s (tunable parameter change)")
+            self._guarded(self._configure_in_range,
+                          f"t = {current_time!r} s (tunable parameter change)")
         self._check_inputs_finite(current_time)
         try:
             self.step(current_time, step_size)
@@ -808,6 +832,18 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._mode = "terminated"
 
     # -- guards ---------------------------------------------------------------
+    def _configure_in_range(self) -> None:
+        """``configure()`` after checking every parameter against its declared min and max."""
+        for var in self._ranged:
+            value = getattr(self, var.name)
+            low = -math.inf if var.min is None else var.min
+            high = math.inf if var.max is None else var.max
+            if not low <= value <= high:
+                unit = f" {var.unit}" if var.unit else ""
+                raise ValueError(f"parameter {var.name} = {value!r} is outside its declared "
+                                 f"range [{low!r}, {high!r}]{unit}")
+        self.configure()
+
     def _check_inputs_finite(self, t: float, where: str = "") -> None:
         # A sum of floats is finite only if every term is (NaN and inf propagate);
         # the per-variable search runs only when it is not.

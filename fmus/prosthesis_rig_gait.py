@@ -6,8 +6,13 @@ section 5).  The outputs depend on time only (no inputs): after
 ``doStep(t, h)`` they are the reference at ``t + h``, after initialization
 the reference at the start time.  ``profile`` names a user's CSV cycle
 (see ``components.gait.load_gait_profile``; relative paths are taken from
-the working directory); empty means the built-in normal walk.
+the working directory); empty means the built-in normal walk.  ``hip_scale``
+and ``thigh_scale`` apply to the built-in walk only: a user's profile runs as
+given (``components.gait.applied_scales``).
 """
+
+import dataclasses
+import math
 
 from prosthesis_rig_bundle import use_bundled_modules
 
@@ -16,7 +21,7 @@ use_bundled_modules(__file__)  # before any other import of this project (see th
 from prosthesis_rig_fmi import RigSlave, Var
 
 from components.gait import (NORMAL_WALK, GaitParameters, GaitReference, GaitSample,
-                             load_gait_profile)
+                             applied_scales, load_gait_profile)
 
 __all__ = ["GaitReferenceFmu"]
 
@@ -43,24 +48,29 @@ class GaitReferenceFmu(RigSlave):
         Var("phase", "output", "Gait cycle fraction from right heel strike, 0..1", unit="1",
             start=0.0),
         Var("stride_period", "parameter", "Duration of one gait cycle", unit="s",
-            start=_DEFAULTS.stride_period),
+            start=_DEFAULTS.stride_period, min=0.2, max=10.0),
         Var("hip_offset", "parameter", "q1 about which the hip oscillates (manual bias)",
-            unit="m", display_unit="mm", start=_DEFAULTS.hip_offset),
+            unit="m", display_unit="mm", start=_DEFAULTS.hip_offset, min=-0.3, max=0.5),
         Var("thigh_offset", "parameter", "Offset added to the thigh angle from the vertical",
-            unit="rad", display_unit="deg", start=_DEFAULTS.thigh_offset),
-        Var("hip_scale", "parameter", "Factor on the hip oscillation", unit="1",
-            start=_DEFAULTS.hip_scale),
-        Var("thigh_scale", "parameter", "Factor on the thigh oscillation about its mean",
-            unit="1", start=_DEFAULTS.thigh_scale),
+            unit="rad", display_unit="deg", start=_DEFAULTS.thigh_offset, min=-math.pi / 2,
+            max=math.pi / 2),
+        Var("hip_scale", "parameter", "Factor on the hip oscillation of the built-in walk "
+            "(a profile runs as given)", unit="1", start=_DEFAULTS.hip_scale, min=0.0, max=5.0),
+        Var("thigh_scale", "parameter", "Factor on the thigh oscillation about its mean, "
+            "built-in walk only (a profile runs as given)", unit="1",
+            start=_DEFAULTS.thigh_scale, min=0.0, max=5.0),
         Var("ramp_time", "parameter", "Duration of the smooth amplitude ramp from rest",
-            unit="s", start=_DEFAULTS.ramp_time),
+            unit="s", start=_DEFAULTS.ramp_time, min=0.0, max=60.0),
         Var("profile", "parameter", "CSV file of a user's gait cycle (empty: built-in "
             "normal walk)", type="String", start=""),
     )
 
     def configure(self) -> None:
         profile = load_gait_profile(self.profile) if self.profile else NORMAL_WALK
-        self._reference = GaitReference(self.parameters_as(GaitParameters), profile)
+        hip_scale, thigh_scale = applied_scales(self.profile, self.hip_scale, self.thigh_scale)
+        parameters = dataclasses.replace(self.parameters_as(GaitParameters),
+                                         hip_scale=hip_scale, thigh_scale=thigh_scale)
+        self._reference = GaitReference(parameters, profile)
 
     def start(self) -> None:
         self._write(self._reference.evaluate(self._start_time))

@@ -15,7 +15,7 @@ use_bundled_modules(__file__)  # before any other import of this project (see th
 
 from prosthesis_rig_controller import (SampledController, held_output, measured_inputs,
                                        reference_inputs, sample_period_parameter)
-from prosthesis_rig_fmi import Var
+from prosthesis_rig_fmi import Var, with_ranges
 
 from components.ijsmc import IjsmcParameters, ijsmc_control
 
@@ -23,6 +23,18 @@ __all__ = ["IjsmcFmu"]
 
 _DEFAULTS = IjsmcParameters()
 _INPUTS = reference_inputs() + measured_inputs(with_knee_and_force=False)
+
+#: Declared [min, max], SI of the interface.  Channel 1 is in m of q1: the paper's
+#: motor-radian constants (k1 1610, eta1 1e4, phi1 166) are far outside the rig's
+#: SI values (k1 = K_a1 / M_eq = 3.25 m/s^2/V; a 10 m/s boundary layer is beyond the
+#: slide's speed), so entering them unconverted is refused (README, "IJ-SMC constants").
+_RANGES = {
+    "J1": (0.0, 100.0), "b1": (0.0, 1e4), "k1": (0.0, 100.0), "eta1": (0.0, 1000.0),
+    "lambda1": (0.0, 1e4), "phi1": (0.0, 10.0),
+    "J2": (0.0, 100.0), "b2": (0.0, 1e4), "k2": (0.0, 1000.0), "eta2": (0.0, 1e4),
+    "lambda2": (0.0, 1e4), "phi2": (0.0, 100.0),
+    "u1_max": (0.0, 10.0), "u2_max": (0.0, 10.0),
+}
 
 
 def _output(name, description, unit):
@@ -38,7 +50,7 @@ class IjsmcFmu(SampledController):
 
     MODEL_NAME = "IJSMC"
     DESCRIPTION = "Independent-joint sliding mode controller of the prosthesis test robot (Sec. 4)"
-    VARIABLES = (
+    VARIABLES = with_ranges((
         *_INPUTS,
         _output("u1", "Vertical amplifier voltage, after the +-u1_max limit", "V"),
         _output("u2", "Thigh amplifier voltage, after the +-u2_max limit", "V"),
@@ -62,7 +74,7 @@ class IjsmcFmu(SampledController):
         _parameter("u1_max", "Vertical voltage limit", "V"),
         _parameter("u2_max", "Thigh voltage limit", "V"),
         sample_period_parameter(),
-    )
+    ), _RANGES)
 
     def configure_law(self) -> None:
         params = self.parameters_as(IjsmcParameters)

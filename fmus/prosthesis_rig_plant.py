@@ -26,9 +26,34 @@ _N = NOMINAL_PLANT
 _STATE = ("q1", "q2", "q3", "q1_dot", "q2_dot", "q3_dot")
 
 
+#: Declared [min, max] of the parameters, SI: physics (masses, inertias, dissipation,
+#: stiffness >= 0) and the rig (link lengths under 1 m, slide travel above the belt at
+#: 0.95 m, a treadmill under 5 m/s, thigh from the horizontal within [0, pi]; the
+#: identification set-up clears the belt with belt_z = 10 m and locks the knee with
+#: 5e5 N.s/m dampers).  The
+#: FMU's own checks (``PlantParameters.validated``) add the strict ones (mass > 0, ...).
+_RANGES = {
+    "m0": (0.0, 500.0), "m1": (0.0, 500.0), "m2": (0.0, 100.0), "m3": (0.0, 100.0),
+    "l2": (0.0, 1.0), "c2": (-1.0, 0.0), "c3": (0.0, 1.0),
+    "I2z": (0.0, 10.0), "I3z": (0.0, 10.0), "Jm": (0.0, 0.1),
+    "gear_ratio": (1.0, 1000.0), "g": (0.0, 20.0), "f": (0.0, 2000.0),
+    "b": (0.0, 1000.0), "b_slide": (0.0, 1e5), "b_flex": (0.0, 1e7), "b_ext": (0.0, 1e7),
+    "o_d": (0.0, 0.5), "r_d": (0.0, 0.5),
+    "knee_stop_stiffness": (0.0, 1e7), "knee_stop_damping": (0.0, 1e4),
+    "l_cx": (-1.0, 1.0), "l_cy": (-0.5, 0.5), "belt_z": (0.0, 100.0),
+    "belt_stiffness": (0.0, 1e8), "belt_damping": (0.0, 1e6), "belt_speed": (-5.0, 5.0),
+    "belt_friction": (0.0, 2.0),
+    "slide_friction_velocity": (0.0, 1.0), "belt_friction_velocity": (0.0, 1.0),
+    "q1_start": (-0.3, 0.95), "q2_start": (0.0, math.pi), "q3_start": (-0.5, 2.5),
+    "q1_dot_start": (-10.0, 10.0), "q2_dot_start": (-50.0, 50.0),
+    "q3_dot_start": (-50.0, 50.0),
+}
+
+
 def _parameter(name, description, unit, display_unit="", variability=""):
+    low, high = _RANGES[name]
     return Var(name, "parameter", description, unit=unit, display_unit=display_unit,
-               start=getattr(_N, name), variability=variability)
+               start=getattr(_N, name), variability=variability, min=low, max=high)
 
 
 def _describe(state) -> str:
@@ -107,7 +132,7 @@ class PlantFmu(RigSlave):
         _parameter("q2_dot_start", "Initial thigh angular velocity", "rad/s", "deg/s"),
         _parameter("q3_dot_start", "Initial knee angular velocity", "rad/s", "deg/s"),
         Var("substep", "parameter", "Largest internal integration step", unit="s",
-            start=DEFAULT_SUBSTEP),
+            start=DEFAULT_SUBSTEP, min=0.0, max=0.01),
     )
 
     def configure(self) -> None:

@@ -10,7 +10,7 @@ use_bundled_modules(__file__)  # before any other import of this project (see th
 
 from prosthesis_rig_controller import (SampledController, held_output, measured_inputs,
                                        reference_inputs, sample_period_parameter)
-from prosthesis_rig_fmi import Var
+from prosthesis_rig_fmi import Var, with_ranges
 
 from components.rpbc import (DEFAULT_KNEE_ACCEL_TIME_CONSTANT, RpbcController, RpbcGains,
                              RpbcOutput, RpbcParameters)
@@ -27,6 +27,24 @@ _THETA2_UNITS = ("kg.m", "kg.m", "kg.m2", "kg.m2", "kg.m2", "N.m.s/rad")
 _THETA2_TEXT = ("A = m2 (l2 + c2) + m3 l2", "B = m3 c3",
                 "Th3 = I2z + I3z + Jm r^2 + m2 (l2 + c2)^2 + m3 (l2^2 + c3^2)",
                 "Th4 = m3 l2 c3", "Th5 = I3z + m3 c3^2", "b (thigh viscous damping, B_a)")
+
+
+#: Declared [min, max], SI: gains and bounds >= 0, Theta within physical reach of the
+#: rig (masses up to 1000 kg, moments up to 100 kg.m, inertias up to 100 kg.m^2), the
+#: geometry and drive limits as in the Plant and drive FMUs.
+_RANGES = {
+    "lambda1": (0.0, 1e4), "lambda2": (0.0, 1e4), "pi1": (0.0, 1e6), "pi2": (0.0, 1e4),
+    "rho11": (0.0, 1e6), "rho12": (0.0, 1e6), "eps11": (0.0, 1e6), "eps12": (0.0, 1e6),
+    "rho2": (0.0, 1e6), "eps2": (0.0, 1e6),
+    "theta10_1": (0.0, 1000.0), "theta10_2": (0.0, 1000.0), "theta10_3": (-100.0, 100.0),
+    "theta10_4": (-100.0, 100.0), "theta10_5": (0.0, 2000.0),
+    "theta20_1": (-100.0, 100.0), "theta20_2": (-100.0, 100.0), "theta20_3": (0.0, 100.0),
+    "theta20_4": (-100.0, 100.0), "theta20_5": (0.0, 100.0), "theta20_6": (0.0, 1000.0),
+    "l2": (0.0, 1.0), "c3": (0.0, 1.0), "l_cx": (-1.0, 1.0), "l_cy": (-0.5, 0.5),
+    "g": (0.0, 20.0), "ka1": (0.0, 1e5), "ka2": (0.0, 1e4),
+    "u1_max": (0.0, 10.0), "u2_max": (0.0, 10.0),
+    "knee_accel_estimate": (0, 1), "knee_accel_time_constant": (0.0, 1.0),
+}
 
 
 def _output(name, description, unit):
@@ -50,7 +68,7 @@ class RpbcFmu(SampledController):
 
     MODEL_NAME = "RPBC"
     DESCRIPTION = "Robust passivity-based controller of the prosthesis test robot (Sec. 3)"
-    VARIABLES = (
+    VARIABLES = with_ranges((
         *_INPUTS,
         _output("u1", "Vertical amplifier voltage, after the +-u1_max limit", "V"),
         _output("u2", "Thigh amplifier voltage, after the +-u2_max limit", "V"),
@@ -103,7 +121,7 @@ class RpbcFmu(SampledController):
         Var("knee_accel_time_constant", "parameter", "Low-pass time constant of the "
             "differentiated knee acceleration (0: raw difference)", unit="s",
             start=DEFAULT_KNEE_ACCEL_TIME_CONSTANT),
-    )
+    ), _RANGES)
 
     def configure_law(self) -> None:
         params = RpbcParameters(

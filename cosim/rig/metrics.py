@@ -45,6 +45,11 @@ Ground force, knee
 Saturation
     ``sat_u1``, ``sat_u2`` = share of samples with ``|u_cmd| >= u_max`` for the
     controller's command (u_max = the drive's limit, 8 V and 10 V by default).
+Reference scaling
+    :class:`GaitScaling` records what the gait reference applied:
+    ``gait_hip_scale``, ``gait_thigh_scale`` and ``gait_builtin_profile``
+    (``components.gait.applied_scales``: the scales act on the built-in walk
+    only; a user's ``gait.profile`` runs as given, scales 1).
 """
 
 from __future__ import annotations
@@ -55,13 +60,14 @@ from pathlib import Path
 import numpy as np
 
 from cosim.analysers import AnalysisContext, Analyser, SystemView, VariableInfo
+from components.gait import GaitParameters, applied_scales
 from components.sampling import SAMPLE_PERIOD
 
 __all__ = [
     "WINDOW_START", "CHATTER_SAMPLE", "CHATTER_SEGMENT", "CHATTER_BAND_LOW", "DEFAULT_LIMITS",
     "SIGNALS",
     "window_start", "window_mask", "rms", "rms_error", "chatter", "saturation_fraction",
-    "GaitMetrics", "gait_metrics", "summary_line",
+    "GaitMetrics", "GaitScaling", "gait_metrics", "summary_line", "scaling_line",
 ]
 
 #: Start of the metric window, s (ramp 1 s + about 2.6 strides).
@@ -289,6 +295,27 @@ class GaitMetrics(Analyser):
         return out
 
 
+class GaitScaling(Analyser):
+    """The scales the gait reference applies, from the parameters of the run.
+
+    Reads ``gait.profile``, ``gait.hip_scale`` and ``gait.thigh_scale`` as the
+    master applied them (the FMU's defaults where none was set) and gives what
+    ``components.gait.applied_scales`` makes of them, the rule the GaitReference
+    FMU follows.
+    """
+
+    def start(self, context: AnalysisContext) -> None:
+        values, defaults = context.parameters, GaitParameters()
+        profile = str(values.get("gait.profile", "") or "")
+        self._out = {"gait_builtin_profile": not profile}
+        self._out["gait_hip_scale"], self._out["gait_thigh_scale"] = applied_scales(
+            profile, float(values.get("gait.hip_scale", defaults.hip_scale)),
+            float(values.get("gait.thigh_scale", defaults.thigh_scale)))
+
+    def finish(self) -> dict:
+        return dict(self._out)
+
+
 def _combined(parts) -> float:
     """The chatter of segments ``[(N_i, chatter_i)]``: their rms weighted by length."""
     if len(parts) == 1:
@@ -351,8 +378,21 @@ def summary_line(metrics: dict) -> str:
     """One line of the Sec. 5 metrics of a run, or "" when it has none."""
     if "rms_q1_mm" not in metrics:
         return ""
+    link = metrics.get("rms_q2_link_deg")
+    link_text = "" if link is None else f" (link side {link:.2f} deg)"
     return (f"metrics over t >= {metrics['window_start_s']:g} s: rms error q1 "
-            f"{metrics['rms_q1_mm']:.2f} mm, thigh {metrics['rms_q2_deg']:.2f} deg; chatter "
+            f"{metrics['rms_q1_mm']:.2f} mm, thigh {metrics['rms_q2_deg']:.2f} deg drive side"
+            f"{link_text}; chatter "
             f"u1 {metrics['chatter_u1']:.3f} V, u2 {metrics['chatter_u2']:.3f} V; peak Fe "
             f"{metrics['peak_Fe_N']:.0f} N; knee {metrics['knee_min_deg']:.1f} .. "
             f"{metrics['knee_max_deg']:.1f} deg")
+
+
+def scaling_line(metrics: dict) -> str:
+    """One line of the gait reference's scaling (:class:`GaitScaling`), or ""."""
+    if "gait_thigh_scale" not in metrics:
+        return ""
+    if not metrics["gait_builtin_profile"]:
+        return "gait reference: the user's profile as given (hip and thigh scales not applied)"
+    return (f"gait reference: built-in walk scaled: hip x{metrics['gait_hip_scale']:.4g}, "
+            f"thigh x{metrics['gait_thigh_scale']:.4g}")

@@ -2,8 +2,8 @@
 
 It adds the rig's commands to ``cosim``, builds our FMUs and scenario archives
 before ``cosim run`` / ``cosim info`` when they are missing or stale, and
-contributes the Sec. 5 metrics to runs of systems with a gait reference and a
-plant, and draws the paper's panels for ``cosim run --plot`` of such runs.
+contributes the Sec. 5 metrics and the gait reference's scaling to runs of
+systems with a gait reference and a plant, and draws the paper's panels for ``cosim run --plot`` of such runs.
 """
 
 from __future__ import annotations
@@ -32,15 +32,14 @@ def prepare(path, report):
 def analysers(view) -> list:
     """The Sec. 5 metrics (:class:`~cosim.rig.metrics.GaitMetrics`) for a system
     with a gait reference and a plant; nothing for any other."""
-    from .metrics import GaitMetrics, SIGNALS
-    return [GaitMetrics()] if view.has(*SIGNALS[:4]) else []
+    from .metrics import GaitMetrics, GaitScaling, SIGNALS
+    return [GaitMetrics(), GaitScaling()] if view.has(*SIGNALS[:4]) else []
 
 
 def summary_lines(metrics: dict) -> list:
-    """The one-line Sec. 5 metrics of a run, when it has them."""
-    from .metrics import summary_line
-    line = summary_line(metrics)
-    return [line] if line else []
+    """The one-line Sec. 5 metrics and the gait reference's scaling, when a run has them."""
+    from .metrics import scaling_line, summary_line
+    return [line for line in (summary_line(metrics), scaling_line(metrics)) if line]
 
 
 def plot(csv_path, png_path) -> bool:

@@ -164,9 +164,10 @@ def test_run_prints_the_gait_metrics_in_one_line():
     from cosim.rig.metrics import summary_line as _metrics_line
 
     metrics = {"window_start_s": 4.0, "rms_q1_mm": 0.5506, "rms_q2_deg": 1.7913,
+               "rms_q2_link_deg": 15.61,
                "chatter_u1": 0.2858, "chatter_u2": 2.1867, "peak_Fe_N": 998.2,
                "knee_min_deg": -0.29, "knee_max_deg": 58.07}
     assert _metrics_line(metrics) == (
-        "metrics over t >= 4 s: rms error q1 0.55 mm, thigh 1.79 deg; chatter u1 0.286 V, "
-        "u2 2.187 V; peak Fe 998 N; knee -0.3 .. 58.1 deg")
+        "metrics over t >= 4 s: rms error q1 0.55 mm, thigh 1.79 deg drive side (link side "
+        "15.61 deg); chatter u1 0.286 V, u2 2.187 V; peak Fe 998 N; knee -0.3 .. 58.1 deg")
     assert _metrics_line({}) == "", "systems without a gait and a plant print no metrics"
