@@ -23,10 +23,17 @@ def ensure_built(ssp_path: Path | str, report=print) -> Path:
     """Build what ``cosim run ssp_path`` needs if it is one of this project's systems.
 
     FMUs are rebuilt when stale; an archive of ours (``cosim.rig.systems.is_project_system``)
-    is (re)packaged when missing or older than its sources.  Any other path is
-    returned unchanged.
+    is (re)packaged when missing or older than its sources; a topology SSD of ours
+    (``ssp/rpbc.ssd``, ...) is run from an unpacked folder beside the FMUs
+    (``<fmu dir>/../systems/<stem>``) holding it and the FMUs it names, with the
+    FMUs' defaults and the SSD's own parameters only.  Any other path is returned
+    unchanged.
     """
     ssp_path = Path(ssp_path)
+    if systems.is_project_topology(ssp_path):
+        fmus = build_all(report=report)
+        return systems.unpack_topology(ssp_path, fmus, locations().fmu_dir.parent / "systems",
+                                       report=report)
     if not systems.is_project_system(ssp_path):
         return ssp_path
     fmus = build_all(report=report)

@@ -43,8 +43,9 @@ from cosim.rig.locations import locations
 from cosim.rig.zipfiles import write_deterministic_zip
 from cosim.ssp import FINDINGS_ANNOTATION, read_ssv
 
-__all__ = ["ssp_dir", "source_dir", "load_scenarios", "is_project_system", "package", "package_all",
-           "scenario_parameters", "FINDINGS_ANNOTATION"]
+__all__ = ["ssp_dir", "source_dir", "load_scenarios", "is_project_system", "is_project_topology",
+           "unpack_topology", "package", "package_all", "scenario_parameters",
+           "FINDINGS_ANNOTATION"]
 
 _NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -98,6 +99,46 @@ def is_project_system(path: Path | str) -> bool:
         return False
     sources = _sources_of(path)
     return sources is not None and path.stem in load_scenarios(sources)
+
+
+def is_project_topology(path: Path | str) -> bool:
+    """True if ``path`` is one of the ``*.ssd`` files of this project's system sources
+    (``ssp/rpbc.ssd``, ``ssp/smc.ssd``, ``ssp/identify_*.ssd``)."""
+    path = Path(path)
+    return path.suffix == ".ssd" and path.is_file() and _sources_of(path) is not None
+
+
+def unpack_topology(ssd_path: Path | str, fmu_paths: list[Path], folder: Path,
+                    report=print) -> Path:
+    """An unpacked SSP folder for a topology SSD of ours: ``folder/<stem>/``.
+
+    The SSD names its FMUs ``resources/<Model>.fmu`` relative to itself, as in
+    an archive; so ``SystemStructure.ssd`` (the SSD as it is, with its own
+    parameters only: no scenario's) and the built FMUs are placed as an SSP
+    archive would hold them.  Files are rewritten only when they changed.
+    Returns the folder, which the master runs like an archive.
+    """
+    ssd_path = Path(ssd_path)
+    tree = ET.parse(ssd_path)
+    by_file = {p.name: p for p in fmu_paths}
+    members = {"SystemStructure.ssd": ssd_path.read_bytes()}
+    for component in tree.getroot().iter(f"{{{_NS['ssd']}}}Component"):
+        name = Path(component.get("source")).name
+        if name not in by_file:
+            raise ValueError(f"{ssd_path}: component {component.get('name')!r} needs "
+                             f"{name}, which the build does not make")
+        members[component.get("source")] = by_file[name].read_bytes()
+    target = Path(folder) / ssd_path.stem
+    changed = False
+    for member, data in members.items():
+        path = target / member
+        if not path.is_file() or path.read_bytes() != data:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+            changed = True
+    if changed and report:
+        report(f"unpacked {ssd_path.name} with its FMUs into {target}")
+    return target
 
 
 def _default_starts(fmu: Path) -> dict[str, str]:

@@ -46,7 +46,7 @@ stop_time = 0.5
 
 [parameters]
 "plant.b" = [0.1, 0.4]
-"plant.m1" = [3.0, -1.0]
+"plant.m1" = [3.0, 0.0]
 """
 
 
@@ -65,8 +65,8 @@ def in_sequence(archive, tmp_path_factory):
 def test_sequential_rows_have_parameters_metrics_status_and_errors(in_sequence):
     rows = in_sequence.rows
     assert [r["run"] for r in rows] == ["run_0000", "run_0001", "run_0002", "run_0003"]
-    assert [(r["plant.b"], r["plant.m1"]) for r in rows] == [(0.1, 3.0), (0.1, -1.0),
-                                                              (0.4, 3.0), (0.4, -1.0)]
+    assert [(r["plant.b"], r["plant.m1"]) for r in rows] == [(0.1, 3.0), (0.1, 0.0),
+                                                              (0.4, 3.0), (0.4, 0.0)]
     assert [r["status"] for r in rows] == ["ok", "failed", "ok", "failed"]
     for bad in rows[1::2]:
         assert "m1" in bad["error"] and "rms_q1_mm" not in bad
