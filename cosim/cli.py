@@ -224,6 +224,7 @@ def _info(args):
     print("parameters:")
     for a in plan.assignments:
         print(f"  {a.instance}.{a.variable} = {a.value!r}  ({a.origin})")
+    _print_settable(system, plan)
     print(f"stepping order ({plan.algorithm}): {', '.join(plan.order)}")
     for loop in plan.loops:
         print(f"  feedback loop: {', '.join(loop)}")
@@ -236,6 +237,39 @@ def _info(args):
     for algorithm, reason in findings:
         print(f"findings need --algorithm {algorithm}: {reason}")
     return 0
+
+
+def _print_settable(system, plan):
+    """The table of every parameter `--set` can change, component by component.
+
+    ``value`` is what the system applies (its bindings), ``start`` the FMU's
+    own; min and max are the FMU's declared range ('-' where none is declared).
+    """
+    applied = {(a.instance, a.variable): a.value for a in plan.assignments}
+    rows = [("name", "type", "unit", "start", "value", "variability", "min", "max")]
+    for inst in plan.instances:
+        for var in system.interfaces[inst].variables.values():
+            if var.causality != "parameter" or var.variability == "constant":
+                continue
+            value = applied.get((inst, var.name))
+            rows.append((f"{inst}.{var.name}", var.type, var.unit or "-",
+                         _cell(var.start), "" if value is None else _cell(value),
+                         var.variability, _cell(var.min), _cell(var.max)))
+    print("settable parameters (--set NAME=VALUE[UNIT]; value: set by the system):")
+    widths = [max(len(r[k]) for r in rows) for k in range(len(rows[0]))]
+    for r in rows:
+        print("  " + "  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip())
+
+
+def _cell(value):
+    """A table cell: '-' for None, repr of a string, numbers in %g with 10 digits."""
+    if value is None:
+        return "-"
+    if isinstance(value, str):
+        return repr(value)
+    if isinstance(value, bool):
+        return str(value).lower()
+    return f"{value:.10g}"
 
 
 def _findings(ssd_file):
