@@ -230,12 +230,15 @@ def _scan(history, target, start, step, stop, tolerance):
 
 
 def calibrate_all(paths, *, workers: int = 2, target: float = DEFAULT_TARGET,
-                  start: float = 0.044, duration: float = 6.0, progress=None) -> dict:
+                  start: float = 0.044, duration: float = 6.0, progress=None,
+                  overrides: dict | None = None) -> dict:
     """:func:`calibrate` of several systems at once on the sweep engine.
 
     Every round runs the next evaluation of each unfinished search together
     (a local dask cluster of ``workers`` processes); the peak is taken over
-    the second half of each ``duration`` s run.
+    the second half of each ``duration`` s run.  ``overrides`` are further
+    ``"instance.variable" -> value`` settings of every run (as ``cosim run
+    --set``: text may carry a unit), e.g. a user's ``gait.profile`` or gains.
 
     Returns
     -------
@@ -253,7 +256,8 @@ def calibrate_all(paths, *, workers: int = 2, target: float = DEFAULT_TARGET,
     found = {}
     with Engine(workers=workers) as engine:
         while pending:
-            runs = [_peak_run(i, p, h, duration) for i, (p, h) in enumerate(pending.items())]
+            runs = [_peak_run(i, p, h, duration, overrides)
+                    for i, (p, h) in enumerate(pending.items())]
             rows = {row["run"]: row for row in engine.map(runs, archives)}
             for run, (path, h) in zip(runs, list(pending.items())):
                 value = _peak(rows[run.name], path, h, window)
@@ -306,6 +310,8 @@ def register(subparsers) -> None:
                     "bisection. With no SSP, every scenario of ssp/scenarios.json is "
                     "calibrated, their runs side by side on the sweep engine (2 workers).",
         epilog="examples:\n  cosim calibrate ssp/rpbc_nominal.ssp\n"
+               "  cosim calibrate ssp/smc_nominal.ssp --set gait.profile=examples/"
+               "user_gait.csv\n"
                "  cosim calibrate --target 1000 --write",
         formatter_class=HelpFormatter)
     parser.add_argument("ssp", nargs="*", type=Path,
@@ -314,9 +320,30 @@ def register(subparsers) -> None:
     parser.add_argument("--start", type=float, default=0.044, help="scan start, m")
     parser.add_argument("--duration", type=float, default=6.0, help="run length, s")
     parser.add_argument("--workers", type=int, default=2, help="worker processes")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE[UNIT]",
+                        help="override instance.variable in every run, as `cosim run --set` "
+                             "(repeatable; e.g. gait.profile=my_gait.csv, "
+                             "controller.lambda2=10; default: none)")
     parser.add_argument("--write", action="store_true",
-                        help="write the values into ssp/scenarios.json (default: print only)")
+                        help="write the values into ssp/scenarios.json (default: print only; "
+                             "not with --set)")
     parser.set_defaults(handler=_run)
+
+
+def _overrides(items: list[str]) -> dict:
+    """The ``--set`` items as a dict; a ``gait.profile`` file made absolute (runs happen in
+    worker processes); ``gait.hip_offset`` refused, since it is what calibrate finds."""
+    from cosim.plan import parse_override
+
+    values = dict(parse_override(item) for item in items)
+    if "gait.hip_offset" in values:
+        raise ValueError("--set gait.hip_offset: that is the value calibrate finds")
+    profile = values.get("gait.profile")
+    if profile:
+        if not Path(profile).is_file():
+            raise ValueError(f"--set gait.profile: no file {profile!r}")
+        values["gait.profile"] = str(Path(profile).resolve())
+    return values
 
 
 def _stderr(line: str) -> None:
@@ -344,10 +371,15 @@ def snapshot(paths, folder) -> list[Path]:
 def _run(args) -> int:
     from cosim.rig.systems import load_scenarios, ssp_dir
 
+    overrides = _overrides(args.set)
+    if overrides and args.write:
+        raise ValueError("--write with --set: the scenarios' values would not hold for the "
+                         "scenarios as packaged; print only")
     paths = args.ssp or [ssp_dir() / f"{name}.ssp" for name in load_scenarios()]
     with tempfile.TemporaryDirectory(prefix="cosim-calibrate-") as folder:
         results = calibrate_all(snapshot(paths, folder), workers=args.workers, target=args.target,
-                                start=args.start, duration=args.duration, progress=_stderr)
+                                start=args.start, duration=args.duration, progress=_stderr,
+                                overrides=overrides)
     found = {}
     for name, cal in results.items():
         print(f"{name}: gait.hip_offset = {cal.hip_offset:.6f} m  (peak {cal.peak:.1f} N, "
