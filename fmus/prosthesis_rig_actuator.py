@@ -70,9 +70,9 @@ class DriveUnits:
 #: per unit effort is a fraction.
 _COMMON_RANGES = {"u_max": (0.0, 10.0), "backdrive_friction": (0.0, 1.0)}
 
-#: The hip's ballscrew: backlash up to 5 mm, a reflected mass up to 500 kg.
+#: The hip's ballscrew: backlash up to 20 mm, a reflected mass up to 500 kg.
 LINEAR_UNITS = DriveUnits("N", "m", "m/s", "mm", "mm/s", "N/V", "kg", "N.s/m", "N/m", "force",
-                          {"gain": (0.0, 1e5), "backlash": (0.0, 0.005),
+                          {"gain": (0.0, 1e5), "backlash": (0.0, 0.02),
                            "drive_inertia": (0.0, 500.0), "drive_damping": (0.0, 1e5),
                            "mesh_stiffness": (0.0, 1e9), "mesh_damping": (0.0, 1e6),
                            **_COMMON_RANGES})

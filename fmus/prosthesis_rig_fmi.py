@@ -838,7 +838,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
             value = getattr(self, var.name)
             low = -math.inf if var.min is None else var.min
             high = math.inf if var.max is None else var.max
-            if not low <= value <= high:
+            if value == value and not low <= value <= high:  # NaN: configure names it
                 unit = f" {var.unit}" if var.unit else ""
                 raise ValueError(f"parameter {var.name} = {value!r} is outside its declared "
                                  f"range [{low!r}, {high!r}]{unit}")

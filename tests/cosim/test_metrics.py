@@ -155,5 +155,5 @@ def test_the_plugin_adds_the_metrics_only_to_gait_systems():
                           {}, 0.0, 10.0, 5e-4, 20000, 10.0)
 
     found = plugin.analysers(view(metrics.SIGNALS[:4]))
-    assert [type(a) for a in found] == [metrics.GaitMetrics]
+    assert [type(a) for a in found] == [metrics.GaitMetrics, metrics.GaitScaling]
     assert plugin.analysers(view(metrics.SIGNALS[1:])) == [], "no plant.q1: no metrics"

@@ -210,16 +210,19 @@ def test_sample_period_not_a_multiple_of_the_step_fails_naming_both(fmus):
 
 
 @pytest.mark.parametrize("name, start, expected", [
-    ("IJSMC", {"k1": -1.0}, "IJ-SMC parameter k1 must be a positive finite number; got -1.0"),
+    ("IJSMC", {"k1": 0.0}, "IJ-SMC parameter k1 must be a positive finite number; got 0.0"),
+    ("IJSMC", {"k1": 1610.0}, "parameter k1 = 1610.0 is outside its declared range "
+     "[0.0, 100.0] m/s2/V"),
     ("IJSMC", {"phi2": 0.0}, "IJ-SMC parameter phi2 must be a positive finite number; got 0.0"),
     ("IJSMC", {"sample_period": 0.0},
      "parameter sample_period must be a positive finite number; got 0.0"),
-    ("RPBC", {"rho11": -2.0}, "RPBC parameter rho11 must be a positive finite number; got -2.0"),
+    ("RPBC", {"rho11": 0.0}, "RPBC parameter rho11 must be a positive finite number; got 0.0"),
     ("RPBC", {"theta20_3": float("nan")}, "RPBC parameter theta20_3 must be a finite number; got nan"),
     ("RPBC", {"u2_max": 0.0}, "RPBC parameter u2_max must be a positive finite number; got 0.0"),
-    ("RPBC", {"knee_accel_estimate": 3}, "RPBC parameter knee_accel_estimate must be 0"),
+    ("RPBC", {"knee_accel_estimate": 3}, "parameter knee_accel_estimate = 3 is outside its "
+     "declared range [0, 1]"),
     ("RPBC", {"q3": float("nan")}, "at t = 0.0 s: input q3 is nan"),
-], ids=["ij_gain", "ij_layer", "ij_period", "rpbc_gain", "rpbc_theta", "rpbc_limit",
+], ids=["ij_gain", "ij_motor_radian_gain", "ij_layer", "ij_period", "rpbc_gain", "rpbc_theta", "rpbc_limit",
         "rpbc_mode", "rpbc_nan_initial_input"])
 def test_bad_input_fails_initialization_naming_it(fmus, name, start, expected):
     text, messages = _messages_of(fmus[name], start)

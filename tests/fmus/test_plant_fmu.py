@@ -73,17 +73,25 @@ def test_plant_fmu_run_equals_component_integration(plant_fmu):
 def test_plant_fmu_bad_parameter_fails_initialization_naming_it(plant_fmu):
     messages = []
     # logged with status error at initialization; the first step is discarded
-    result = _fmu_run(plant_fmu, {"m2": -1.0}, 0.01, 0.0, messages)
+    result = _fmu_run(plant_fmu, {"m2": 0.0}, 0.01, 0.0, messages)
     assert result["time"][-1] == 0.0, "a plant that failed initialization must not advance"
-    assert any("parameter m2 must be > 0; got -1.0" in m for m in messages), messages
+    assert any("parameter m2 must be > 0; got 0.0" in m for m in messages), messages
+
+
+def test_plant_fmu_refuses_a_parameter_outside_its_declared_range(plant_fmu):
+    messages = []
+    result = _fmu_run(plant_fmu, {"m2": -1.0}, 0.01, 0.0, messages)
+    assert result["time"][-1] == 0.0
+    assert any("parameter m2 = -1.0 is outside its declared range [0.0, 100.0] kg" in m
+               for m in messages), messages
 
 
 def test_plant_fmu_non_finite_state_fails_do_step(plant_fmu):
     messages = []
-    result = _fmu_run(plant_fmu, {"q1_dot_start": 1e300, "q2_dot_start": 1e300}, 0.01, 0.0,
-                      messages)
+    result = _fmu_run(plant_fmu, {}, 0.01, 1e308, messages)   # F1 = 1e308 N: overflow
     assert result["time"][-1] == 0.0, "a non-finite state must stop the run at the failing step"
-    assert any("non-finite" in m and "from t = 0.0 s" in m and "q2_dot = 1e+300" in m for m in messages), messages
+    assert any("non-finite" in m and "from t = 0.0 s" in m and "q2_dot = 0.0" in m
+               for m in messages), messages
 
 
 def _isolated_path(tmp_path) -> Path:
