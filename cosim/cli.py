@@ -54,9 +54,13 @@ def register(subparsers):
     g.add_argument("--algorithm", choices=ALGORITHMS, default="gauss-seidel",
                    help="default: gauss-seidel; jacobi-no-feedthrough is "
                         "libcosim's fixed-step algorithm")
-    g.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+    g.add_argument("--set", action="append", default=[],
+                   metavar="NAME=VALUE[UNIT]",
                    help="override instance.variable (repeatable; dotted "
-                        "paths into nested systems: Sub.pump.k=2)")
+                        "paths into nested systems: Sub.pump.k=2); a unit "
+                        "the FMU defines is converted (backlash=0.75deg), a "
+                        "plain number is in the variable's unit (default: "
+                        "none)")
     g.add_argument("--loop-tolerance", type=float, default=LOOP_TOLERANCE,
                    help="relative and absolute tolerance of the fixed-point "
                         "iteration of algebraic loops (default: "
