@@ -59,11 +59,11 @@ def test_failed_step_is_not_retried_when_the_fmu_logged_an_error(tmp_path, fmus,
 
 def test_rig_parameter_error_names_the_plant_once(tmp_path, cli):
     ssp = ROOT / "ssp" / "rpbc_nominal.ssp"
-    rc, _, err = cli("run", ssp, "--set", "plant.m1=-1", "--stop-time", "0.1",
+    rc, _, err = cli("run", ssp, "--set", "plant.m1=0", "--stop-time", "0.1",
                      "--output-dir", tmp_path / "out")
     assert rc == 1, err
     line = _error_line(err)
     assert line.startswith("cosim: error: plant: fmi2ExitInitializationMode failed with "
                            "status 3 (error) at t = 0.0 s: Plant instance 'plant': "
-                           "initialization: parameter m1 must be > 0; got -1.0"), line
+                           "initialization: parameter m1 must be > 0; got 0.0"), line
     assert err.count("m1 must be > 0") == 1, err
