@@ -267,7 +267,7 @@ def _info(args):
     for a in plan.assignments:
         print(f"  {a.instance}.{a.variable} = {shown(repr(a.value))}  "
               f"({shown(a.origin)})")
-    _print_settable(system, plan)
+    _print_settable(system, plan, shown)
     print(f"stepping order ({plan.algorithm}): {', '.join(plan.order)}")
     for loop in plan.loops:
         print(f"  feedback loop: {', '.join(loop)}")
@@ -282,7 +282,7 @@ def _info(args):
     return 0
 
 
-def _print_settable(system, plan):
+def _print_settable(system, plan, shown=str):
     """The table of every parameter `--set` can change, component by component.
 
     ``value`` is what the system applies (its bindings), ``start`` the FMU's
@@ -296,7 +296,7 @@ def _print_settable(system, plan):
                 continue
             value = applied.get((inst, var.name))
             rows.append((f"{inst}.{var.name}", var.type, var.unit or "-",
-                         _cell(var.start), "" if value is None else _cell(value),
+                         _cell(var.start), "" if value is None else shown(_cell(value)),
                          var.variability, _cell(var.min), _cell(var.max)))
     print("settable parameters (--set NAME=VALUE[UNIT]; value: set by the system):")
     widths = [max(len(r[k]) for r in rows) for k in range(len(rows[0]))]

@@ -296,6 +296,9 @@ def check_binary(name, unzip_dir, model_description):
     if magic and not head.startswith(magic):
         raise SspError([f"{where}{relative} is not a shared library for "
                         f"{fmpy_platform}"])
+    if head.startswith(b"\x7fELF") and _is_elf_executable(library):
+        raise SspError([f"{where}{relative} is an executable program, not a "
+                        "shared library (loading one can corrupt the process)"])
     if _is_pythonfmu(library):
         _check_pythonfmu_resources(where, Path(unzip_dir) / "resources")
 
@@ -313,6 +316,34 @@ def _load_library(name, unzip_dir, model_description):
         raise SspError([f"component {name!r}: cannot load "
                         f"{library.relative_to(unzip_dir).as_posix()} "
                         f"({reason.replace(str(unzip_dir), '')})"]) from None
+
+
+def _is_elf_executable(library):
+    """Whether an ELF file is a program: type EXEC, or a PIE (DYN with an interpreter).
+
+    A shared library has type DYN and, but for a few (libc itself), no
+    PT_INTERP segment; dlopen may map a program before refusing it.
+    """
+    import struct
+    with open(library, "rb") as f:
+        ident = f.read(64)
+        if len(ident) < 64 or ident[4] not in (1, 2) or ident[5] not in (1, 2):
+            return False
+        wide, order = ident[4] == 2, "<" if ident[5] == 1 else ">"
+        e_type = struct.unpack_from(order + "H", ident, 16)[0]
+        if e_type == 2:  # ET_EXEC
+            return True
+        if wide:
+            phoff, = struct.unpack_from(order + "Q", ident, 32)
+            phentsize, phnum = struct.unpack_from(order + "HH", ident, 54)
+        else:
+            phoff, = struct.unpack_from(order + "I", ident, 28)
+            phentsize, phnum = struct.unpack_from(order + "HH", ident, 42)
+        f.seek(phoff)
+        table = f.read(phentsize * phnum)
+    types = (struct.unpack_from(order + "I", table, k * phentsize)[0]
+             for k in range(len(table) // phentsize if phentsize else 0))
+    return e_type == 3 and 3 in types  # ET_DYN with PT_INTERP
 
 
 def _library(unzip_dir, model_description):

@@ -250,8 +250,9 @@ def check_result_paths(out_dir, stem):
     Raises
     ------
     ExperimentError
-        Naming the first ``<out_dir>/<stem><suffix>`` that is a link, or a
-        result path that exists and is not a regular file.
+        Naming the first ``<out_dir>/<stem><suffix>`` that is a link (a
+        result path taken by a folder is the writer's failure to report:
+        the results then go to the ``.failed`` names).
     """
     for suffix in RESULT_SUFFIXES:
         path = Path(out_dir) / f"{stem}{suffix}"
@@ -259,8 +260,6 @@ def check_result_paths(out_dir, stem):
             raise ExperimentError(f"{path} is a symbolic link; results are "
                                   "never written through one (remove it or "
                                   "choose another --output-dir)")
-        if path.exists() and not path.is_file():
-            raise ExperimentError(f"{path} exists and is not a file")
 
 
 #: Errors that reading a malformed system may raise besides SspError.
@@ -445,7 +444,7 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None,
         guard.start()
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            loaded = load_system(path, workdir)
+            loaded = _load_unless_interrupted(path, workdir)
             plan = make_plan(loaded.ssd, loaded.interfaces,
                              algorithm=algorithm, overrides=set,
                              loop_tolerance=loop_tolerance,
@@ -471,6 +470,19 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None,
     finally:
         guard.stop()
         shutil.rmtree(workdir, ignore_errors=True)
+
+
+def _load_unless_interrupted(path, workdir):
+    """:func:`load_system`; a signal that arrived meanwhile wins over what it found."""
+    try:
+        loaded = load_system(path, workdir)
+    except SspError:
+        if pending() is not None:
+            raise _Interrupted(pending()) from None
+        raise
+    if pending() is not None:
+        raise _Interrupted(pending())
+    return loaded
 
 
 def _limit(value, what):

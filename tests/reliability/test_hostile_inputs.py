@@ -286,7 +286,7 @@ def test_sigterm_while_extracting_removes_the_temporary_folder(tmp_path, cli):
         time.sleep(0.01)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 1, err
+    assert proc.returncode == 130, err
     assert _error_line(err) == "cosim: error: interrupted by SIGTERM"
     assert cli.leftovers() == []
 
@@ -363,7 +363,7 @@ def test_state_capable_fmu_that_failed_for_good_is_not_retried(tmp_path, fmus, c
     assert line.startswith("cosim: error: f: fmi2DoStep failed with status 2 (discard) at "
                            "t = 0.5 s: ReliabilityTestBrokenState instance 'f'"), line
     assert "failing attempt 1)" in line and "attempt 2" not in err, err
-    time_, cols = read_csv(tmp_path / "out" / "broken.csv")
+    time_, cols = read_csv(tmp_path / "out" / "broken.failed.csv")
     assert time_.tolist() == [0.0, 0.125, 0.25, 0.375, 0.5]
 
 
@@ -381,21 +381,22 @@ def test_info_shows_an_archive_file_parameter_as_a_member(tmp_path, gait_fmu, cl
                         {"resources/walk.csv": _walk_csv()})
     rc, out, err = cli("info", path)
     assert rc == 0, err
-    shown = [ln for ln in out.splitlines() if "gait.profile" in ln]
+    lines = [ln for ln in out.splitlines() if "gait.profile" in ln]
+    shown = [ln for ln in lines if " = " in ln]  # the parameters the system sets
     assert len(shown) == 1 and f"= '{path}!/resources/walk.csv'" in shown[0], out
+    assert all("cosim-" not in ln for ln in lines), "the parameter table too"
 
 
-def test_library_that_does_not_load_fails_the_run_naming_the_member(tmp_path, fmus, cli):
-    """An ELF executable passes the header check; dlopen's refusal is reported
-    without the vanished temporary path, and the run's summary is written."""
+def test_executable_as_the_library_is_refused_before_loading(tmp_path, fmus, cli):
+    """An ELF program passes the magic-number check, but dlopen may map it before
+    refusing it and leave the process corrupt: it is refused unloaded."""
     path = _replaced_member(tmp_path, fmus, "binaries/linux64/CosimTestGain.so",
                             Path("/bin/true").read_bytes())
     rc, _, err = cli("run", path, "--output-dir", tmp_path / "out", "--quiet")
-    assert rc == 1, err
+    assert rc == 2, err
     line = _error_line(err)
-    assert line.startswith("cosim: error: component 'gain': cannot load "
-                           "binaries/linux64/CosimTestGain.so ("), line
-    assert str(cli.tmpdir) not in line and "cosim-" not in line.split("results so far")[0]
-    summary = json.loads((tmp_path / "out" / "bad.json").read_text())
-    assert summary["success"] is False and "cannot load" in summary["message"]
+    assert line.startswith("cosim: error: "), line
+    assert ("component 'gain': binaries/linux64/CosimTestGain.so is an executable "
+            "program, not a shared library") in line, line
+    assert str(cli.tmpdir) not in line and "cosim-" not in line
     assert cli.leftovers() == []
