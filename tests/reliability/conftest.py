@@ -9,6 +9,7 @@ count the temporary folders the master leaves behind.
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -61,3 +62,16 @@ class Cli:
 def cli(tmp_path):
     """A :class:`Cli` bound to this test's tmp_path."""
     return Cli(tmp_path)
+
+
+@pytest.fixture
+def wait():
+    """``wait(condition, timeout=60.0)``: poll every 50 ms until it holds, else fail."""
+    def until(condition, timeout=60.0):
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            if condition():
+                return
+            time.sleep(0.05)
+        raise AssertionError("condition not met")
+    return until

@@ -95,12 +95,13 @@ def test_timeout_stops_a_long_run_after_a_step(tmp_path, fmus, cli):
                                            (signal.SIGINT, signal.SIGTERM),
                                            (signal.SIGTERM, signal.SIGTERM)],
                          ids=["int-int", "int-term", "term-term"])
-def test_second_signal_ends_a_hanging_run_within_2_s(tmp_path, fmus, cli, first, second):
+def test_second_signal_ends_a_hanging_run_within_2_s(tmp_path, fmus, cli, first, second,
+                                                    wait):
     path = _system(tmp_path, fmus, "hang", [("mode", "Integer", 1),
                                             ("event_time", "Real", 0.5)])
     out = tmp_path / "out"
     proc = cli.popen("run", path, "--output-dir", out, "--quiet")
-    _wait(lambda: (out / ".hang.csv.partial").exists())
+    wait(lambda: (out / ".hang.csv.partial").exists())
     time.sleep(1.0)                    # the FMU sleeps in doStep by now
     proc.send_signal(first)
     time.sleep(0.5)
@@ -118,11 +119,3 @@ def test_second_signal_ends_a_hanging_run_within_2_s(tmp_path, fmus, cli, first,
     assert summary["interrupted"] is True and summary["success"] is False
     assert cli.leftovers() == []
 
-
-def _wait(condition, timeout=60.0):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if condition():
-            return
-        time.sleep(0.05)
-    raise AssertionError("condition not met")

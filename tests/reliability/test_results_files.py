@@ -51,14 +51,6 @@ def _whole_rows(csv, summary):
     return time_, cols
 
 
-def _wait(condition, timeout=60.0):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if condition():
-            return
-        time.sleep(0.05)
-    raise AssertionError("condition not met")
-
 
 def _rows(path):
     return path.read_text().count("\n") - 1 if path.exists() else 0
@@ -66,13 +58,13 @@ def _rows(path):
 
 # -- rows on disk each second -------------------------------------------------
 
-def test_rows_reach_the_disk_each_second(tmp_path, fmus, cli):
+def test_rows_reach_the_disk_each_second(tmp_path, fmus, cli, wait):
     # 10 ms per step, a row every 100 steps: a block of 1024 rows would take 17 minutes
     path = _system(tmp_path, fmus, "slow", [("step_sleep", "Real", 0.01)], stop=1e4, step=1e-3)
     out = tmp_path / "out"
     proc = cli.popen("run", path, "--output-dir", out, "--quiet", "--output-interval", "0.1")
     partial = out / ".slow.csv.partial"
-    _wait(lambda: _rows(partial) >= 3, timeout=30)
+    wait(lambda: _rows(partial) >= 3, timeout=30)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
@@ -149,11 +141,11 @@ def test_summary_that_cannot_go_in_place_goes_to_the_failed_name(tmp_path, fmus,
 
 # -- one run per folder ---------------------------------------------------------
 
-def test_second_run_into_a_busy_folder_is_refused(tmp_path, fmus, cli):
+def test_second_run_into_a_busy_folder_is_refused(tmp_path, fmus, cli, wait):
     path = _system(tmp_path, fmus, "slow", [("step_sleep", "Real", 0.01)], stop=1e4, step=1e-3)
     out = tmp_path / "out"
     first = cli.popen("run", path, "--output-dir", out, "--quiet")
-    _wait(lambda: (out / ".cosim.lock").exists())
+    wait(lambda: (out / ".cosim.lock").exists())
     rc, _, err = cli("run", path, "--output-dir", out, "--quiet", "--name", "other")
     assert rc == 2, err
     assert _error_line(err) == (f"cosim: error: output folder {out} is in use by another run "
