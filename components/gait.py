@@ -139,8 +139,16 @@ class GaitParameters:
     hip_scale, thigh_scale : float, optional
         Factors on the oscillation about the mean, >= 0. Default 1.
     ramp_time : float, optional
-        Duration of the amplitude ramp from rest, s, >= 0 (0: no ramp).
-        Default 1.
+        Duration of the ramp from rest, s, >= 0 (0: no ramp, the reference
+        starts in motion at the bias). Default 1.
+    hip_start, thigh_start : float, optional
+        The rest pose the ramp starts from, q1 in m and q2 in rad (thigh from
+        the horizontal): the ramp r(t) carries the means from it to the bias
+        (hip_offset and the thigh's mean) while it scales the oscillation, so
+        the reference starts at rest where the plant starts. Default 0 m and
+        pi/2 (the plant's q1_start, q2_start: the leg hanging, foot 50 mm above
+        the belt); at the bias itself the hanging foot stands 19 mm deep in
+        the belt, so no rest pose exists there.
     """
 
     stride_period: float = 1.0 / PAPER_STRIDE_FREQUENCY
@@ -149,6 +157,8 @@ class GaitParameters:
     hip_scale: float = 1.0
     thigh_scale: float = 1.0
     ramp_time: float = 1.0
+    hip_start: float = 0.0
+    thigh_start: float = 0.5 * math.pi
 
     def __post_init__(self) -> None:
         checks = (("stride_period", lambda v: v > 0.0, "> 0"),
@@ -156,7 +166,9 @@ class GaitParameters:
                   ("thigh_offset", lambda v: True, "finite"),
                   ("hip_scale", lambda v: v >= 0.0, ">= 0"),
                   ("thigh_scale", lambda v: v >= 0.0, ">= 0"),
-                  ("ramp_time", lambda v: v >= 0.0, ">= 0"))
+                  ("ramp_time", lambda v: v >= 0.0, ">= 0"),
+                  ("hip_start", lambda v: True, "finite"),
+                  ("thigh_start", lambda v: True, "finite"))
         for name, predicate, expected in checks:
             value = getattr(self, name)
             if not (math.isfinite(float(value)) and predicate(float(value))):
@@ -259,10 +271,12 @@ class GaitReference:
         thigh = _fourier(self.profile.thigh_cos, self.profile.thigh_sin, phase, omega)
         dz = _ramped(hip, self.profile.hip_cos[0], r, r_dot, r_ddot)
         dev = _ramped(thigh, self.profile.thigh_cos[0], r, r_dot, r_ddot)
-        q1 = (p.hip_offset - p.hip_scale * dz[0],
-              -p.hip_scale * dz[1], -p.hip_scale * dz[2])
-        thigh_angle = self.profile.thigh_mean + p.thigh_scale * dev[0] + p.thigh_offset
-        q2 = (0.5 * math.pi - thigh_angle, -p.thigh_scale * dev[1], -p.thigh_scale * dev[2])
+        hip_mean = _blended(p.hip_start, p.hip_offset, r, r_dot, r_ddot)
+        thigh_mean = _blended(p.thigh_start, _thigh_base(p, self.profile), r, r_dot, r_ddot)
+        q1 = (hip_mean[0] - p.hip_scale * dz[0], hip_mean[1] - p.hip_scale * dz[1],
+              hip_mean[2] - p.hip_scale * dz[2])
+        q2 = (thigh_mean[0] - p.thigh_scale * dev[0], thigh_mean[1] - p.thigh_scale * dev[1],
+              thigh_mean[2] - p.thigh_scale * dev[2])
         values = (*q1, *q2, phase)
         if t_arr.ndim == 0:
             values = tuple(float(v) for v in values)
@@ -365,10 +379,20 @@ def _scalar_constants(p: GaitParameters, profile: GaitProfile) -> tuple:
         for value in (coefficient(profile.hip_cos, k), coefficient(profile.hip_sin, k),
                       coefficient(profile.thigh_cos, k), coefficient(profile.thigh_sin, k),
                       k * omega, (k * omega) ** 2))
-    # q2 = pi/2 - (mean + thigh_scale * dev + thigh_offset), the deviation's sign folded in
-    thigh_base = 0.5 * math.pi - profile.thigh_mean - p.thigh_offset
     return (float(p.stride_period), float(p.ramp_time), harmonics, float(p.hip_offset),
-            float(p.hip_scale), thigh_base, float(p.thigh_scale))
+            float(p.hip_scale), _thigh_base(p, profile), float(p.thigh_scale),
+            float(p.hip_start), float(p.thigh_start))
+
+
+def _thigh_base(p: GaitParameters, profile: GaitProfile) -> float:
+    """The mean of q2_ref, rad: q2 = pi/2 - (mean + thigh_scale * dev + thigh_offset)."""
+    return 0.5 * math.pi - profile.thigh_mean - p.thigh_offset
+
+
+def _blended(start, end, r, r_dot, r_ddot):
+    """``start + r (end - start)`` and its two time derivatives (the mean during the ramp)."""
+    travel = end - start
+    return start + r * travel, r_dot * travel, r_ddot * travel
 
 
 def _fourier(cos_coef, sin_coef, phase, omega):

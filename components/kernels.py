@@ -348,12 +348,16 @@ def drive_integrate(x: float, v: float, n_sub: int, h: float, effort_cmd: float,
 
 def gait_sample(t: float, period: float, ramp_time: float, harmonics: tuple[float, ...],
                 hip_offset: float, hip_scale: float, thigh_base: float,
-                thigh_scale: float) -> tuple[float, float, float, float, float, float, float]:
+                thigh_scale: float, hip_start: float,
+                thigh_start: float) -> tuple[float, float, float, float, float, float, float]:
     """(q1_ref, q1_ref_dot, q1_ref_ddot, q2_ref, q2_ref_dot, q2_ref_ddot, phase) at ``t``.
 
     ``harmonics`` holds six floats per harmonic k = 1..n: the hip's cos and sin
     coefficients, the thigh's, k omega and (k omega)^2. cos(k theta) and
     sin(k theta) come from one cos/sin pair by the angle-addition recurrence.
+    The ramp r(t) scales the oscillation and carries the means from the rest
+    pose (hip_start, thigh_start) to (hip_offset, thigh_base):
+    mean(t) = start + r(t) (mean - start).
     """
     phase = (t / period) % 1.0
     theta = 2.0 * math.pi * phase
@@ -379,15 +383,23 @@ def gait_sample(t: float, period: float, ramp_time: float, harmonics: tuple[floa
         if 0.0 < t < ramp_time:
             r_dot = 30.0 * s * s * (1.0 - s) * (1.0 - s) / ramp_time
             r_ddot = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / (ramp_time * ramp_time)
+    hip_mean, hip_mean_rate, hip_mean_accel = hip_offset, 0.0, 0.0
+    thigh_mean, thigh_mean_rate, thigh_mean_accel = thigh_base, 0.0, 0.0
     if r != 1.0 or r_dot != 0.0 or r_ddot != 0.0:
         hip, hip_rate, hip_accel = (r * hip, r_dot * hip + r * hip_rate,
                                     r_ddot * hip + 2.0 * r_dot * hip_rate + r * hip_accel)
         thigh, thigh_rate, thigh_accel = (
             r * thigh, r_dot * thigh + r * thigh_rate,
             r_ddot * thigh + 2.0 * r_dot * thigh_rate + r * thigh_accel)
-    return (hip_offset - hip_scale * hip, -hip_scale * hip_rate, -hip_scale * hip_accel,
-            thigh_base - thigh_scale * thigh, -thigh_scale * thigh_rate,
-            -thigh_scale * thigh_accel, phase)
+        hip_travel, thigh_travel = hip_offset - hip_start, thigh_base - thigh_start
+        hip_mean, hip_mean_rate, hip_mean_accel = (hip_start + r * hip_travel,
+                                                   r_dot * hip_travel, r_ddot * hip_travel)
+        thigh_mean, thigh_mean_rate, thigh_mean_accel = (
+            thigh_start + r * thigh_travel, r_dot * thigh_travel, r_ddot * thigh_travel)
+    return (hip_mean - hip_scale * hip, hip_mean_rate - hip_scale * hip_rate,
+            hip_mean_accel - hip_scale * hip_accel,
+            thigh_mean - thigh_scale * thigh, thigh_mean_rate - thigh_scale * thigh_rate,
+            thigh_mean_accel - thigh_scale * thigh_accel, phase)
 
 
 # ---------------------------------------------------------------------------

@@ -52,8 +52,12 @@ class GaitReferenceFmu(RigSlave):
             start=_DEFAULTS.hip_scale),
         Var("thigh_scale", "parameter", "Factor on the thigh oscillation about its mean",
             unit="1", start=_DEFAULTS.thigh_scale),
-        Var("ramp_time", "parameter", "Duration of the smooth amplitude ramp from rest",
-            unit="s", start=_DEFAULTS.ramp_time),
+        Var("ramp_time", "parameter", "Duration of the smooth ramp from the rest pose to the "
+            "biased gait", unit="s", start=_DEFAULTS.ramp_time),
+        Var("hip_start", "parameter", "q1 of the rest pose the ramp starts from (the plant's "
+            "q1_start)", unit="m", display_unit="mm", start=_DEFAULTS.hip_start),
+        Var("thigh_start", "parameter", "q2 of the rest pose the ramp starts from (the plant's "
+            "q2_start)", unit="rad", display_unit="deg", start=_DEFAULTS.thigh_start),
         Var("profile", "parameter", "CSV file of a user's gait cycle (empty: built-in "
             "normal walk)", type="String", start=""),
     )

@@ -1,11 +1,13 @@
 """Tests of components.gait: derivatives, periodicity, ramp, ranges, CSV profiles."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from components.gait import (NORMAL_WALK, GaitParameters, GaitReference, load_gait_profile,
+from components.gait import (NORMAL_WALK, GaitParameters, GaitReference, GaitSample,
+                             load_gait_profile,
                              quintic_ramp)
 
 PERIOD = 1.0 / 0.87
@@ -74,13 +76,27 @@ def test_phase_is_the_cycle_fraction():
     assert np.all((phase >= 0.0) & (phase < 1.0))
 
 
-def test_ramp_starts_from_rest_at_the_mean_posture():
-    params = GaitParameters(ramp_time=2.0, hip_offset=0.07, thigh_offset=0.05)
-    start = GaitReference(params).evaluate(0.0)
-    assert start.q1_ref == pytest.approx(0.07, abs=1e-15)
-    assert start.q2_ref == pytest.approx(0.5 * math.pi - NORMAL_WALK.thigh_mean - 0.05)
+@pytest.mark.parametrize("path", ["scalar", "array"])
+def test_ramp_starts_from_rest_at_the_rest_pose_and_reaches_the_bias(path):
+    params = GaitParameters(ramp_time=2.0, hip_offset=0.07, thigh_offset=0.05,
+                            hip_start=0.01, thigh_start=1.5)
+    ref = GaitReference(params)
+    at = (lambda t: ref.evaluate(t)) if path == "scalar" else \
+        (lambda t: GaitSample(*(float(v[0]) for v in ref.evaluate(np.array([t])))))
+    start = at(0.0)
+    assert start.q1_ref == pytest.approx(0.01, abs=1e-15)
+    assert start.q2_ref == pytest.approx(1.5, abs=1e-15)
     for name in ("q1_ref_dot", "q1_ref_ddot", "q2_ref_dot", "q2_ref_ddot"):
         assert getattr(start, name) == 0.0, name
+    unramped = GaitReference(replace(params, ramp_time=0.0))
+    for t in (2.0, 3.3):  # after the ramp: the biased gait itself
+        for name in ("q1_ref", "q1_ref_dot", "q2_ref", "q2_ref_dot", "q2_ref_ddot"):
+            assert getattr(at(t), name) == pytest.approx(
+                getattr(unramped.evaluate(t), name), abs=1e-12), name
+    mean_q2 = 0.5 * math.pi - NORMAL_WALK.thigh_mean - 0.05
+    cycle = unramped.evaluate(np.linspace(0.0, params.stride_period, 2001)[:-1])
+    assert float(np.mean(cycle.q1_ref)) == pytest.approx(0.07, abs=1e-9)
+    assert float(np.mean(cycle.q2_ref)) == pytest.approx(mean_q2, abs=1e-9)
 
 
 @pytest.mark.parametrize("edge", [0.0, 2.0], ids=["start", "end"])
@@ -232,6 +248,6 @@ def test_scalar_path_equals_the_array_path_to_round_off(params):
 
 def test_scalar_path_follows_a_replaced_parameter_set():
     ref = GaitReference(GaitParameters(hip_offset=0.05))
-    first = ref.evaluate(0.3).q1_ref
+    first = ref.evaluate(1.3).q1_ref  # after the ramp: the offset itself
     ref.params = GaitParameters(hip_offset=0.08)
-    assert ref.evaluate(0.3).q1_ref == pytest.approx(first + 0.03, abs=1e-12)
+    assert ref.evaluate(1.3).q1_ref == pytest.approx(first + 0.03, abs=1e-12)
