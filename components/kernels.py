@@ -32,6 +32,7 @@ __all__ = [
     "plant_constants", "plant_accelerations", "exact_slip", "plant_advance", "plant_outputs",
     "flank_penetration", "mesh_force", "drive_integrate",
     "gait_sample", "rpbc_law", "smc_sliding_variable", "smc_law",
+    "encoder_count", "encoder_sample",
 ]
 
 #: Velocity scale of the tanh-regularised worm-gear back-drive friction, in load
@@ -494,3 +495,31 @@ def smc_law(J: float, b: float, k: float, eta: float, lambda_: float, phi: float
                + eta * saturation)
     u_command = J / k * bracket
     return min(max(u_command, -u_max), u_max), u_command, s
+
+
+# ---------------------------------------------------------------------------
+# Sensors (components.sensors): incremental encoders, differentiated velocity
+# ---------------------------------------------------------------------------
+
+def encoder_count(x: float, resolution: float) -> float:
+    """The position an incremental encoder reports: ``resolution * floor(x / resolution)``.
+
+    ``resolution`` <= 0 reports ``x`` itself (an ideal sensor).
+    """
+    if resolution <= 0.0:
+        return x
+    return resolution * math.floor(x / resolution)
+
+
+def encoder_sample(x: float, resolution: float, previous: float, rate: float, period: float,
+                   smoothing: float) -> tuple[float, float]:
+    """One sample of an encoder channel: (position, filtered velocity).
+
+    The velocity the controller gets is the backward difference of the
+    counted positions, (x_k - x_{k-1}) / T, through a first-order low-pass
+    discretised at the sample rate: v_k = v_{k-1} + smoothing (d_k - v_{k-1}),
+    smoothing = 1 - exp(-2 pi f_c T) (1 passes the difference unfiltered).
+    """
+    position = encoder_count(x, resolution)
+    difference = (position - previous) / period
+    return position, rate + smoothing * (difference - rate)

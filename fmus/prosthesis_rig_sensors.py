@@ -1,0 +1,91 @@
+"""Sensors FMU: the rig's encoders, differentiated velocities and load cell (``components.sensors``).
+
+Between the drives and the plant on one side and the controller on the
+other: inputs are the true drive-side positions and velocities (where the
+rig's motor encoders sit, Sec. 2) and the plant's F_e; outputs are what the
+controller reads. Sampled like the controllers (``prosthesis_rig_controller``):
+at initialization the outputs are the first reading of the initial inputs;
+``doStep(t, h)`` samples the inputs set before the call (in the Gauss-Seidel
+order drives, plant, sensors, controller they belong to t + h) when a sample is
+due and holds the reading until the next. With ``ideal`` true every value is
+passed through, so a system with ideal sensors runs as one without them.
+"""
+
+from prosthesis_rig_bundle import use_bundled_modules
+
+use_bundled_modules(__file__)  # before any other import of this project (see there)
+
+from prosthesis_rig_fmi import RigSlave, Var
+
+from components.sampling import SampleClock
+from components.sensors import SensorParameters, Sensors
+
+__all__ = ["SensorsFmu"]
+
+_D = SensorParameters()
+_HANGING = 1.5707963267948966  # q2 of a thigh hanging straight down (the plant's q2_start), rad
+
+_INPUTS = (
+    Var("x1", "input", "True hip slide position at the ballscrew motor", unit="m",
+        display_unit="mm", start=0.0),
+    Var("v1", "input", "True hip slide velocity", unit="m/s", start=0.0),
+    Var("x2", "input", "True thigh angle at the thigh motor (before the backlash)", unit="rad",
+        display_unit="deg", start=_HANGING),
+    Var("v2", "input", "True thigh angular velocity at the motor", unit="rad/s", start=0.0),
+    Var("Fe_true", "input", "True vertical ground reaction", unit="N", start=0.0),
+)
+_NAMES = tuple(v.name for v in _INPUTS)
+
+
+def _output(name, description, unit, start=0.0, display_unit=""):
+    return Var(name, "output", description, unit=unit, display_unit=display_unit, start=start,
+               initial_depends_on=_NAMES)
+
+
+class SensorsFmu(RigSlave):
+    """Encoder quantisation, backward-difference velocities with a filter, load-cell noise."""
+
+    MODEL_NAME = "Sensors"
+    DESCRIPTION = "Encoders, differentiated velocities and load cell of the prosthesis test robot"
+    VARIABLES = (
+        *_INPUTS,
+        _output("q1", "Hip position the controller reads (encoder counts)", "m",
+                display_unit="mm"),
+        _output("q1_dot", "Hip velocity the controller reads (filtered difference)", "m/s"),
+        _output("q2", "Thigh angle the controller reads (encoder counts)", "rad",
+                start=_HANGING, display_unit="deg"),
+        _output("q2_dot", "Thigh velocity the controller reads (filtered difference)", "rad/s"),
+        _output("Fe", "Ground reaction the controller reads (load cell)", "N"),
+        Var("ideal", "parameter", "Pass every value through (ideal sensors)", type="Boolean",
+            start=_D.ideal),
+        Var("hip_resolution", "parameter", "Hip encoder count on the slide (0: not quantised)",
+            unit="m", start=_D.hip_resolution),
+        Var("thigh_resolution", "parameter", "Thigh encoder count on the link (0: not "
+            "quantised)", unit="rad", start=_D.thigh_resolution),
+        Var("velocity_cutoff", "parameter", "Cutoff of the first-order velocity filter",
+            unit="Hz", start=_D.velocity_cutoff),
+        Var("force_noise", "parameter", "Standard deviation of the load-cell noise (0: none)",
+            unit="N", start=_D.force_noise),
+        Var("force_noise_seed", "parameter", "Seed of the load-cell noise", type="Integer",
+            start=_D.force_noise_seed),
+        Var("sample_period", "parameter", "Sample period (integer multiple of the "
+            "communication step)", unit="s", start=_D.sample_period),
+    )
+
+    def configure(self) -> None:
+        self._sensors = Sensors(self.parameters_as(SensorParameters))
+        self._clock = SampleClock(self.sample_period)
+
+    def start(self) -> None:
+        self._clock.reset()
+        self._write(self._sensors.reset(*self._inputs()))
+
+    def step(self, t: float, h: float) -> None:
+        if self._clock.tick(h):
+            self._write(self._sensors.sample(*self._inputs()))
+
+    def _inputs(self) -> tuple:
+        return (self.x1, self.v1, self.x2, self.v2, self.Fe_true)
+
+    def _write(self, reading) -> None:
+        self.q1, self.q1_dot, self.q2, self.q2_dot, self.Fe = reading
