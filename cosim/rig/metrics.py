@@ -28,6 +28,12 @@ Chattering
     normalized by the length of the data record", made independent of the
     record length: with ``x`` the applied (saturated) voltage sampled every
     ``CHATTER_SAMPLE = 5e-4 s`` (N samples) and ``X = rfft(x)``,
+    over the WHOLE STRIDES of the window: the record is the samples of
+    ``[t_w, t_w + n T_s)``, ``n = floor((t_end - t_w) / T_s)`` stride periods ``T_s`` (``gait.stride_period``,
+    1/0.87 s by default; the whole window when it holds less than one stride),
+    so that the periodic gait content starts and ends at the same phase and
+    does not leak into the band (a 6 s window of 5.22 strides ends 7-8 V away
+    from where it starts in u1),
 
         chatter = sqrt(2 sum_{10 Hz <= f_k < f_Nyq} |X_k|^2 + |X_Nyq|^2) / N
 
@@ -59,6 +65,7 @@ from components.sampling import SAMPLE_PERIOD
 
 __all__ = [
     "WINDOW_START", "CHATTER_SAMPLE", "CHATTER_SEGMENT", "CHATTER_BAND_LOW", "DEFAULT_LIMITS",
+    "DEFAULT_STRIDE_PERIOD", "PAPER_CHATTER_FACTOR", "whole_strides_end",
     "SIGNALS",
     "window_start", "window_mask", "rms", "rms_error", "chatter", "saturation_fraction",
     "GaitMetrics", "gait_metrics", "summary_line",
@@ -72,6 +79,15 @@ CHATTER_SAMPLE = SAMPLE_PERIOD
 CHATTER_SEGMENT = 10.0
 #: Lower edge of the chattering band, Hz (upper edge: Nyquist, 1 kHz).
 CHATTER_BAND_LOW = 10.0
+#: Stride period used when the run does not report ``gait.stride_period``, s (Sec. 5: 0.87 Hz).
+DEFAULT_STRIDE_PERIOD = 1.0 / 0.87
+#: The paper's chattering record (Sec. 5): 0.2 Hz resolution at 5e-4 s.
+PAPER_RECORD_S = 5.0
+PAPER_RECORD_SAMPLES = int(round(PAPER_RECORD_S / CHATTER_SAMPLE))
+PAPER_BAND_BINS = int(round((0.5 / CHATTER_SAMPLE - CHATTER_BAND_LOW) * PAPER_RECORD_S)) + 1
+#: Band rms (V) to the paper's "rms of FFT magnitudes ... normalized by the length of the
+#: data record" (raw magnitudes, divided by the record's duration in s): 20.1.
+PAPER_CHATTER_FACTOR = PAPER_RECORD_SAMPLES / (PAPER_RECORD_S * math.sqrt(2.0 * PAPER_BAND_BINS))
 #: Amplifier limits, V, used when the run does not report ``u_max``.
 DEFAULT_LIMITS = {"u1": 8.0, "u2": 10.0}
 
@@ -90,6 +106,18 @@ def window_mask(time, start: float = WINDOW_START) -> np.ndarray:
     """Boolean mask of the samples with ``t >= window_start(time, start)``."""
     time = np.asarray(time, dtype=float)
     return time >= window_start(time, start) - 1e-12
+
+
+def whole_strides_end(start: float, end: float, stride_period: float) -> float:
+    """End of the whole strides from ``start`` up to ``end``: ``start + n T_s``, n >= 1.
+
+    Infinity (the record is the whole window) when less than
+    one stride fits.
+    """
+    if not stride_period > 0.0:
+        raise ValueError(f"stride period must be > 0 s; got {stride_period!r}")
+    strides = math.floor((end - start) / stride_period + 1e-9)
+    return start + strides * stride_period if strides >= 1 else math.inf
 
 
 def rms(x) -> float:
@@ -177,6 +205,12 @@ _NEEDED = SIGNALS[:4]
 _VOLTAGES = (("u1", "hip_drive"), ("u2", "thigh_drive"))
 
 
+def _stride_period(parameters) -> float:
+    if parameters and "gait.stride_period" in parameters:
+        return float(parameters["gait.stride_period"])
+    return DEFAULT_STRIDE_PERIOD
+
+
 def _limit(parameters, drive: str, key: str) -> float:
     if parameters and f"{drive}.u_max" in parameters:
         return float(parameters[f"{drive}.u_max"])
@@ -204,6 +238,8 @@ class GaitMetrics(Analyser):
             return
         self._window = window_start([context.end_time])
         self._from = self._window - 1e-12
+        self._chatter_end = whole_strides_end(self._window, context.end_time,
+                                              _stride_period(context.parameters)) - 1e-9
         self._q1r, self._q2r, self._q1, self._q2 = (at[n] for n in _NEEDED)
         self._motor = at.get("thigh_drive.x_drive", self._q2)
         self._fe, self._q3 = at.get("plant.Fe"), at.get("plant.q3")
@@ -261,8 +297,11 @@ class GaitMetrics(Analyser):
         if k < 2:
             return
         time = block[0, :k]
+        strides = int(np.searchsorted(time, self._chatter_end, side="left"))
+        if strides < 2:
+            return
         for j, key in enumerate(self._chattered):
-            self._chatter[key].append((k, chatter(block[4 + j, :k], time)))
+            self._chatter[key].append((strides, chatter(block[4 + j, :strides], time[:strides])))
 
     def finish(self) -> dict:
         if not self._active:
@@ -284,6 +323,7 @@ class GaitMetrics(Analyser):
         for key, parts in self._chatter.items():
             if parts:
                 out[f"chatter_{key}"] = _combined(parts)
+                out[f"chatter_{key}_paper"] = PAPER_CHATTER_FACTOR * out[f"chatter_{key}"]
         for key, count in self._saturated.items():
             out[f"sat_{key}"] = count / n
         return out

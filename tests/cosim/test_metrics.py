@@ -102,7 +102,9 @@ def _synthetic_run(duration=10.0):
 
 def test_gait_metrics_of_synthetic_run():
     cols, t = _synthetic_run()
-    m = metrics.gait_metrics(cols, t, {"parameters": {"hip_drive.u_max": 8.0}})
+    # stride period 1 s: the chatter record is 6 whole strides, 600 periods of the 100 Hz sine
+    m = metrics.gait_metrics(cols, t, {"parameters": {"hip_drive.u_max": 8.0,
+                                                      "gait.stride_period": 1.0}})
     assert m["rms_q1_mm"] == pytest.approx(1.0, rel=1e-9)
     assert m["rms_q2_deg"] == pytest.approx(2.0, rel=1e-9)
     assert m["rms_q2_link_deg"] == pytest.approx(3.0, rel=1e-9)
@@ -114,6 +116,22 @@ def test_gait_metrics_of_synthetic_run():
     assert m["sat_u2"] == 0.0
     assert m["chatter_u2"] == pytest.approx(0.5 / math.sqrt(2), rel=1e-9)
     assert m["chatter_u1"] < 0.05  # clipped slow sine: only harmonics of 1 Hz
+    assert m["chatter_u2_paper"] == pytest.approx(20.0987 * m["chatter_u2"], rel=1e-5)
+
+
+def test_chatter_over_whole_strides_leaves_out_the_gait_s_leakage():
+    """A stride-periodic voltage has no 10 Hz - 1 kHz content; 5.22 strides leak into the band."""
+    t = _grid(10.0)
+    stride = 1.0 / 0.87
+    gait = 5.0 * np.sin(2 * math.pi * t / stride) + 2.0 * np.cos(4 * math.pi * t / stride)
+    cols = {"gait.q1_ref": 0 * t, "gait.q2_ref": 0 * t, "plant.q1": 0 * t, "plant.q2": 0 * t,
+            "controller.u1": gait, "controller.u2": gait + 0.1 * np.sin(2 * math.pi * 50 * t)}
+    m = metrics.gait_metrics(cols, t, {"parameters": {"gait.stride_period": stride}})
+    window = t >= 4.0
+    leaky = metrics.chatter(gait[window])  # the 6 s window: 5.22 strides
+    assert leaky > 0.05
+    assert m["chatter_u1"] < 0.02 * leaky
+    assert m["chatter_u2"] == pytest.approx(0.1 / math.sqrt(2), rel=0.02)
 
 
 def test_gait_metrics_without_plant_is_empty():
@@ -123,9 +141,10 @@ def test_gait_metrics_without_plant_is_empty():
 
 
 def test_long_window_is_cut_into_segments_with_the_same_answers():
-    # 30 s: a window of 26 s, three chattering segments (10, 10 and 6 s)
+    # 30 s: a window of 26 s, 25 whole strides of 1 s: chattering segments of 10, 10 and 5 s
     cols, t = _synthetic_run(30.0)
-    m = metrics.gait_metrics(cols, t, {"parameters": {"hip_drive.u_max": 8.0}})
+    m = metrics.gait_metrics(cols, t, {"parameters": {"hip_drive.u_max": 8.0,
+                                                      "gait.stride_period": 1.0}})
     assert m["window_start_s"] == 4.0
     assert m["rms_q1_mm"] == pytest.approx(1.0, rel=1e-9)
     assert m["rms_q2_deg"] == pytest.approx(2.0, rel=1e-9)
@@ -139,7 +158,8 @@ def test_one_segment_is_the_array_arithmetic_to_the_last_digit():
     w = metrics.window_mask(t)
     u2 = np.clip(cols["controller.u2"], -10.0, 10.0)
     assert m["rms_q1_mm"] == metrics.rms_error(cols["plant.q1"][w], cols["gait.q1_ref"][w], 1e3)
-    assert m["chatter_u2"] == metrics.chatter(u2[w], t[w])
+    strides = w & (t < metrics.whole_strides_end(4.0, t[-1], metrics.DEFAULT_STRIDE_PERIOD))
+    assert m["chatter_u2"] == metrics.chatter(u2[strides], t[strides])
     assert m["peak_Fe_N"] == float(np.max(cols["plant.Fe"][w]))
     assert m["sat_u1"] == metrics.saturation_fraction(cols["controller.u1"][w], 8.0)
 
