@@ -29,7 +29,7 @@ from typing import Final
 __all__ = [
     "BACKDRIVE_SLIP_VELOCITY", "SATURATED_SLIP",
     "contact_offsets", "solve_symmetric",
-    "plant_constants", "plant_accelerations", "exact_slip", "plant_advance", "plant_outputs",
+    "plant_constants", "knee_resistance", "plant_accelerations", "exact_slip", "plant_advance", "plant_outputs",
     "flank_penetration", "mesh_force", "drive_integrate",
     "gait_sample", "rpbc_law", "smc_sliding_variable", "smc_law",
     "encoder_count", "encoder_sample",
@@ -88,11 +88,38 @@ def plant_constants(*, m11: float, a: float, bm: float, th3: float, th4: float, 
                     inv_v_slide: float, lever2: float, d_sq: float, d_2or: float,
                     b_flex: float, b_ext: float, k_stop: float, c_stop: float,
                     belt_z: float, k_belt: float, c_belt: float, belt_speed: float,
-                    mu: float, v_belt: float) -> tuple[float, ...]:
+                    mu: float, v_belt: float, cushion_angle: float, c_cushion: float,
+                    b_stance: float, stance_load: float) -> tuple[float, ...]:
     """Pack the plant's lumped constants in the order the plant kernels unpack them."""
     return (m11, a, bm, th3, th4, th5, weight, g_a, g_b, l2, reach, l_cy, b_slide, b_thigh,
             f_slide, inv_v_slide, lever2, d_sq, d_2or, b_flex, b_ext, k_stop, c_stop,
-            belt_z, k_belt, c_belt, belt_speed, mu, 1.0 / v_belt, v_belt)
+            belt_z, k_belt, c_belt, belt_speed, mu, 1.0 / v_belt, v_belt,
+            1.0 / cushion_angle, c_cushion, b_stance - b_flex, 1.0 / stance_load)
+
+
+def knee_resistance(k: tuple[float, ...], q3: float, qd3: float, fe: float) -> float:
+    """The knee's dissipative torque opposing qd3 (N*m, along -q3 for qd3 > 0).
+
+    The damper of Eq. (2)-(3), b_k lever^2 cos^2(q3) / (o^2 + r^2 + 2 o r sin q3) qd3,
+    with b_k = b_flex in flexion, raised toward b_stance as the foot takes
+    load (stance resistance: b_flex + (b_stance - b_flex) min(1, F_e / F_s)),
+    and b_ext in extension; plus, in extension within ``cushion_angle`` of
+    the stop, the extension cushion c_cushion min(1, 1 - q3 / cushion_angle) (-qd3).
+    """
+    lever2, d_sq, d_2or, b_flex, b_ext = k[16], k[17], k[18], k[19], k[20]
+    inv_cushion, c_cushion, stance_rise, inv_stance_load = k[30], k[31], k[32], k[33]
+    c3, s3 = math.cos(q3), math.sin(q3)
+    geometry = lever2 * c3 * c3 / (d_sq + d_2or * s3)
+    if qd3 > 0.0:
+        b_k = b_flex
+        if fe > 0.0:
+            b_k += stance_rise * min(fe * inv_stance_load, 1.0)
+        return b_k * geometry * qd3
+    torque = b_ext * geometry * qd3
+    depth = 1.0 - q3 * inv_cushion
+    if depth > 0.0:
+        torque += c_cushion * min(depth, 1.0) * qd3
+    return torque
 
 
 def plant_accelerations(k: tuple[float, ...], q1: float, q2: float, q3: float, qd1: float,
@@ -101,36 +128,36 @@ def plant_accelerations(k: tuple[float, ...], q1: float, q2: float, q3: float, q
     """Joint accelerations M^-1 (inputs - C qd - g - dissipation - contact), Eq. (1)."""
     (m11, a, bm, th3, th4, th5, weight, g_a, g_b, l2, reach, l_cy, b_slide, b_thigh,
      f_slide, inv_v_slide, lever2, d_sq, d_2or, b_flex, b_ext, k_stop, c_stop,
-     belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt) = k
+     belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt) = k[:30]
     s2, c2 = math.sin(q2), math.cos(q2)
     sp, cp = math.sin(q2 + q3), math.cos(q2 + q3)
     s3, c3 = math.sin(q3), math.cos(q3)
     qd23 = qd2 + qd3
     b_cp = bm * cp
     m12, m22, m23 = a * c2 + b_cp, th3 + 2.0 * th4 * c3, th5 + th4 * c3
+    knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, c2, s2, cp, sp)
+    penetration = q1 + knee_z + shank_z - belt_z
+    jz2 = knee_x + shank_x
+    fe = 0.0
+    if penetration > 0.0:
+        fe = k_belt * penetration + c_belt * (qd1 + jz2 * qd2 + shank_x * qd3)
     r1 = (f1 + a * s2 * qd2 * qd2 + bm * sp * qd23 * qd23 + weight
           - b_slide * qd1 - f_slide * math.tanh(qd1 * inv_v_slide))
     r2 = tau2 + th4 * s3 * (qd2 + qd23) * qd3 + g_a * c2 + g_b * cp - b_thigh * qd2
-    b_k = b_flex if qd3 > 0.0 else b_ext
-    r3 = -th4 * s3 * qd2 * qd2 + g_b * cp - b_k * lever2 * c3 * c3 / (d_sq + d_2or * s3) * qd3
+    r3 = -th4 * s3 * qd2 * qd2 + g_b * cp - knee_resistance(k, q3, qd3, fe)
     if q3 < 0.0:
         tau_stop = -k_stop * q3 - c_stop * qd3
         if tau_stop > 0.0:
             r3 += tau_stop
-    knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, c2, s2, cp, sp)
-    penetration = q1 + knee_z + shank_z - belt_z
-    if penetration > 0.0:
-        jz2 = knee_x + shank_x
-        fe = k_belt * penetration + c_belt * (qd1 + jz2 * qd2 + shank_x * qd3)
-        if fe > 0.0:
-            r1 -= fe
-            r2 -= fe * jz2
-            r3 -= fe * shank_x
-            if with_belt_friction and mu > 0.0:
-                jx2, jx3 = -knee_z - shank_z, -shank_z
-                fx = -mu * fe * math.tanh((jx2 * qd2 + jx3 * qd3 + belt_speed) * inv_v_belt)
-                r2 += fx * jx2
-                r3 += fx * jx3
+    if fe > 0.0:
+        r1 -= fe
+        r2 -= fe * jz2
+        r3 -= fe * shank_x
+        if with_belt_friction and mu > 0.0:
+            jx2, jx3 = -knee_z - shank_z, -shank_z
+            fx = -mu * fe * math.tanh((jx2 * qd2 + jx3 * qd3 + belt_speed) * inv_v_belt)
+            r2 += fx * jx2
+            r3 += fx * jx3
     return solve_symmetric(m11, m12, b_cp, m22, m23, th5, r1, r2, r3)
 
 
@@ -247,7 +274,7 @@ def plant_outputs(k: tuple[float, ...], q1: float, q2: float, q3: float, qd1: fl
     """(F_e, F_x, z_foot, in_contact, energy) at a state (see ``PlantOutputs``)."""
     (m11, a, bm, th3, th4, th5, weight, g_a, g_b, l2, reach, l_cy, b_slide, b_thigh,
      f_slide, inv_v_slide, lever2, d_sq, d_2or, b_flex, b_ext, k_stop, c_stop,
-     belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt) = k
+     belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt) = k[:30]
     c2, s2 = math.cos(q2), math.sin(q2)
     sp, cp = math.sin(q2 + q3), math.cos(q2 + q3)
     knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, c2, s2, cp, sp)

@@ -27,11 +27,13 @@ __all__ = ["PlantParameters", "NOMINAL_PLANT", "PARAMETER_SOURCES"]
 #: Parameters that must be strictly positive (a zero would make M singular or
 #: the geometry degenerate).
 _POSITIVE = ("m1", "m2", "m3", "I2z", "I3z", "gear_ratio", "l2", "o_d",
+             "knee_cushion_angle", "knee_stance_load",
              "slide_friction_velocity", "belt_friction_velocity")
 
 #: Parameters that may be zero (the effect is then switched off) but not negative.
 _NON_NEGATIVE = ("m0", "Jm", "g", "f", "b", "b_slide", "b_flex", "b_ext", "r_d",
-                 "knee_stop_stiffness", "knee_stop_damping", "belt_stiffness",
+                 "knee_stop_stiffness", "knee_stop_damping", "knee_cushion_damping",
+                 "b_stance", "belt_stiffness",
                  "belt_damping", "belt_friction")
 
 
@@ -77,6 +79,14 @@ class PlantParameters:
         Damper offset and swing radius of Eq. (3), m.
     knee_stop_stiffness, knee_stop_damping : float
         Compliant knee extension stop at q3 = 0, N*m/rad and N*m*s/rad.
+    knee_cushion_angle, knee_cushion_damping : float
+        Hydraulic extension cushion of the knee: in extension within
+        ``knee_cushion_angle`` (rad) of the stop, a damping rising linearly to
+        ``knee_cushion_damping`` (N*m*s/rad) at the stop.
+    b_stance, knee_stance_load : float
+        Stance resistance: the flexion coefficient b_k rises from b_flex toward
+        ``b_stance`` (N*s/m) as the ground reaction grows to
+        ``knee_stance_load`` (N), reached from there on.
     l_cx, l_cy : float
         Contact point [l_cx, -l_cy, 0] in frame 3 (Eq. (A1)), m.
     belt_z : float
@@ -118,6 +128,10 @@ class PlantParameters:
     r_d: float = 0.025
     knee_stop_stiffness: float = 2.0e4
     knee_stop_damping: float = 50.0
+    knee_cushion_angle: float = math.radians(15.0)
+    knee_cushion_damping: float = 20.0
+    b_stance: float = 6280.0
+    knee_stance_load: float = 300.0
     l_cx: float = 0.27
     l_cy: float = 0.05
     belt_z: float = 0.95
@@ -194,6 +208,13 @@ PARAMETER_SOURCES: dict[str, str] = {
     "r_d": _PROPOSED,
     "knee_stop_stiffness": "proposed: docs/feasibility.md s. 3 scenario default",
     "knee_stop_damping": "proposed: docs/feasibility.md s. 3 scenario default",
+    "knee_cushion_angle": "proposed: the Mauch's extension cushion acts over the last 15 deg "
+                          "(docs/parameters.md, knee)",
+    "knee_cushion_damping": "proposed: stops the terminal-swing extension (about 6 rad/s on "
+                            "0.15 kg m^2) within the cushion (docs/parameters.md, knee)",
+    "b_stance": "proposed: 4 x b_flex, the Mauch's stance flexion resistance against its "
+                "swing setting (docs/parameters.md, knee)",
+    "knee_stance_load": "proposed: full stance resistance from 300 N, 30 % of the 1000 N peak",
     "l_cx": _PROPOSED + "; knee to sole 0.47 m",
     "l_cy": _PROPOSED + "; contact point forward of the shank axis",
     "belt_z": "proposed: hip zero 0.95 m above the belt, foot 50 mm clear with the leg hanging",

@@ -12,7 +12,11 @@ Equations of motion, Eq. (1) with every term on the left::
 * M, C, g: ``components.dynamics`` (incl. m0 and Jm r^2; 0 removes them).
 * Slide Coulomb friction f sign(q1d), regularised as f tanh(q1d / v_f) with
   v_f = ``slide_friction_velocity`` (smooth, odd, slope f / v_f at rest).
-* R: knee damper of Eq. (2)-(3), dissipative sign (``knee_damper_torque``).
+* R: knee damper of Eq. (2)-(3), dissipative sign (``knee_damper_torque``), with
+  the Mauch knee's stance resistance (b_k in flexion rising from b_flex to
+  b_stance as F_e grows to knee_stance_load) and its extension cushion (a
+  damping in extension over the last knee_cushion_angle before the stop,
+  rising linearly to knee_cushion_damping); ``kernels.knee_resistance``.
 * tau_stop: one-sided compliant extension stop at q3 = 0,
   tau_stop = max(0, -k_s q3 - c_s q3d) for q3 < 0, else 0; it never pulls.
 * Treadmill: d = z_LC - belt_z is the penetration of the contact point below the
@@ -107,7 +111,9 @@ class PlantConstants:
             d_2or=2.0 * p.o_d * p.r_d, b_flex=p.b_flex, b_ext=p.b_ext,
             k_stop=p.knee_stop_stiffness, c_stop=p.knee_stop_damping,
             belt_z=p.belt_z, k_belt=p.belt_stiffness, c_belt=p.belt_damping,
-            belt_speed=p.belt_speed, mu=p.belt_friction, v_belt=p.belt_friction_velocity)
+            belt_speed=p.belt_speed, mu=p.belt_friction, v_belt=p.belt_friction_velocity,
+            cushion_angle=p.knee_cushion_angle, c_cushion=p.knee_cushion_damping,
+            b_stance=p.b_stance, stance_load=p.knee_stance_load)
 
 
 def _exact_slip(v0: float, decay: float, v_reg: float) -> float:

@@ -47,7 +47,11 @@ Chattering
     grow with its length, and a window of up to 10 s is one FFT as above.
 Ground force, knee
     ``peak_Fe_N = max(Fe)``; ``knee_min_deg``, ``knee_max_deg`` = extremes of
-    ``plant.q3`` in deg.
+    ``plant.q3`` in deg.  ``knee_rebound_deg``: the largest rise of the knee
+    angle above its lowest value since the swing's last peak, with the foot
+    in the air (F_e = 0): how far the knee bounces back off its extension
+    stop before the foot lands (0 when it settles; at the swing peak itself
+    the rise is reset).
 Saturation
     ``sat_u1``, ``sat_u2`` = share of samples with ``|u_cmd| >= u_max`` for the
     controller's command (u_max = the drive's limit, 8 V and 10 V by default).
@@ -259,6 +263,8 @@ class GaitMetrics(Analyser):
         self._squares = [0.0, 0.0, 0.0]
         self._chatter = {k: [] for k in self._chattered}
         self._peak = self._q3_min = self._q3_max = None
+        self._swing_peak = self._swing_trough = None
+        self._rebound = 0.0
         self._saturated = {key: 0 for key, cmd, *_ in self._voltages if cmd is not None}
 
     def update(self, time: float, values) -> None:
@@ -281,10 +287,20 @@ class GaitMetrics(Analyser):
             q3 = values[self._q3]
             self._q3_min = _running(min, self._q3_min, q3)
             self._q3_max = _running(max, self._q3_max, q3)
+            if self._fe is not None:
+                self._track_rebound(q3, values[self._fe] > 0.0)
         self._block[:, self._k] = row
         self._k += 1
         if self._k == self._block.shape[1]:
             self._reduce()
+
+    def _track_rebound(self, q3: float, loaded: bool) -> None:
+        """Follow the airborne knee: a new peak resets the trough; a rise above it is a rebound."""
+        if loaded or self._swing_peak is None or q3 >= self._swing_peak:
+            self._swing_peak = self._swing_trough = None if loaded else q3
+            return
+        self._swing_trough = min(self._swing_trough, q3)
+        self._rebound = max(self._rebound, q3 - self._swing_trough)
 
     def _reduce(self) -> None:
         """Fold the segment kept into the sums of squares and the chatter list."""
@@ -320,6 +336,8 @@ class GaitMetrics(Analyser):
         if self._q3_min is not None:
             out["knee_min_deg"] = float(self._q3_min * _RAD2DEG)
             out["knee_max_deg"] = float(self._q3_max * _RAD2DEG)
+            if self._fe is not None:
+                out["knee_rebound_deg"] = float(self._rebound * _RAD2DEG)
         for key, parts in self._chatter.items():
             if parts:
                 out[f"chatter_{key}"] = _combined(parts)

@@ -17,20 +17,27 @@ from components.sampling import SAMPLE_PERIOD
 H = SAMPLE_PERIOD
 CONSERVATIVE = dataclasses.replace(
     NOMINAL_PLANT, f=0.0, b=0.0, b_slide=0.0, b_flex=0.0, b_ext=0.0, knee_stop_stiffness=0.0,
-    knee_stop_damping=0.0, belt_stiffness=0.0, belt_damping=0.0, belt_friction=0.0)
+    knee_stop_damping=0.0, knee_cushion_damping=0.0, b_stance=0.0, belt_stiffness=0.0,
+    belt_damping=0.0, belt_friction=0.0)
 SWINGING = (0.01, 1.2, 0.7, 0.05, 1.5, -2.0)
 
 
 def reference_rhs(x, u, p):
     """Eq. (1) solved with numpy from components.dynamics and components.kinematics."""
     q, qd = np.asarray(x[:3], float), np.asarray(x[3:], float)
-    forces = np.array([u[0] - p.b_slide * qd[0] - p.f * math.tanh(qd[0] / p.slide_friction_velocity),
-                       u[1] - p.b * qd[1], -knee_damper_torque(q[2], qd[2], p)])
-    if q[2] < 0:
-        forces[2] += max(0.0, -p.knee_stop_stiffness * q[2] - p.knee_stop_damping * qd[2])
     jac = contact_jacobian(q, p)
     depth = contact_point(q, p)[1] - p.belt_z
     fe = max(0.0, p.belt_stiffness * depth + p.belt_damping * jac[2] @ qd) if depth > 0 else 0.0
+    knee = knee_damper_torque(q[2], qd[2], p)
+    if qd[2] > 0:  # stance resistance: b_k from b_flex toward b_stance with the load
+        rise = (p.b_stance - p.b_flex) * min(1.0, fe / p.knee_stance_load)
+        knee += knee_damper_torque(q[2], qd[2], dataclasses.replace(p, b_flex=rise))
+    elif q[2] < p.knee_cushion_angle:  # extension cushion
+        knee += p.knee_cushion_damping * min(1.0, 1.0 - q[2] / p.knee_cushion_angle) * qd[2]
+    forces = np.array([u[0] - p.b_slide * qd[0] - p.f * math.tanh(qd[0] / p.slide_friction_velocity),
+                       u[1] - p.b * qd[1], -knee])
+    if q[2] < 0:
+        forces[2] += max(0.0, -p.knee_stop_stiffness * q[2] - p.knee_stop_damping * qd[2])
     slip = jac[0] @ qd + p.belt_speed
     fx = -p.belt_friction * fe * math.tanh(slip / p.belt_friction_velocity)
     forces += jac.T @ np.array([fx, 0.0, -fe])
@@ -119,7 +126,8 @@ def test_contact_force_never_negative_and_zero_above_belt():
     above = np.array([o.z_foot <= NOMINAL_PLANT.belt_z for o in outputs])
     assert fe.min() >= 0.0
     assert np.all(fe[above] == 0.0)
-    assert fe.max() > 300.0 and above.any()
+    # the knee's extension cushion keeps it bent, so the leg lands softly (peak about 170 N)
+    assert fe.max() > 100.0 and above.any()
 
 
 def test_halving_internal_step_changes_drop_run_less_than_tolerance():

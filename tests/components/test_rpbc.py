@@ -26,7 +26,8 @@ _W = 2.0 * math.pi * 0.87  # the paper's stride frequency
 THEORY_PLANT = dataclasses.replace(NOMINAL_PLANT, b_slide=0.0, belt_z=10.0)
 #: ... and without the knee extension stop, whose impacts make the knee
 #: acceleration unbounded (assumption (14) of the uub proof).
-FREE_KNEE_PLANT = dataclasses.replace(THEORY_PLANT, knee_stop_stiffness=0.0, knee_stop_damping=0.0)
+FREE_KNEE_PLANT = dataclasses.replace(THEORY_PLANT, knee_stop_stiffness=0.0, knee_stop_damping=0.0,
+                                      knee_cushion_damping=0.0)
 #: Gains with a small uub radius (r_u = 0.097) that still suit the 5e-4 s sampling;
 #: the controller's Theta is exact, so small rho_1i satisfy Eq. (12)-(13).
 TIGHT_GAINS = RpbcGains(pi1=500.0, pi2=10.0, rho11=1.0, eps11=0.01, rho12=0.1, eps12=0.01,
