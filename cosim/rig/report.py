@@ -64,7 +64,11 @@ _LABELS = {
 }
 _SIGNALS = ("gait.q1_ref", "gait.q2_ref", "plant.q1", "plant.q2", "plant.q3", "plant.Fe",
             "thigh_drive.x_drive", "controller.u1", "controller.u2", "hip_drive.u_applied",
-            "thigh_drive.u_applied", "controller.lyapunov")
+            "thigh_drive.u_applied", "controller.s1", "controller.s2", "controller.lyapunov")
+#: The scenarios rerun with ideal sensors (``sensors.ideal``), named ``<scenario>_ideal_sensors``.
+IDEAL_SENSOR_SCENARIOS = ("rpbc_nominal", "smc_nominal")
+#: Start-up interval in which no Fig. 4 draw may saturate u1, s.
+STARTUP_S = 1.0
 
 
 # ---------------------------------------------------------------------------
@@ -142,6 +146,10 @@ def _entry(job: dict, row: dict) -> dict:
     entry["max_err_q1_mm"] = float(np.max(np.abs(data["plant.q1"] - data["gait.q1_ref"])[mask]) * 1e3)
     entry["max_err_q2_deg"] = float(np.degrees(np.max(np.abs(data["plant.q2"]
                                                              - data["gait.q2_ref"])[mask])))
+    if "controller.u1" in data:
+        early = time < STARTUP_S
+        limit = _metrics.DEFAULT_LIMITS["u1"] * (1.0 - 1e-12)
+        entry["sat_u1_startup"] = float(np.mean(np.abs(data["controller.u1"][early]) >= limit))
     entry["signals"] = {"time": time, **data} if job.get("keep_signals", True) else None
     return entry
 
@@ -162,12 +170,14 @@ def _jobs(stop_time, draws, folder) -> list[dict]:
 
     jobs = [{"name": n, "ssp": str(Path(folder) / f"{n}.ssp"), "stop_time": stop_time,
              "rpbc": n.startswith("rpbc")} for n in load_scenarios()]
+    jobs += [{"name": f"{n}_ideal_sensors", "ssp": str(Path(folder) / f"{n}.ssp"),
+              "stop_time": stop_time, "overrides": {"sensors.ideal": True},
+              "rpbc": n.startswith("rpbc")} for n in IDEAL_SENSOR_SCENARIOS]
     hip = _scenario_hip_offset("rpbc_nominal")
     for i, d in enumerate(draws):
         over = dict(d["overrides"], **({"gait.hip_offset": hip} if hip is not None else {}))
         jobs.append({"name": f"perturbed_{i:02d}", "ssp": str(Path(folder) / "rpbc_nominal.ssp"),
-                     "stop_time": stop_time, "overrides": over, "keep_signals": i == 0,
-                     "rpbc": True})
+                     "stop_time": stop_time, "overrides": over, "rpbc": True})
     return jobs
 
 
@@ -206,7 +216,8 @@ def _target(name, value, limit, ok, unit=""):
     return {"target": name, "value": value, "limit": limit, "unit": unit, "pass": bool(ok)}
 
 
-def evaluate_targets(scenarios: dict, perturbed: dict | None) -> list[dict]:
+def evaluate_targets(scenarios: dict, perturbed: dict | None,
+                     ideal: dict | None = None) -> list[dict]:
     """The issue's targets as ``{"target", "value", "limit", "unit", "pass"}`` rows.
 
     Parameters
@@ -215,7 +226,9 @@ def evaluate_targets(scenarios: dict, perturbed: dict | None) -> list[dict]:
         Metrics per scenario name (``rms_q1_mm``, ``rms_q2_deg``, ``chatter_u2``,
         ``peak_Fe_N``, ``knee_min_deg``, ``knee_max_deg``).
     perturbed : dict or None
-        ``{"draws", "stable"}`` of the Fig. 4 experiment.
+        ``{"draws", "stable", "saturated_u1_startup"}`` of the Fig. 4 experiment.
+    ideal : dict or None
+        Metrics of :data:`IDEAL_SENSOR_SCENARIOS` run with ideal sensors.
     """
     rows = []
     for name, (q1, q2, _, _) in PAPER_TABLE1.items():
@@ -229,17 +242,33 @@ def evaluate_targets(scenarios: dict, perturbed: dict | None) -> list[dict]:
         for key, lim, unit in (("rms_q1_mm", 1.5 * q1, "mm"), ("rms_q2_deg", 1.5 * q2, "deg")):
             rows.append(_target(f"{_LABELS[ctrl + '_backlash']}: {key} <= 1.5 x nominal row",
                                 m[key], lim, m[key] <= lim, unit))
+    rn, sn = scenarios["rpbc_nominal"], scenarios["smc_nominal"]
+    r1 = rn["chatter_u1"] / sn["chatter_u1"]
+    rows.append(_target("nominal: RPBC / IJ-SMC u1 chatter in 3 .. 6.6 (rig 4.4)", r1,
+                        [3.0, 6.6], 3.0 <= r1 <= 6.6))
     rb, sb = scenarios["rpbc_backlash"]["chatter_u2"], scenarios["smc_backlash"]["chatter_u2"]
-    rows.append(_target("backlash: RPBC u2 chatter >= 3 x IJ-SMC's", rb / sb, 3.0, rb / sb >= 3.0))
-    rr = rb / scenarios["rpbc_nominal"]["chatter_u2"]
+    rows.append(_target("backlash: RPBC / IJ-SMC u2 chatter >= 5 (rig 10.5)", rb / sb, 5.0,
+                        rb / sb >= 5.0))
+    rr = rb / rn["chatter_u2"]
     rows.append(_target("backlash raises RPBC u2 chatter >= 1.5x", rr, 1.5, rr >= 1.5))
-    sr = sb / scenarios["smc_nominal"]["chatter_u2"]
+    sr = sb / sn["chatter_u2"]
     rows.append(_target("backlash changes IJ-SMC u2 chatter < 10 %", abs(sr - 1), 0.10,
                         abs(sr - 1) < 0.10))
+    if ideal:
+        ri = ideal["rpbc_nominal"]["chatter_u2"] / ideal["smc_nominal"]["chatter_u2"]
+        rows.append(_target("ideal sensors, no backlash: RPBC / IJ-SMC u2 chatter <= 1.5", ri,
+                            1.5, ri <= 1.5))
+    paper_u2 = sn["chatter_u2_paper"] / PAPER_TABLE1["smc_nominal"][3]
+    rows.append(_target("IJ-SMC u2 chatter, paper's normalisation, within 2x of 2.18",
+                        sn["chatter_u2_paper"], [2.18 / 2, 2.18 * 2], 0.5 <= paper_u2 <= 2.0))
     lo = min(m["knee_min_deg"] for m in scenarios.values())
-    hi = max(m["knee_max_deg"] for m in scenarios.values())
-    rows.append(_target("knee within 0..70 deg (-2..72 with the compliant stop)",
-                        [lo, hi], [0.0, 70.0], lo >= -2.0 and hi <= 72.0, "deg"))
+    hi = [m["knee_max_deg"] for m in scenarios.values()]
+    rows.append(_target("knee from 0 (-2 with the compliant stop) to 60 .. 75 deg (all six)",
+                        [lo, min(hi), max(hi)], [0.0, 60.0, 75.0],
+                        lo >= -2.0 and min(hi) >= 60.0 and max(hi) <= 75.0, "deg"))
+    rebound = max(m.get("knee_rebound_deg", math.inf) for m in scenarios.values())
+    rows.append(_target("no airborne knee rebound above 3 deg (all six)", rebound, 3.0,
+                        rebound <= 3.0, "deg"))
     peaks = [m["peak_Fe_N"] for m in scenarios.values()]
     rows.append(_target("peak vertical ground reaction 1000 N +- 10 % (all six)",
                         [min(peaks), max(peaks)], [900.0, 1100.0],
@@ -248,24 +277,28 @@ def evaluate_targets(scenarios: dict, perturbed: dict | None) -> list[dict]:
         rows.append(_target("plant Theta +-50 %: RPBC stable in every draw",
                             perturbed["stable"], perturbed["draws"],
                             perturbed["stable"] == perturbed["draws"]))
+        if "saturated_u1_startup" in perturbed:
+            rows.append(_target(f"plant Theta +-50 %: no u1 saturation in the first "
+                                f"{STARTUP_S:g} s of any draw", perturbed["saturated_u1_startup"],
+                                0, perturbed["saturated_u1_startup"] == 0))
     return rows
 
 
 def table1_markdown(scenarios: dict) -> str:
-    """Table 1 side by side: ours / paper for rms errors; chatter (ours V, paper)."""
+    """Table 1 side by side: ours / paper for rms errors; chatter in V and, in the paper's
+    normalisation (an interpretation, ``metrics.PAPER_CHATTER_FACTOR``), ours / paper."""
     lines = ["| case | rms q1 (mm) ours / paper | rms thigh (deg) ours / paper | "
-             "chatter u1 ours (V) / paper | chatter u2 ours (V) / paper |",
+             "chatter u1 V; paper norm. ours / paper | chatter u2 V; paper norm. ours / paper |",
              "|---|---|---|---|---|"]
-    for name, (q1, q2, c1, c2) in PAPER_TABLE1.items():
+    for name in (*PAPER_TABLE1, "rpbc_backlash", "smc_backlash"):
         m = scenarios[name]
-        lines.append(f"| {_LABELS[name]} | {m['rms_q1_mm']:.2f} / {q1:.2f} | "
-                     f"{m['rms_q2_deg']:.2f} / {q2:.2f} | {m['chatter_u1']:.3f} / {c1:g} | "
-                     f"{m['chatter_u2']:.3f} / {c2:g} |")
-    for name in ("rpbc_backlash", "smc_backlash"):
-        m = scenarios[name]
-        lines.append(f"| {_LABELS[name]} (link side thigh {m['rms_q2_link_deg']:.2f}) | "
-                     f"{m['rms_q1_mm']:.2f} / - | {m['rms_q2_deg']:.2f} / - | "
-                     f"{m['chatter_u1']:.3f} / - | {m['chatter_u2']:.3f} / - |")
+        q1, q2, c1, c2 = (f"{v:g}" for v in PAPER_TABLE1.get(name, ("-",) * 4)) \
+            if name in PAPER_TABLE1 else ("-",) * 4
+        label = _LABELS[name] + (f" (link side thigh {m['rms_q2_link_deg']:.2f})"
+                                 if name.endswith("backlash") else "")
+        lines.append(f"| {label} | {m['rms_q1_mm']:.2f} / {q1} | {m['rms_q2_deg']:.2f} / {q2} | "
+                     f"{m['chatter_u1']:.3f}; {m['chatter_u1_paper']:.2f} / {c1} | "
+                     f"{m['chatter_u2']:.3f}; {m['chatter_u2_paper']:.2f} / {c2} |")
     return "\n".join(lines)
 
 
@@ -295,13 +328,15 @@ def _perturbed_summary(entries: list[dict], draws: list[dict]) -> dict:
     stable = [e.get("success") and e.get("max_err_q1_mm", math.inf) < STABLE_Q1_MM
               and e.get("max_err_q2_deg", math.inf) < STABLE_Q2_DEG for e in entries]
     out = {"draws": len(entries), "stable": int(sum(stable)),
+           "saturated_u1_startup": int(sum(e.get("sat_u1_startup", 1.0) > 0.0 for e in entries)),
            "failed_runs": {e["name"]: e["message"] for e in entries if "metrics" not in e},
            "rejected_draws": int(sum(d["rejected"] for d in draws)),
            "parameters": list(PERTURBED_PARAMETERS), "factor_range": [0.5, 1.5],
            "stability_bounds": {"max_err_q1_mm": STABLE_Q1_MM, "max_err_q2_deg": STABLE_Q2_DEG},
            "runs": [{"factors": d["factors"], "stable": bool(s), "metrics": e.get("metrics", {}),
                      "max_err_q1_mm": e.get("max_err_q1_mm"),
-                     "max_err_q2_deg": e.get("max_err_q2_deg"), "message": e["message"]}
+                     "max_err_q2_deg": e.get("max_err_q2_deg"),
+                     "sat_u1_startup": e.get("sat_u1_startup"), "message": e["message"]}
                     for d, e, s in zip(draws, entries, stable)]}
     keys = sorted({k for e in entries for k in e.get("metrics", {})})
     for k in keys:
@@ -319,10 +354,11 @@ _LIMITS_TEXT = """\
   stance of Figs. 7 and 10 (`docs/feasibility.md`, finding 4). The *peak*
   of 1000 N and the knee range are reproduced, the *shape and timing* of the
   ground force are not; that needs a rollover (curved-foot) contact model.
-* **Absolute chatter values are not comparable with Table 1.** Ours is the rms
-  of the 10 Hz - 1 kHz band in V (record-length independent); the paper's
-  22.9 for a +-10 V signal cannot be a band rms in V, so its normalisation
-  differs. Compare ratios only.
+* **Absolute chatter values: an interpretation.** Ours is the rms of the
+  10 Hz - 1 kHz band in V over the whole strides of the window; the "paper
+  norm." column reads the paper's measure as the rms of the raw FFT magnitudes
+  of its 5 s record divided by 5 s, 20.1 times the band rms (docs/metrics.md).
+  Ratios stay the primary comparison.
 * **Backlash is simulated, the rig's other unmodelled effects are not**: the
   paper's RPBC u2 chatter without backlash (Table 1) comes from the rig's
   backlash, so in simulation the RPBC/IJ-SMC u2 ratio of the nominal rows is
@@ -356,6 +392,13 @@ def _markdown(report: dict) -> str:
                    f"{100 * m['sat_u2']:.1f} % | {m['chatter_u1']:.3f} / {m['chatter_u2']:.3f} | "
                    f"{m['peak_Fe_N']:.0f} | {m['knee_min_deg']:.1f} .. {m['knee_max_deg']:.1f} | "
                    f"{'-' if hip is None else f'{hip * 1e3:.2f}'} |")
+    ideal = report.get("ideal_sensors") or {}
+    if ideal:
+        out += ["", "## Ideal sensors (sensors.ideal = true), no backlash", "",
+                "| case | q1 mm | thigh deg | chatter u1 / u2 V |", "|---|---|---|---|"]
+        for name, m in ideal.items():
+            out.append(f"| {_LABELS[name]} | {m['rms_q1_mm']:.2f} | {m['rms_q2_deg']:.2f} | "
+                       f"{m['chatter_u1']:.3f} / {m['chatter_u2']:.3f} |")
     if p:
         out += ["", f"## Plant Theta +-50 % (Fig. 4): {p['draws']} draws, {p['stable']} stable, "
                 f"{p['rejected_draws']} rejected (M not positive definite)", "",
@@ -391,29 +434,37 @@ def _window(sig):
     return t >= _metrics.window_start(t)
 
 
-def _tracking_figure(sig, title, path, lyapunov=False):
+def _tracking_figure(sig, title, path, lyapunov=False, envelope=None):
+    """Figs. 4, 6, 8, 9, 11: hip and thigh with their references and errors, u1, u2.
+
+    ``envelope``: the signals of every Fig. 4 draw, drawn as a min-max band
+    behind ``sig`` (one draw).
+    """
     import matplotlib.pyplot as plt
 
     w = np.ones_like(sig["time"], bool) if lyapunov else _window(sig)  # Fig. 4: whole run
     t = sig["time"][w]
-    n = 5 if lyapunov else 4
-    fig, ax = plt.subplots(n, 1, figsize=(8, 2.1 * n), sharex=True)
-    ax[0].plot(t, sig["gait.q1_ref"][w] * 1e3, "k--", lw=1, label="reference")
-    ax[0].plot(t, sig["plant.q1"][w] * 1e3, "b", lw=1, label="q1")
-    ax[0].set_ylabel("hip q1 (mm)")
-    ax[1].plot(t, 90 - np.degrees(sig["gait.q2_ref"][w]), "k--", lw=1, label="reference")
-    ax[1].plot(t, 90 - np.degrees(sig["thigh_drive.x_drive"][w]), "b", lw=1, label="q2v")
-    ax[1].set_ylabel("thigh q2v (deg)")
-    for a, key, lim in ((ax[2], "hip_drive.u_applied", 8), (ax[3], "thigh_drive.u_applied", 10)):
-        a.plot(t, sig[key][w], "b", lw=0.6)
-        a.axhline(lim, color="r", ls=":")
-        a.axhline(-lim, color="r", ls=":")
-        a.set_ylabel(f"{'u1' if lim == 8 else 'u2'} (V)")
+    rows = _tracking_rows(sig)
+    n = len(rows) + (1 if lyapunov else 0)
+    fig, ax = plt.subplots(n, 1, figsize=(8, 1.8 * n), sharex=True)
+    spans = [_tracking_rows(e) for e in envelope or () if len(e["time"]) == len(sig["time"])]
+    for i, (a, (label, ylabel, curves, limit)) in enumerate(zip(ax, rows)):
+        if spans:
+            band = np.array([draw[i][2][-1][1][w] for draw in spans])
+            a.fill_between(t, band.min(axis=0), band.max(axis=0), color="b",
+                           alpha=0.2, lw=0, label=f"{len(spans)} draws (min-max)")
+        for style, values, name in curves:
+            a.plot(t, values[w], style, lw=0.8 if style != "k--" else 1.0, label=name)
+        if limit is not None:
+            a.axhline(limit, color="r", ls=":", label=f"amplifier limit +-{limit:g} V")
+            a.axhline(-limit, color="r", ls=":")
+        a.set_ylabel(ylabel)
+        a.legend(loc="upper right", fontsize=6)
     if lyapunov:
-        ax[4].semilogy(sig["time"], np.maximum(sig["controller.lyapunov"], 1e-12), "b", lw=0.8)
-        ax[4].set_ylabel("V_r (J)")
-    ax[0].legend(loc="upper right", fontsize=7)
-    ax[1].legend(loc="upper right", fontsize=7)
+        ax[-1].semilogy(sig["time"], np.maximum(sig["controller.lyapunov"], 1e-12), "b", lw=0.8,
+                        label="V_r, Eq. (9)")
+        ax[-1].set_ylabel("V_r (J)")
+        ax[-1].legend(loc="upper right", fontsize=6)
     ax[-1].set_xlabel("time (s)")
     ax[0].set_title(title)
     fig.tight_layout()
@@ -421,21 +472,93 @@ def _tracking_figure(sig, title, path, lyapunov=False):
     plt.close(fig)
 
 
+def _tracking_rows(sig):
+    """(label, y label, [(style, values, legend)], limit) of each tracking panel; the last
+    curve of each panel is the one the Fig. 4 envelope spans."""
+    q2v_ref = 90 - np.degrees(sig["gait.q2_ref"])
+    q2v = 90 - np.degrees(sig["thigh_drive.x_drive"])
+    return [
+        ("q1", "hip q1 (mm)", [("k--", sig["gait.q1_ref"] * 1e3, "reference"),
+                               ("b", sig["plant.q1"] * 1e3, "q1")], None),
+        ("e1", "q1 error (mm)", [("b", (sig["plant.q1"] - sig["gait.q1_ref"]) * 1e3,
+                                  "q1 - q1_ref")], None),
+        ("q2", "thigh q2v (deg)", [("k--", q2v_ref, "reference"), ("b", q2v, "q2v (motor side)")],
+         None),
+        ("e2", "q2v error (deg)", [("b", q2v - q2v_ref, "q2v - q2v_ref")], None),
+        ("u1", "u1 (V)", [("b", sig["hip_drive.u_applied"], "u1 applied")], 8.0),
+        ("u2", "u2 (V)", [("b", sig["thigh_drive.u_applied"], "u2 applied")], 10.0),
+    ]
+
+
 def _knee_figure(sig, title, path):
+    """Figs. 7, 10: knee angle and vertical ground reaction."""
     import matplotlib.pyplot as plt
 
     w = _window(sig)
     t = sig["time"][w]
     fig, ax = plt.subplots(2, 1, figsize=(8, 4.2), sharex=True)
-    ax[0].plot(t, np.degrees(sig["plant.q3"][w]), "b", lw=1)
-    ax[0].axhline(0, color="k", lw=0.5)
-    ax[0].axhline(70, color="r", ls=":")
+    ax[0].plot(t, np.degrees(sig["plant.q3"][w]), "b", lw=1, label="knee q3")
+    ax[0].axhline(0, color="k", lw=0.5, label="extension stop")
+    ax[0].axhline(70, color="r", ls=":", label="70 deg (paper's swing peak)")
     ax[0].set_ylabel("knee q3 (deg)")
-    ax[1].plot(t, sig["plant.Fe"][w], "b", lw=1)
-    ax[1].axhline(1000, color="r", ls=":")
+    ax[1].plot(t, sig["plant.Fe"][w], "b", lw=1, label="F_e")
+    ax[1].axhline(1000, color="r", ls=":", label="1000 N bias target")
     ax[1].set_ylabel("vertical GRF (N)")
     ax[1].set_xlabel("time (s)")
+    for a in ax:
+        a.legend(loc="upper right", fontsize=6)
     ax[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _sliding_figure(sig, path):
+    """Fig. 5: the IJ-SMC's sliding functions with their boundary layers (Sec. 4)."""
+    import matplotlib.pyplot as plt
+
+    from components.ijsmc import IjsmcParameters
+
+    params = IjsmcParameters()
+    fig, ax = plt.subplots(2, 1, figsize=(8, 4.2), sharex=True)
+    t = sig["time"]
+    for a, key, phi, unit in ((ax[0], "controller.s1", params.phi1, "m/s"),
+                              (ax[1], "controller.s2", params.phi2, "rad/s")):
+        a.plot(t, sig[key], "b", lw=0.6, label=key.split(".")[1])
+        a.axhline(phi, color="r", ls=":", label=f"boundary layer +-{phi:.3g} {unit}")
+        a.axhline(-phi, color="r", ls=":")
+        a.set_ylabel(f"{key.split('.')[1]} ({unit})")
+        a.legend(loc="upper right", fontsize=6)
+    ax[1].set_xlabel("time (s)")
+    ax[0].set_title("Fig. 5: IJ-SMC nominal, sliding functions")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _spectrum_figure(sigs, path):
+    """The u2 spectra of the chatter record (whole strides of the window), nominal and backlash."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    for name, style in (("rpbc_nominal", "b"), ("rpbc_backlash", "r"), ("smc_nominal", "g"),
+                        ("smc_backlash", "m")):
+        s = sigs.get(name)
+        if s is None:
+            continue
+        t = s["time"]
+        start = _metrics.window_start(t)
+        keep = (t >= start - 1e-12) & (t < _metrics.whole_strides_end(
+            start, t[-1], _metrics.DEFAULT_STRIDE_PERIOD) - 1e-9)
+        u = s["thigh_drive.u_applied"][keep]
+        freq = np.fft.rfftfreq(u.size, _metrics.CHATTER_SAMPLE)
+        amplitude = 2.0 * np.abs(np.fft.rfft(u)) / u.size
+        ax.loglog(freq[1:], amplitude[1:], style, lw=0.5, label=_LABELS[name])
+    ax.axvline(_metrics.CHATTER_BAND_LOW, color="k", ls=":", label="chatter band from 10 Hz")
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("u2 amplitude (V)")
+    ax.set_title("u2 spectra over the whole strides of the window")
+    ax.legend(loc="lower left", fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -479,16 +602,23 @@ def _figures(results: dict, out: Path) -> list[str]:
     matplotlib.use("Agg")
     sig = {n: e["signals"] for n, e in results.items() if e.get("signals")}
     made = []
+    draws = [sig[n] for n in sorted(sig) if n.startswith("perturbed_")]
     plan = [("fig4_perturbed_plant.png", "perturbed_00",
-             "Fig. 4: RPBC, plant Theta +-50 % (draw 0), ideal drives", True),
+             f"Fig. 4: RPBC, plant Theta +-50 % (draw 0 and the envelope of {len(draws)}), "
+             "ideal drives", True),
             ("fig6_rpbc_nominal_tracking.png", "rpbc_nominal", "Fig. 6: RPBC nominal", False),
             ("fig8_rpbc_offnominal_tracking.png", "rpbc_offnominal", "Fig. 8: RPBC off-nominal", False),
             ("fig9_smc_nominal_tracking.png", "smc_nominal", "Fig. 9: IJ-SMC nominal", False),
             ("fig11_smc_offnominal_tracking.png", "smc_offnominal", "Fig. 11: IJ-SMC off-nominal", False)]
     for fname, name, title, lyap in plan:
         if name in sig:
-            _tracking_figure(sig[name], title, out / fname, lyap and "controller.lyapunov" in sig[name])
+            _tracking_figure(sig[name], title, out / fname,
+                             lyap and "controller.lyapunov" in sig[name],
+                             envelope=draws if name == "perturbed_00" else None)
             made.append(fname)
+    if "smc_nominal" in sig and "controller.s1" in sig["smc_nominal"]:
+        _sliding_figure(sig["smc_nominal"], out / "fig5_smc_sliding_functions.png")
+        made.append("fig5_smc_sliding_functions.png")
     for fname, name, title in (("fig7_rpbc_nominal_knee_grf.png", "rpbc_nominal", "Fig. 7: RPBC nominal"),
                                ("fig10_smc_nominal_knee_grf.png", "smc_nominal", "Fig. 10: IJ-SMC nominal")):
         if name in sig:
@@ -497,6 +627,8 @@ def _figures(results: dict, out: Path) -> list[str]:
     if all(n in sig for n in ("rpbc_nominal", "rpbc_backlash", "smc_nominal", "smc_backlash")):
         _backlash_figure(sig, out / "fig12_backlash_u2.png")
         made.append("fig12_backlash_u2.png")
+        _spectrum_figure(sig, out / "u2_spectrum.png")
+        made.append("u2_spectrum.png")
     if "rpbc_nominal" in sig and "controller.lyapunov" in sig["rpbc_nominal"]:
         _lyapunov_figure(sig["rpbc_nominal"], out / "lyapunov_rpbc.png")
         made.append("lyapunov_rpbc.png")
@@ -551,22 +683,44 @@ def run_report(output_dir, *, draws: int = 20, stop_time: float | None = None, s
         raise CosimError(f"scenario runs failed: " + "; ".join(
             f"{n}: {results[n]['message']}" for n in failed))
     scenarios = {n: results[n]["metrics"] for n in load_scenarios()}
+    ideal = {n: results[f"{n}_ideal_sensors"]["metrics"] for n in IDEAL_SENSOR_SCENARIOS
+             if "metrics" in results.get(f"{n}_ideal_sensors", {})}
     perturbed = (_perturbed_summary([results[f"perturbed_{i:02d}"] for i in range(draws)],
                                     plant_draws) if draws else None)
     walls = [e["wall_time_s"] for e in results.values()]
-    report = {"scenarios": scenarios, "perturbed_plant": perturbed,
+    report = {"scenarios": scenarios, "ideal_sensors": ideal, "perturbed_plant": perturbed,
               "hip_offsets": {n: _scenario_hip_offset(n) for n in scenarios},
               "stop_time_s": float(stop_time or 10.0),
-              "targets": evaluate_targets(scenarios, perturbed),
+              "targets": evaluate_targets(scenarios, perturbed, ideal),
               "timing": {"total_s": _time.perf_counter() - began, "runs": len(jobs),
                          "workers": workers, "mean_run_s": float(np.mean(walls)),
                          "per_run_s": {n: e["wall_time_s"] for n, e in results.items()}}}
     report["figures"] = _figures(results, out)
+    report["time_series"] = _write_time_series(
+        {n: results[n] for n in [*scenarios, *(f"{n}_ideal_sensors" for n in ideal)]}, out)
     report["timing"]["total_s"] = _time.perf_counter() - began
     _write_together({out / "report.json": json.dumps(report, indent=2) + "\n",
                      out / "report.md": _markdown(report)})
     progress(f"cosim report: wrote {out / 'report.md'} in {report['timing']['total_s']:.0f} s")
     return report
+
+
+def _write_time_series(results: dict, out: Path) -> list[str]:
+    """Each run's recorded signals as ``timeseries/<name>.csv`` (SI, header ``time [s]``, names)."""
+    folder = out / "timeseries"
+    folder.mkdir(exist_ok=True)
+    written = []
+    for name, entry in results.items():
+        sig = entry.get("signals")
+        if not sig:
+            continue
+        names = [k for k in sig if k != "time"]
+        table = np.column_stack([sig["time"], *(sig[k] for k in names)])
+        path = folder / f"{name}.csv"
+        np.savetxt(path, table, delimiter=",", header=",".join(["time [s]", *names]),
+                   comments="", fmt="%.10g")
+        written.append(str(path.relative_to(out)))
+    return written
 
 
 def _write_together(texts: dict) -> None:
