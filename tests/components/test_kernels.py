@@ -248,3 +248,14 @@ def test_fmu_with_a_damaged_compiled_file_runs_interpreted_with_one_warning(plan
     assert len(warnings) == 1 and warnings[0][0] == 1, seen["messages"]  # fmi2Warning
     assert "compiled kernels not used, running the interpreted ones" in warnings[0][1]
     assert "is damaged" in warnings[0][1]
+
+
+def test_sensor_kernels_compiled_equal_interpreted(compiled):
+    previous, rate = 0.0, 0.0
+    for k in range(800):
+        x = 0.07 * math.sin(0.011 * k) - 1e-6 * k
+        for resolution in (0.0, 7.9375e-7, 1.9634954084936207e-5):
+            assert compiled.encoder_count(x, resolution) == kernels.encoder_count(x, resolution)
+            args = (x, resolution, previous, rate, 5e-4, 0.54)
+            assert compiled.encoder_sample(*args) == kernels.encoder_sample(*args)
+        previous, rate = kernels.encoder_sample(x, 7.9375e-7, previous, rate, 5e-4, 0.54)

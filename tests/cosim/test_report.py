@@ -71,47 +71,68 @@ from cosim.rig import report  # noqa: E402
 
 
 def _scenario_metrics(changes=None):
-    base = {"rms_q1_mm": 0.6, "rms_q2_deg": 1.5, "rms_q2_link_deg": 1.6, "chatter_u1": 0.3,
+    base = {"rms_q1_mm": 0.6, "rms_q2_deg": 1.5, "rms_q2_link_deg": 1.6, "chatter_u1": 0.2,
             "chatter_u2": 1.0, "peak_Fe_N": 1000.0, "knee_min_deg": -0.3,
-            "knee_max_deg": 58.0, "sat_u1": 0.0, "sat_u2": 0.01}
+            "knee_max_deg": 65.0, "knee_rebound_deg": 1.0, "sat_u1": 0.0, "sat_u2": 0.01}
     table = {n: dict(base) for n in ("rpbc_nominal", "rpbc_offnominal", "rpbc_backlash",
                                      "smc_nominal", "smc_offnominal", "smc_backlash")}
-    table["rpbc_nominal"]["chatter_u2"] = 1.3
-    table["rpbc_backlash"]["chatter_u2"] = 2.1
-    table["smc_nominal"]["chatter_u2"] = 0.58
-    table["smc_backlash"]["chatter_u2"] = 0.60
+    for name, u1, u2 in (("rpbc_nominal", 0.2, 1.3), ("rpbc_backlash", 0.2, 2.1),
+                         ("smc_nominal", 0.045, 0.11), ("smc_backlash", 0.045, 0.115)):
+        table[name]["chatter_u1"], table[name]["chatter_u2"] = u1, u2
     for (name, key), value in (changes or {}).items():
         table[name][key] = value
+    for m in table.values():
+        for k in ("u1", "u2"):
+            m[f"chatter_{k}_paper"] = report._metrics.PAPER_CHATTER_FACTOR * m[f"chatter_{k}"]
     return table
 
 
-def _targets(table, perturbed=None):
-    return {t["target"]: t["pass"] for t in report.evaluate_targets(table, perturbed)}
+IDEAL = {"rpbc_nominal": {"chatter_u2": 0.15}, "smc_nominal": {"chatter_u2": 0.11}}
 
 
-def test_targets_all_pass_for_feasibility_like_numbers():
-    result = _targets(_scenario_metrics(), {"draws": 20, "stable": 20})
+def _targets(table, perturbed=None, ideal=IDEAL):
+    return {t["target"]: t["pass"] for t in report.evaluate_targets(table, perturbed, ideal)}
+
+
+def test_targets_all_pass_for_numbers_like_the_rig_s():
+    result = _targets(_scenario_metrics(),
+                      {"draws": 20, "stable": 20, "saturated_u1_startup": 0})
     assert all(result.values()), [k for k, v in result.items() if not v]
-    assert len(result) == 8 + 4 + 3 + 2 + 1
+    # Table 1 (8), backlash tracking (4), chatter (6), knee (2), force (1), Fig. 4 (2)
+    assert len(result) == 8 + 4 + 6 + 2 + 1 + 2
 
 
 def test_targets_fail_where_they_should():
     table = _scenario_metrics({("smc_offnominal", "rms_q2_deg"): 1.94,
-                                 ("smc_backlash", "chatter_u2"): 0.75,
-                                 ("rpbc_backlash", "knee_max_deg"): 75.0})
-    result = _targets(table, {"draws": 20, "stable": 19})
+                               ("smc_backlash", "chatter_u2"): 0.13,  # +18 %, ratio 16
+                               ("smc_nominal", "chatter_u1"): 0.02,
+                               ("rpbc_backlash", "knee_max_deg"): 76.0,
+                               ("smc_backlash", "knee_rebound_deg"): 3.5})
+    result = _targets(table, {"draws": 20, "stable": 19, "saturated_u1_startup": 1},
+                      {"rpbc_nominal": {"chatter_u2": 0.2}, "smc_nominal": {"chatter_u2": 0.11}})
     failed = sorted(k for k, v in result.items() if not v)
     assert failed == sorted([
         "IJ-SMC off-nominal 10 %: rms thigh <= Table 1",
-        "backlash: RPBC u2 chatter >= 3 x IJ-SMC's",
+        "nominal: RPBC / IJ-SMC u1 chatter in 3 .. 6.6 (rig 4.4)",
         "backlash changes IJ-SMC u2 chatter < 10 %",
-        "knee within 0..70 deg (-2..72 with the compliant stop)",
-        "plant Theta +-50 %: RPBC stable in every draw"])
+        "ideal sensors, no backlash: RPBC / IJ-SMC u2 chatter <= 1.5",
+        "knee from 0 (-2 with the compliant stop) to 60 .. 75 deg (all six)",
+        "no airborne knee rebound above 3 deg (all six)",
+        "plant Theta +-50 %: RPBC stable in every draw",
+        "plant Theta +-50 %: no u1 saturation in the first 1 s of any draw"])
+
+
+def test_paper_normalisation_target_is_a_factor_two_band_around_2_18():
+    for u2, ok in ((0.108, True), (0.055, True), (0.05, False), (0.22, False)):
+        table = _scenario_metrics({("smc_nominal", "chatter_u2"): u2})
+        assert _targets(table)["IJ-SMC u2 chatter, paper's normalisation, within 2x of 2.18"] \
+            is ok, u2
 
 
 def test_table1_markdown_shows_paper_numbers_beside_ours():
     text = report.table1_markdown(_scenario_metrics({("rpbc_nominal", "rms_q1_mm"): 0.5535}))
-    assert "| RPBC nominal | 0.55 / 1.64 | 1.50 / 2.61 | 0.300 / 7.39 | 1.300 / 22.9 |" in text
+    assert "| RPBC nominal | 0.55 / 1.64 | 1.50 / 2.61 | 0.200; 4.02 / 7.39 | 1.300; 26.13 / 22.9 |" \
+        in text
     assert "| IJ-SMC off-nominal 10 % | 0.60 / 1.03 | 1.50 / 1.93 |" in text
 
 
@@ -159,11 +180,19 @@ def test_report_end_to_end_short_runs(tmp_path):
     md = (out / "report.md").read_text()
     assert f"| RPBC nominal | {nominal['rms_q1_mm']:.2f} / 1.64 |" in md
     assert "point foot" in md.lower()
-    for fig in ("fig4_perturbed_plant.png", "fig6_rpbc_nominal_tracking.png",
-                "fig7_rpbc_nominal_knee_grf.png", "fig12_backlash_u2.png"):
+    for fig in ("fig4_perturbed_plant.png", "fig5_smc_sliding_functions.png",
+                "fig6_rpbc_nominal_tracking.png", "fig7_rpbc_nominal_knee_grf.png",
+                "fig12_backlash_u2.png", "u2_spectrum.png"):
         assert (out / fig).stat().st_size > 10_000, fig
-    assert sum(line.startswith("[") for line in lines) == 7
-    assert result["timing"]["runs"] == 7
+    assert set(saved["ideal_sensors"]) == {"rpbc_nominal", "smc_nominal"}
+    assert saved["ideal_sensors"]["smc_nominal"]["chatter_u2"] != \
+        saved["scenarios"]["smc_nominal"]["chatter_u2"]
+    assert 0.0 <= saved["perturbed_plant"]["runs"][0]["sat_u1_startup"] <= 1.0
+    kept = np.loadtxt(out / "timeseries" / "rpbc_nominal.csv", delimiter=",", skiprows=1)
+    assert kept.shape[0] == 4001 and kept[-1, 0] == pytest.approx(2.0)
+    assert len(saved["time_series"]) == 8
+    assert sum(line.startswith("[") for line in lines) == 9
+    assert result["timing"]["runs"] == 9
 
 
 def test_calibrate_real_system_hits_target_on_short_runs(tmp_path):

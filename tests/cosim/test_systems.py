@@ -192,7 +192,8 @@ def test_scenario_runs_end_to_end_and_tracks(archives, tmp_path, name):
     assert run.returncode == 0, run.stderr
     summary = json.loads((tmp_path / f"{name}.json").read_text())
     assert summary["success"] and summary["complete"] and summary["steps"] == 6000
-    assert summary["order"] == ["gait", "hip_drive", "thigh_drive", "plant", "controller"]
+    assert summary["order"] == ["gait", "hip_drive", "thigh_drive", "plant", "sensors",
+                                "controller"]
     time, columns = read_csv(tmp_path / f"{name}.csv")
 
     def col(key):
@@ -210,6 +211,30 @@ def test_scenario_runs_end_to_end_and_tracks(archives, tmp_path, name):
     assert knee.min() > -2.0 and knee.max() < 75.0, "the knee stays in its 0-70 deg range"
     assert col("plant.Fe").max() > 500.0, "the foot strikes the belt within 3 s"
     assert col("plant.Fe").min() >= 0.0, "the belt never pulls"
+
+
+@pytest.mark.parametrize("name", ["rpbc_backlash", "smc_nominal"])
+def test_the_controller_reads_encoder_counts_and_ideal_sensors_pass_through(archives, name):
+    import cosim
+    from components.sensors import HIP_COUNT, THIGH_COUNT
+
+    path = archives[0][name]
+    names = ["hip_drive.x_drive", "thigh_drive.x_drive", "thigh_drive.v_drive",
+             "controller.q1", "controller.q2", "controller.q2_dot"]
+    real = cosim.simulate(path, stop_time=1.5, record=names)
+    ideal = cosim.simulate(path, stop_time=1.5, record=names, set={"sensors.ideal": True})
+    assert real.success and ideal.success
+    for channel, drive, count in (("q1", "hip_drive", HIP_COUNT), ("q2", "thigh_drive", THIGH_COUNT)):
+        read, true = real[f"controller.{channel}"], real[f"{drive}.x_drive"]
+        assert np.all((read <= true) & (read > true - count * (1 + 1e-9)))
+        counts = read / count
+        assert np.abs(counts - np.round(counts)).max() < 1e-6
+        assert np.array_equal(ideal[f"controller.{channel}"], ideal[f"{drive}.x_drive"])
+    assert np.array_equal(ideal["controller.q2_dot"], ideal["thigh_drive.v_drive"])
+    # the differentiated velocity follows the drive's within a few counts per sample
+    moving = real.time >= 0.5
+    error = real["controller.q2_dot"][moving] - real["thigh_drive.v_drive"][moving]
+    assert 0.0 < np.sqrt(np.mean(error ** 2)) < 3 * THIGH_COUNT / 5e-4
 
 
 def test_archives_also_run_in_fmpys_own_ssp_simulator(archives):
