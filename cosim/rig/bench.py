@@ -18,7 +18,7 @@ Kinds measured (default ``ssp/rpbc_backlash.ssp``, 10 s at 5e-4 s):
     a minimal loop: value references precomputed, one batched
     ``fmi2SetReal``/``fmi2DoStep``/``fmi2GetReal`` per FMU per step with raw
     ctypes calls on preallocated arrays, fixed Gauss-Seidel order gait,
-    hip_drive, thigh_drive, plant, controller, nothing recorded.
+    hip_drive, thigh_drive, plant, sensors, controller, nothing recorded.
     ``floor_refresh`` adds the master's direct-feedthrough refreshes (the same
     FMI calls as the master, minus its bookkeeping).  An instrumented run
     times each FMU's ``fmi2DoStep`` with ``time.perf_counter``.
@@ -70,7 +70,7 @@ __all__ = ["register", "run_bench", "floor_run", "stride_stats", "rss_mb",
            "peak_rss_mb", "FLOOR_ORDER", "DEFAULT_SSP"]
 
 #: The Gauss-Seidel order of the floor loop.
-FLOOR_ORDER = ("gait", "hip_drive", "thigh_drive", "plant", "controller")
+FLOOR_ORDER = ("gait", "hip_drive", "thigh_drive", "plant", "sensors", "controller")
 #: The archive benchmarked by default.
 DEFAULT_SSP = Path(__file__).resolve().parents[2] / "ssp" / "rpbc_backlash.ssp"
 _MARK = "BENCH-JSON:"

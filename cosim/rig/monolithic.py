@@ -3,7 +3,7 @@
 Used by ``cosim bench`` as the "what would plain Python cost" reference
 (``vs_monolithic``) and as a numerical cross-check of the co-simulation.  It
 runs the RPBC topology of ``ssp/rpbc.ssd`` (gait -> controller -> two drives
--> plant -> controller) with the same Gauss-Seidel timing as the master:
+-> plant -> sensors -> controller) with the same Gauss-Seidel timing as the master:
 
 for each communication step ``[t_k, t_k + h]``
 
@@ -14,9 +14,12 @@ for each communication step ``[t_k, t_k + h]``
 3. the plant steps with the drives' mean efforts;
 4. the drives' outputs are refreshed with the plant's new state (an ideal
    drive reports its load; a drive with backlash its own state);
-5. the controller samples (when its :class:`~components.sampling.SampleClock`
-   ticks) the reference, the drive-side positions and velocities, the knee
-   state and ``Fe`` at ``t_k + h``, and holds its voltages.
+5. the sensors sample (on their own clock) the drive-side positions and
+   velocities and ``Fe`` at ``t_k + h`` and hold their reading (ideal
+   sensors when the parameters have no ``sensors`` instance);
+6. the controller samples (when its :class:`~components.sampling.SampleClock`
+   ticks) the reference, the sensors' reading and the knee state at
+   ``t_k + h``, and holds its voltages.
 
 Parameters come as ``{instance: {variable: value}}`` with the FMU variable
 names of docs/architecture.md; :func:`parameters_from_ssp` reads them from an archive
@@ -40,6 +43,7 @@ from components.plant import DEFAULT_SUBSTEP, PlantIntegrator, initial_state
 from components.rpbc import (DEFAULT_KNEE_ACCEL_TIME_CONSTANT, RpbcController,
                              RpbcGains, RpbcParameters)
 from components.sampling import SAMPLE_PERIOD, SampleClock
+from components.sensors import SensorParameters, Sensors
 
 __all__ = ["MonolithicResult", "parameters_from_ssp", "simulate_monolithic"]
 
@@ -138,14 +142,28 @@ def _build(parameters):
     pp = PlantParameters(**_dataclass_args(PlantParameters, plant_values)).validated()
     plant = PlantIntegrator(pp, float(plant_values.get("substep", DEFAULT_SUBSTEP)))
     ctrl, clock = _controller(parameters["controller"])
-    return gait, hip, thigh, plant, pp, ctrl, clock
+    return gait, hip, thigh, plant, pp, ctrl, clock, _sensors(parameters.get("sensors"))
 
 
-def _sample(ctrl, ref, hip_out, thigh_out, x, fe):
+def _sensors(values):
+    """The sensors and their clock; ideal ones for a parameter set without them."""
+    if values is None:
+        return Sensors(SensorParameters(ideal=True)), SampleClock(SAMPLE_PERIOD)
+    args = _dataclass_args(SensorParameters, values)
+    args["ideal"] = bool(args.get("ideal", False))
+    args["force_noise_seed"] = int(args.get("force_noise_seed", 0))
+    params = SensorParameters(**args)
+    return Sensors(params), SampleClock(params.sample_period)
+
+
+def _sample(ctrl, ref, reading, x):
     return ctrl.sample((ref.q1_ref, ref.q2_ref), (ref.q1_ref_dot, ref.q2_ref_dot),
-                       (ref.q1_ref_ddot, ref.q2_ref_ddot),
-                       (hip_out.x_drive, thigh_out.x_drive, x[2]),
-                       (hip_out.v_drive, thigh_out.v_drive, x[5]), fe)
+                       (ref.q1_ref_ddot, ref.q2_ref_ddot), (reading.q1, reading.q2, x[2]),
+                       (reading.q1_dot, reading.q2_dot, x[5]), reading.Fe)
+
+
+def _measured(hip_out, thigh_out, fe):
+    return (hip_out.x_drive, hip_out.v_drive, thigh_out.x_drive, thigh_out.v_drive, fe)
 
 
 def simulate_monolithic(parameters, *, start_time=0.0, stop_time=10.0,
@@ -168,7 +186,7 @@ def simulate_monolithic(parameters, *, start_time=0.0, stop_time=10.0,
     ValueError
         On a bad parameter (from the components) or a non-finite state.
     """
-    gait, hip, thigh, plant, pp, ctrl, clock = _build(parameters)
+    gait, hip, thigh, plant, pp, ctrl, clock, (sensors, sensor_clock) = _build(parameters)
     h = float(step_size)
     n = int(round((stop_time - start_time) / h))
     x = initial_state(pp)
@@ -176,8 +194,9 @@ def simulate_monolithic(parameters, *, start_time=0.0, stop_time=10.0,
     thigh.reset(x[1], x[4])
     out = plant.outputs(x)
     ref = gait.evaluate(start_time)
-    held = _sample(ctrl, ref, hip.outputs(0.0, x[0], x[3]), thigh.outputs(0.0, x[1], x[4]),
-                   x, out.Fe)
+    reading = sensors.reset(*_measured(hip.outputs(0.0, x[0], x[3]),
+                                       thigh.outputs(0.0, x[1], x[4]), out.Fe))
+    held = _sample(ctrl, ref, reading, x)
     u1, u2 = held.u1, held.u2
     rec = np.empty((n + 1, 4))
     rec[0] = (x[2], out.Fe, u1, u2)
@@ -190,9 +209,11 @@ def simulate_monolithic(parameters, *, start_time=0.0, stop_time=10.0,
         if not all(math.isfinite(v) for v in x):
             raise ValueError(f"monolithic loop: plant state non-finite at t = {t_next!r} s")
         out = plant.outputs(x)
+        if sensor_clock.tick(h):
+            reading = sensors.sample(*_measured(hip.outputs(u1, x[0], x[3]),
+                                                thigh.outputs(u2, x[1], x[4]), out.Fe))
         if clock.tick(h):
-            held = _sample(ctrl, ref, hip.outputs(u1, x[0], x[3]),
-                           thigh.outputs(u2, x[1], x[4]), x, out.Fe)
+            held = _sample(ctrl, ref, reading, x)
             u1, u2 = held.u1, held.u2
         rec[k + 1] = (x[2], out.Fe, u1, u2)
     time = start_time + h * np.arange(n + 1)

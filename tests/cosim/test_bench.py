@@ -33,10 +33,10 @@ def test_bench_smoke(tmp_path):
     for key in ("real_time_factor", "vs_fmpy", "vs_floor", "vs_monolithic", "peak_rss_mb"):
         assert isinstance(b[key], float) and math.isfinite(b[key]) and b[key] > 0, key
     diff = b["final_state_max_abs_diff_vs_master"]
-    assert diff["compared_values"] == 21, "every exchanged Real output compared"
+    assert diff["compared_values"] == 26, "every exchanged Real output compared"
     assert diff["floor_refresh"] == 0.0, "the floor with the master's calls is bit-identical"
     assert diff["monolithic"] < 1e-6, "the no-FMI loop computes the same closed loop"
     split = b["time_split_s"]
     assert set(split["do_step_per_fmu"]) == {"gait", "hip_drive", "thigh_drive", "plant",
-                                             "controller"}
+                                             "sensors", "controller"}
     assert 0 < split["do_step_total"] and 0 < split["fmi_set_get_and_loop"], "doStep is part of the loop"
