@@ -129,7 +129,7 @@ class PlantParameters:
     knee_stop_stiffness: float = 2.0e4
     knee_stop_damping: float = 50.0
     knee_cushion_angle: float = math.radians(15.0)
-    knee_cushion_damping: float = 20.0
+    knee_cushion_damping: float = 10.0
     b_stance: float = 6280.0
     knee_stance_load: float = 300.0
     l_cx: float = 0.27
@@ -210,8 +210,8 @@ PARAMETER_SOURCES: dict[str, str] = {
     "knee_stop_damping": "proposed: docs/feasibility.md s. 3 scenario default",
     "knee_cushion_angle": "proposed: the Mauch's extension cushion acts over the last 15 deg "
                           "(docs/parameters.md, knee)",
-    "knee_cushion_damping": "proposed: stops the terminal-swing extension (about 6 rad/s on "
-                            "0.15 kg m^2) within the cushion (docs/parameters.md, knee)",
+    "knee_cushion_damping": "proposed: absorbs the terminal-swing extension (about 2.7 J at "
+                            "6 rad/s) within the cushion (docs/parameters.md, knee)",
     "b_stance": "proposed: 4 x b_flex, the Mauch's stance flexion resistance against its "
                 "swing setting (docs/parameters.md, knee)",
     "knee_stance_load": "proposed: full stance resistance from 300 N, 30 % of the 1000 N peak",

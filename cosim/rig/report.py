@@ -359,10 +359,15 @@ _LIMITS_TEXT = """\
   norm." column reads the paper's measure as the rms of the raw FFT magnitudes
   of its 5 s record divided by 5 s, 20.1 times the band rms (docs/metrics.md).
   Ratios stay the primary comparison.
-* **Backlash is simulated, the rig's other unmodelled effects are not**: the
-  paper's RPBC u2 chatter without backlash (Table 1) comes from the rig's
-  backlash, so in simulation the RPBC/IJ-SMC u2 ratio of the nominal rows is
-  smaller than the paper's.
+* **Backlash and the sensors are simulated, the rig's other unmodelled effects
+  are not**: the encoders' counts and differentiated velocities are in every
+  scenario (the ideal-sensor rows show their share); the rig's online tuning
+  against parameter errors (Sec. 5.3's second cause of the RPBC's chatter) is
+  not.
+* **The knee swings back before the late landing**: the extension cushion
+  stops the terminal-swing extension near 5 deg, but the point foot lands only
+  at about 25 % of the cycle, so the shank swings back under gravity by some
+  10-15 deg in the air (`knee_rebound_deg`); on the rig the heel lands at 0 %.
 * **Fig. 4 draws perturb masses, inertias, c2, b and f**, not link lengths
   (measured on the rig; moving them moves the foot and would need re-biasing
   each draw), and they keep the nominal-plant hip bias.
