@@ -109,7 +109,7 @@ def test_logger_receives_fmu_messages(built_fmus, c_host, host_env, tmp_path):
 @pytest.mark.parametrize("system", SYSTEMS)
 def test_whole_system_in_one_c_process_matches_fmpy(system, built_fmus, c_host, host_env, tmp_path):
     members = system_members(system, built_fmus)
-    assert len(members) == 5
+    assert len(members) == 6  # gait, two drives, plant, sensors, controller
     plan = tmp_path / f"{system}.plan"
     write_plan(plan, members)
     reference = run_fmpy_host(plan)

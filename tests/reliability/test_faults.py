@@ -115,5 +115,6 @@ def test_step_not_dividing_sample_period(tmp_path, cli):
                      "--step-size", "3e-4")
     line = _error_line(err)
     assert rc in (1, 2), err
-    assert "controller" in line and "sample_period" in line, line
+    # the sensors are the first sampled component in the stepping order
+    assert "sensors" in line and "sample_period" in line, line
     assert cli.leftovers() == []
