@@ -59,8 +59,14 @@ class GaitReferenceFmu(RigSlave):
         Var("thigh_scale", "parameter", "Factor on the thigh oscillation about its mean, "
             "built-in walk only (a profile runs as given)", unit="1",
             start=_DEFAULTS.thigh_scale, min=0.0, max=5.0),
-        Var("ramp_time", "parameter", "Duration of the smooth amplitude ramp from rest",
-            unit="s", start=_DEFAULTS.ramp_time, min=0.0, max=60.0),
+        Var("ramp_time", "parameter", "Duration of the smooth ramp from the rest pose to the "
+            "biased gait", unit="s", start=_DEFAULTS.ramp_time, min=0.0, max=60.0),
+        Var("hip_start", "parameter", "q1 of the rest pose the ramp starts from (the plant's "
+            "q1_start)", unit="m", display_unit="mm", start=_DEFAULTS.hip_start, min=-0.3,
+            max=0.5),
+        Var("thigh_start", "parameter", "q2 of the rest pose the ramp starts from (the plant's "
+            "q2_start)", unit="rad", display_unit="deg", start=_DEFAULTS.thigh_start, min=0.0,
+            max=math.pi),
         Var("profile", "parameter", "CSV file of a user's gait cycle (empty: built-in "
             "normal walk)", type="String", start=""),
     )

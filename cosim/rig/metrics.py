@@ -28,6 +28,12 @@ Chattering
     normalized by the length of the data record", made independent of the
     record length: with ``x`` the applied (saturated) voltage sampled every
     ``CHATTER_SAMPLE = 5e-4 s`` (N samples) and ``X = rfft(x)``,
+    over the WHOLE STRIDES of the window: the record is the samples of
+    ``[t_w, t_w + n T_s)``, ``n = floor((t_end - t_w) / T_s)`` stride periods ``T_s`` (``gait.stride_period``,
+    1/0.87 s by default; the whole window when it holds less than one stride),
+    so that the periodic gait content starts and ends at the same phase and
+    does not leak into the band (a 6 s window of 5.22 strides ends 7-8 V away
+    from where it starts in u1),
 
         chatter = sqrt(2 sum_{10 Hz <= f_k < f_Nyq} |X_k|^2 + |X_Nyq|^2) / N
 
@@ -41,7 +47,11 @@ Chattering
     grow with its length, and a window of up to 10 s is one FFT as above.
 Ground force, knee
     ``peak_Fe_N = max(Fe)``; ``knee_min_deg``, ``knee_max_deg`` = extremes of
-    ``plant.q3`` in deg.
+    ``plant.q3`` in deg.  ``knee_rebound_deg``: the largest rise of the knee
+    angle above its lowest value since the swing's last peak, with the foot
+    in the air (F_e = 0): how far the knee bounces back off its extension
+    stop before the foot lands (0 when it settles; at the swing peak itself
+    the rise is reset).
 Saturation
     ``sat_u1``, ``sat_u2`` = share of samples with ``|u_cmd| >= u_max`` for the
     controller's command (u_max = the drive's limit, 8 V and 10 V by default).
@@ -65,6 +75,7 @@ from components.sampling import SAMPLE_PERIOD
 
 __all__ = [
     "WINDOW_START", "CHATTER_SAMPLE", "CHATTER_SEGMENT", "CHATTER_BAND_LOW", "DEFAULT_LIMITS",
+    "DEFAULT_STRIDE_PERIOD", "PAPER_CHATTER_FACTOR", "whole_strides_end",
     "SIGNALS",
     "window_start", "window_mask", "rms", "rms_error", "chatter", "saturation_fraction",
     "GaitMetrics", "GaitScaling", "gait_metrics", "summary_line", "scaling_line",
@@ -78,6 +89,15 @@ CHATTER_SAMPLE = SAMPLE_PERIOD
 CHATTER_SEGMENT = 10.0
 #: Lower edge of the chattering band, Hz (upper edge: Nyquist, 1 kHz).
 CHATTER_BAND_LOW = 10.0
+#: Stride period used when the run does not report ``gait.stride_period``, s (Sec. 5: 0.87 Hz).
+DEFAULT_STRIDE_PERIOD = 1.0 / 0.87
+#: The paper's chattering record (Sec. 5): 0.2 Hz resolution at 5e-4 s.
+PAPER_RECORD_S = 5.0
+PAPER_RECORD_SAMPLES = int(round(PAPER_RECORD_S / CHATTER_SAMPLE))
+PAPER_BAND_BINS = int(round((0.5 / CHATTER_SAMPLE - CHATTER_BAND_LOW) * PAPER_RECORD_S)) + 1
+#: Band rms (V) to the paper's "rms of FFT magnitudes ... normalized by the length of the
+#: data record" (raw magnitudes, divided by the record's duration in s): 20.1.
+PAPER_CHATTER_FACTOR = PAPER_RECORD_SAMPLES / (PAPER_RECORD_S * math.sqrt(2.0 * PAPER_BAND_BINS))
 #: Amplifier limits, V, used when the run does not report ``u_max``.
 DEFAULT_LIMITS = {"u1": 8.0, "u2": 10.0}
 
@@ -96,6 +116,18 @@ def window_mask(time, start: float = WINDOW_START) -> np.ndarray:
     """Boolean mask of the samples with ``t >= window_start(time, start)``."""
     time = np.asarray(time, dtype=float)
     return time >= window_start(time, start) - 1e-12
+
+
+def whole_strides_end(start: float, end: float, stride_period: float) -> float:
+    """End of the whole strides from ``start`` up to ``end``: ``start + n T_s``, n >= 1.
+
+    Infinity (the record is the whole window) when less than
+    one stride fits.
+    """
+    if not stride_period > 0.0:
+        raise ValueError(f"stride period must be > 0 s; got {stride_period!r}")
+    strides = math.floor((end - start) / stride_period + 1e-9)
+    return start + strides * stride_period if strides >= 1 else math.inf
 
 
 def rms(x) -> float:
@@ -183,6 +215,12 @@ _NEEDED = SIGNALS[:4]
 _VOLTAGES = (("u1", "hip_drive"), ("u2", "thigh_drive"))
 
 
+def _stride_period(parameters) -> float:
+    if parameters and "gait.stride_period" in parameters:
+        return float(parameters["gait.stride_period"])
+    return DEFAULT_STRIDE_PERIOD
+
+
 def _limit(parameters, drive: str, key: str) -> float:
     if parameters and f"{drive}.u_max" in parameters:
         return float(parameters[f"{drive}.u_max"])
@@ -210,6 +248,8 @@ class GaitMetrics(Analyser):
             return
         self._window = window_start([context.end_time])
         self._from = self._window - 1e-12
+        self._chatter_end = whole_strides_end(self._window, context.end_time,
+                                              _stride_period(context.parameters)) - 1e-9
         self._q1r, self._q2r, self._q1, self._q2 = (at[n] for n in _NEEDED)
         self._motor = at.get("thigh_drive.x_drive", self._q2)
         self._fe, self._q3 = at.get("plant.Fe"), at.get("plant.q3")
@@ -229,6 +269,8 @@ class GaitMetrics(Analyser):
         self._squares = [0.0, 0.0, 0.0]
         self._chatter = {k: [] for k in self._chattered}
         self._peak = self._q3_min = self._q3_max = None
+        self._swing_peak = self._swing_trough = None
+        self._rebound = 0.0
         self._saturated = {key: 0 for key, cmd, *_ in self._voltages if cmd is not None}
 
     def update(self, time: float, values) -> None:
@@ -251,10 +293,20 @@ class GaitMetrics(Analyser):
             q3 = values[self._q3]
             self._q3_min = _running(min, self._q3_min, q3)
             self._q3_max = _running(max, self._q3_max, q3)
+            if self._fe is not None:
+                self._track_rebound(q3, values[self._fe] > 0.0)
         self._block[:, self._k] = row
         self._k += 1
         if self._k == self._block.shape[1]:
             self._reduce()
+
+    def _track_rebound(self, q3: float, loaded: bool) -> None:
+        """Follow the airborne knee: a new peak resets the trough; a rise above it is a rebound."""
+        if loaded or self._swing_peak is None or q3 >= self._swing_peak:
+            self._swing_peak = self._swing_trough = None if loaded else q3
+            return
+        self._swing_trough = min(self._swing_trough, q3)
+        self._rebound = max(self._rebound, q3 - self._swing_trough)
 
     def _reduce(self) -> None:
         """Fold the segment kept into the sums of squares and the chatter list."""
@@ -267,8 +319,11 @@ class GaitMetrics(Analyser):
         if k < 2:
             return
         time = block[0, :k]
+        strides = int(np.searchsorted(time, self._chatter_end, side="left"))
+        if strides < 2:
+            return
         for j, key in enumerate(self._chattered):
-            self._chatter[key].append((k, chatter(block[4 + j, :k], time)))
+            self._chatter[key].append((strides, chatter(block[4 + j, :strides], time[:strides])))
 
     def finish(self) -> dict:
         if not self._active:
@@ -287,9 +342,12 @@ class GaitMetrics(Analyser):
         if self._q3_min is not None:
             out["knee_min_deg"] = float(self._q3_min * _RAD2DEG)
             out["knee_max_deg"] = float(self._q3_max * _RAD2DEG)
+            if self._fe is not None:
+                out["knee_rebound_deg"] = float(self._rebound * _RAD2DEG)
         for key, parts in self._chatter.items():
             if parts:
                 out[f"chatter_{key}"] = _combined(parts)
+                out[f"chatter_{key}_paper"] = PAPER_CHATTER_FACTOR * out[f"chatter_{key}"]
         for key, count in self._saturated.items():
             out[f"sat_{key}"] = count / n
         return out
