@@ -40,6 +40,8 @@ _RANGES = {
     "b": (0.0, 1000.0), "b_slide": (0.0, 1e5), "b_flex": (0.0, 1e7), "b_ext": (0.0, 1e7),
     "o_d": (0.0, 0.5), "r_d": (0.0, 0.5),
     "knee_stop_stiffness": (0.0, 1e7), "knee_stop_damping": (0.0, 1e4),
+    "knee_cushion_angle": (0.0, math.pi / 2), "knee_cushion_damping": (0.0, 1e4),
+    "b_stance": (0.0, 1e7), "knee_stance_load": (1e-3, 1e5),
     "l_cx": (-1.0, 1.0), "l_cy": (-0.5, 0.5), "belt_z": (0.0, 100.0),
     "belt_stiffness": (0.0, 1e8), "belt_damping": (0.0, 1e6), "belt_speed": (-5.0, 5.0),
     "belt_friction": (0.0, 2.0),

@@ -59,17 +59,17 @@ class SensorsFmu(RigSlave):
         Var("ideal", "parameter", "Pass every value through (ideal sensors)", type="Boolean",
             start=_D.ideal),
         Var("hip_resolution", "parameter", "Hip encoder count on the slide (0: not quantised)",
-            unit="m", start=_D.hip_resolution),
+            unit="m", start=_D.hip_resolution, min=0.0, max=0.01),
         Var("thigh_resolution", "parameter", "Thigh encoder count on the link (0: not "
-            "quantised)", unit="rad", start=_D.thigh_resolution),
+            "quantised)", unit="rad", start=_D.thigh_resolution, min=0.0, max=0.1),
         Var("velocity_cutoff", "parameter", "Cutoff of the first-order velocity filter",
-            unit="Hz", start=_D.velocity_cutoff),
+            unit="Hz", start=_D.velocity_cutoff, min=0.1, max=1e5),
         Var("force_noise", "parameter", "Standard deviation of the load-cell noise (0: none)",
-            unit="N", start=_D.force_noise),
+            unit="N", start=_D.force_noise, min=0.0, max=1e4),
         Var("force_noise_seed", "parameter", "Seed of the load-cell noise", type="Integer",
-            start=_D.force_noise_seed),
+            start=_D.force_noise_seed, min=0, max=2**31 - 1),
         Var("sample_period", "parameter", "Sample period (integer multiple of the "
-            "communication step)", unit="s", start=_D.sample_period),
+            "communication step)", unit="s", start=_D.sample_period, min=0.0, max=1.0),
     )
 
     def configure(self) -> None:
