@@ -51,7 +51,8 @@ def register(subparsers):
     stop.add_argument("--stop-time", type=float, help="default: the SSD's")
     stop.add_argument("--duration", type=float,
                       help="stop = start (given or the SSD's) + this")
-    g.add_argument("--step-size", type=float, help="communication step (s)")
+    g.add_argument("--step-size", type=float,
+                   help="communication step, s (default: the SSD's, else the FMUs')")
     g.add_argument("--algorithm", choices=ALGORITHMS, default="gauss-seidel",
                    help="default: gauss-seidel; jacobi-no-feedthrough is "
                         "libcosim's fixed-step algorithm")
