@@ -321,10 +321,11 @@ def test_command_line_parameter_path_may_be_anywhere(tmp_path, gait_fmu, cli):
     walk = tmp_path / "elsewhere" / "walk.csv"
     walk.parent.mkdir()
     walk.write_text(_walk_csv(amplitude_deg=20.0))
+    no_ramp = ("--set", "gait.ramp_time=0")  # both start at their full gait, not at rest
     rc, _, err = cli("run", _gait_system(tmp_path, gait_fmu), "--set", f"gait.profile={walk}",
-                     "--output-dir", tmp_path / "out", "--quiet")
+                     *no_ramp, "--output-dir", tmp_path / "out", "--quiet")
     assert rc == 0, err
-    rc2, _, err2 = cli("run", _gait_system(tmp_path, gait_fmu, name="builtin"),
+    rc2, _, err2 = cli("run", _gait_system(tmp_path, gait_fmu, name="builtin"), *no_ramp,
                        "--output-dir", tmp_path / "out2", "--quiet")
     assert rc2 == 0, err2
     _, own = read_csv(tmp_path / "out" / "gait.csv")
