@@ -48,6 +48,7 @@ keeps the rows recorded so far.
 from __future__ import annotations
 
 import ctypes
+import os
 from ctypes import POINTER, byref, c_double, c_int, c_uint
 
 import numpy as np
@@ -56,13 +57,27 @@ from fmpy.fmi2 import fmi2FMUstate
 from .errors import StepError
 from .loops import LoopSolver
 
-__all__ = ["Runner", "MAX_HALVINGS", "CHUNK_ROWS"]
+try:
+    from . import _loop
+except ImportError:  # built without a C compiler: the interpreted loop runs
+    _loop = None
+
+__all__ = ["Runner", "MAX_HALVINGS", "CHUNK_ROWS", "COMPILED_LOOP"]
 
 #: Retries of a discarded step by halving (2**MAX_HALVINGS sub-steps at most).
 MAX_HALVINGS = 4
 _memmove = ctypes.memmove
 #: Rows of the recording block handed to the writer at once.
 CHUNK_ROWS = 1024
+#: True when the compiled inner loop (``cosim._loop``, built by setup.py) loaded.
+COMPILED_LOOP = _loop is not None
+#: Opcodes of the compiled loop's step program (see cosim/_loop.c).
+_OP_REFRESH, _OP_SET, _OP_STEP, _OP_GET = range(4)
+
+
+def _address(function):
+    """The C address of a ctypes function."""
+    return ctypes.cast(function, ctypes.c_void_p).value
 
 
 class _Port:
@@ -117,6 +132,21 @@ class _Port:
         gen = (inst.md.generationTool or "").lower()
         # pythonfmu 0.7.0 reports fmi2Terminated after every discard
         self.trust_terminated = "pythonfmu" not in gen
+
+    def spec(self):
+        """This port for the compiled loop: addresses and the Python objects it calls back."""
+        f = self.inst.fmu._functions
+        state = (_address(f["fmi2GetFMUstate"]), _address(f["fmi2SetFMUstate"]),
+                 _address(f["fmi2FreeFMUstate"])) if self.save_state else (0, 0, 0)
+        return (self.c or 0, _address(self._set_real), _address(self._get_real),
+                _address(self._do_step), *state, self.n_in, self.n_out,
+                ctypes.addressof(self.in_vr), self.in_idx.ctypes.data, self.in_f.ctypes.data,
+                self.in_o.ctypes.data, int(self.affine), self.in_val.ctypes.data,
+                self.scratch.ctypes.data, ctypes.addressof(self.out_vr),
+                _address(self.out_ptr), tuple(self.copies), int(self.save_state),
+                int(self.trust_terminated),
+                ctypes.addressof(self.state) if self.save_state else None,
+                self.inst, self._fail, int(self.synced))
 
     def set_inputs(self, t):
         """Set the instance's inputs from the buffer."""
@@ -335,13 +365,35 @@ class _Recorder:
         for raw, c, vrs, n, addr, stride, inst, fn_name in self.groups:
             st = raw(c, vrs, n, addr + row * stride)
             if st > 1:
-                raise StepError(inst.name, t, st, fn_name,
-                                inst.take_failure_messages())
+                _read_failure(inst, fn_name)(t, st)
         if self.strings:
             vals = self.svals[row]
             for k, (_, inst, col) in enumerate(self.strings):
                 v = inst.get(col.type, [col.valueReference], t)[0]
                 vals[k] = v.decode("utf-8") if isinstance(v, bytes) else v
+
+    def spec(self, every):
+        """This recorder for the compiled loop (see cosim/_loop.c), recording every
+        `every` steps."""
+        groups = tuple((_address(raw), c or 0, ctypes.addressof(vrs), n, addr, stride,
+                        _read_failure(inst, fn_name))
+                       for raw, c, vrs, n, addr, stride, inst, fn_name in self.groups)
+        return (self.times.ctypes.data, self.rows, self.row, every, self.buf.ctypes.data,
+                self.buf_src.ctypes.data, self.n_buf, self.rblock.ctypes.data,
+                self.rblock.strides[0], groups, self._flush_rows)
+
+    def feed_spec(self, callback):
+        """A feed of these columns to ``callback(t, values)`` for the compiled loop:
+        read from the exchange buffer in C when every column is there, else through
+        :meth:`read`."""
+        if self.n_buf == self.n:
+            return (self.buf_src.ctypes.data, self.n, callback)
+        read = self.read
+        return (None, 0, lambda t: callback(t, read(t)))
+
+    def _flush_rows(self, n):
+        self.row = n
+        self.flush()
 
     def capture(self, t):
         """Record the current values as the next row at time `t`."""
@@ -387,6 +439,13 @@ class _Recorder:
         return values
 
 
+def _read_failure(inst, function):
+    """``fail(t, status)``: raise the StepError of a failed read for the recording."""
+    def fail(t, status):
+        raise StepError(inst.name, t, status, function, inst.take_failure_messages())
+    return fail
+
+
 class Runner:
     """Runs a plan on instantiated FMUs.
 
@@ -401,9 +460,14 @@ class Runner:
         Read those columns at the start time and after every step and call
         ``callback(t, values)`` (values in column order, Python scalars);
         see :mod:`cosim.analysers`.
+    compiled : bool, optional
+        Step with the compiled loop (``cosim._loop``): None (default) when it
+        is built and the plan allows it (see :meth:`uses_compiled_loop`),
+        unless the environment sets ``COSIM_LOOP=interpreted``; False: the
+        interpreted loop; True: the compiled loop or ValueError.
     """
 
-    def __init__(self, plan, instances, columns, feeds=()):
+    def __init__(self, plan, instances, columns, feeds=(), compiled=None):
         self.plan = plan
         self.instances = instances
         n_slots = max(len(plan.slots), 1)
@@ -429,8 +493,10 @@ class Runner:
         self.other = {}
         self.ports = {}
         self.recorder = _Recorder(instances, columns, slots, self._xbuf)
-        self.feeds = [(_Recorder(instances, cols, slots, self._xbuf, rows=1).read,
-                       callback) for cols, callback in feeds]
+        self._feed_recorders = [(_Recorder(instances, cols, slots, self._xbuf, rows=1),
+                                 callback) for cols, callback in feeds]
+        self.feeds = [(rec.read, callback) for rec, callback in self._feed_recorders]
+        self.compiled = compiled
         self.time = None
         self.steps = 0
         self.solvers = {}
@@ -576,6 +642,13 @@ class Runner:
                 capture(start)
             for read, callback in feeds:
                 callback(start, read(start))
+            if self.uses_compiled_loop():
+                _loop.run(self, tuple(p.spec() for p in self._ports_listed),
+                          self._program(), self.buf.ctypes.data, self._delay_spec(),
+                          MAX_HALVINGS, rec.spec(every), rec,
+                          tuple(r.feed_spec(cb) for r, cb in self._feed_recorders),
+                          start, h, n_steps, progress, pace)
+                return
             for n in range(n_steps):
                 step(start + n * h, h)
                 self.steps = k = n + 1
@@ -590,6 +663,46 @@ class Runner:
                     pace(t)
         finally:
             rec.flush()
+
+    def uses_compiled_loop(self):
+        """True if :meth:`run` steps in C: the extension is built, not switched
+        off, and the plan needs nothing the compiled loop leaves to Python
+        (algebraic loops, non-Real exchange, recorded Strings)."""
+        possible = (_loop is not None and not self.solvers and not self.recorder.strings
+                    and not any(p.other_in or p.other_out for p in self.ports.values()))
+        wanted = self.compiled
+        if wanted is None:
+            wanted = os.environ.get("COSIM_LOOP", "").lower() != "interpreted"
+        if self.compiled and not possible:
+            raise ValueError("the compiled loop is not built or cannot run this plan"
+                             if _loop is None or not self.ports else
+                             "the compiled loop cannot run this plan (algebraic loops, "
+                             "non-Real exchange or recorded Strings)")
+        return bool(wanted and possible)
+
+    @property
+    def _ports_listed(self):
+        return [self.ports[n] for n in self.plan.instances]
+
+    def _program(self):
+        """The steps of :meth:`step` as (opcode, port index) pairs."""
+        index = {id(p): k for k, p in enumerate(self._ports_listed)}
+        ops = []
+        if self.plan.algorithm != "gauss-seidel":
+            ops += [(_OP_REFRESH, index[id(p)]) for p in self._ft]
+            for op in (_OP_SET, _OP_STEP, _OP_GET):
+                ops += [(op, index[id(p)]) for p in self._order]
+        else:
+            for refresh, p in self._gs:
+                ops += [(_OP_REFRESH, index[id(r)]) for r in refresh]
+                ops += [(op, index[id(p)]) for op in (_OP_SET, _OP_STEP, _OP_GET)]
+        return tuple(ops)
+
+    def _delay_spec(self):
+        if self._delay is None:
+            return None
+        dst, src = self._delay
+        return (dst.ctypes.data, src.ctypes.data, len(dst))
 
     def close(self):
         """Free the saved FMU states, the ports' and the loop solvers' (call

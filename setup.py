@@ -1,0 +1,45 @@
+"""The optional C extension cosim._loop (the master's inner loop).
+
+Everything else is declared in pyproject.toml.  Without a working C compiler
+the install still succeeds and the master runs its interpreted loop; one line
+says how to get the fast build.
+"""
+
+import sys
+
+from setuptools import Extension, setup
+from setuptools.command.build_ext import build_ext
+
+FAST_BUILD_HINT = ("cosim: the compiled inner loop (cosim._loop) was not built ({}); the master "
+                   "runs its interpreted loop. For the fast build install a C compiler and "
+                   "Python's headers (e.g. apt-get install gcc python3-dev) and reinstall: "
+                   "pip install -e .")
+
+
+class OptionalBuildExt(build_ext):
+    """build_ext that reports a failed compile in one line instead of failing the install."""
+
+    def run(self):
+        try:
+            super().run()
+        except Exception as e:  # no compiler at all: distutils raises before compiling
+            print(FAST_BUILD_HINT.format(_reason(e)), file=sys.stderr)
+
+    def build_extension(self, ext):
+        try:
+            super().build_extension(ext)
+        except Exception as e:  # the compiler is there but fails
+            print(FAST_BUILD_HINT.format(_reason(e)), file=sys.stderr)
+
+
+def _reason(error):
+    return (str(error).strip().splitlines() or [type(error).__name__])[-1]
+
+
+setup(
+    ext_modules=[Extension(
+        "cosim._loop", ["cosim/_loop.c"], optional=True,
+        # the loop must round as the interpreted one: no fused multiply-add
+        extra_compile_args=["-O2", "-ffp-contract=off"])],
+    cmdclass={"build_ext": OptionalBuildExt},
+)
