@@ -12,10 +12,13 @@ them back; quoted means text, unquoted means a number.  One deliberate
 departure: a column name carries the variable's unit, ``"instance.variable
 [unit]"``, when it has one.  No time stamps inside.
 
-Rows are written as they come, in blocks (:meth:`CsvWriter.write_block`,
-formatted column by column with C loops: ``map(repr, ...)`` over each
-column, then one join), so memory stays flat; :class:`MemoryStore` keeps the
-blocks instead when nothing is to be written.  :func:`read_csv` is the one
+Rows are written as they come, in blocks (:meth:`CsvWriter.write_block`),
+so memory stays flat.  The text is made by :mod:`cosim.csvformat` (column by
+column with C loops: ``map(repr, ...)`` over each column, then one join) in
+a writer process beside the stepping loop, which only hands it the raw
+values; where no process can be started the writer formats in-process, to
+the same bytes.  :class:`MemoryStore` keeps the blocks instead when nothing
+is to be written.  :func:`read_csv` is the one
 reader of such files (and of any CSV with a header line of names).
 
 The JSON summary (``<stem>.json``) holds ``success``, ``complete``,
@@ -29,9 +32,16 @@ from __future__ import annotations
 import csv
 import json
 import math
+import pickle
+import subprocess
+import sys
+from array import array
 from pathlib import Path
 
 import numpy as np
+
+from . import csvformat
+from .csvformat import format_value
 
 __all__ = ["CsvWriter", "MemoryStore", "header_name", "format_value",
            "typed_array", "write_summary", "read_csv", "read_columns", "package_versions",
@@ -45,17 +55,6 @@ DTYPES = {"Real": np.float64, "Integer": np.int64, "Enumeration": np.int64,
 def header_name(column):
     """``"instance.variable [unit]"`` for a :class:`~cosim.plan.Column`."""
     return column.name + (f" [{column.unit}]" if column.unit else "")
-
-
-def format_value(value):
-    """Deterministic text of one value (repr for floats, 0/1 for bools)."""
-    if isinstance(value, bool):
-        return "1" if value else "0"
-    if isinstance(value, float):
-        return repr(value)
-    if isinstance(value, str):
-        return '"' + value.replace('"', '""') + '"'
-    return str(value)
 
 
 def typed_array(type_, values):
@@ -76,9 +75,13 @@ class CsvWriter:
         The CSV file (its folder is created).
     columns : list of Column
         The recorded variables, in order.
+    background : bool
+        Format and write in a child process (default), so the caller only
+        hands over the values; False, or no process could be started: in this
+        process.  The bytes are the same.
     """
 
-    def __init__(self, path, columns):
+    def __init__(self, path, columns, background=True):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.columns = list(columns)
@@ -87,6 +90,12 @@ class CsvWriter:
         head = ['"time"'] + [format_value(header_name(c))
                              for c in self.columns]
         self._file.write(",".join(head) + "\n")
+        self._child = _start_writer_process(self._file) if background else None
+
+    @property
+    def background(self):
+        """True while a writer process formats the rows."""
+        return self._child is not None
 
     def write(self, time, values):
         """Write one row; `values` in column order (Python scalars)."""
@@ -106,20 +115,109 @@ class CsvWriter:
         n = len(times)
         if not n:
             return
-        text = [list(map(repr, _floats(times)))]
-        for col, values in zip(self.columns, columns):
-            text.append(_format_column(col.type, values))
-        self._file.write("\n".join(map(",".join, zip(*text))) + "\n")
+        if self._child is None:
+            self._file.write(csvformat.format_rows(
+                _scalars(times), [(c.type, _scalars(v))
+                                  for c, v in zip(self.columns, columns)]))
+        else:
+            self._send(("B", _cells(times),
+                        [(c.type, _cells(v)) for c, v in zip(self.columns, columns)]))
         self.rows += n
 
     def flush(self):
-        """Flush the file."""
-        self._file.flush()
+        """Flush the file (the writer process has written every row sent when this returns)."""
+        if self._child is None:
+            self._file.flush()
+            return
+        self._send(("F",))
+        if self._child.stdout.read(1) != b"F":
+            self._failed()
 
     def close(self):
-        """Close the file (twice is fine)."""
+        """Close the file (twice is fine); OSError if the writer process failed."""
+        if self._child is not None:
+            child, self._child = self._child, None
+            try:
+                child.stdin.close()
+            except OSError:
+                pass
+            if child.wait() != 0:
+                raise OSError(f"{self.path}: {_last_line(child)}")
+            child.stdout.close()
+            child.stderr.close()
         if not self._file.closed:
             self._file.close()
+
+    def _send(self, message):
+        body = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+        try:
+            self._child.stdin.write(csvformat.HEADER.pack(len(body)))
+            self._child.stdin.write(body)
+            self._child.stdin.flush()
+        except OSError:
+            self._failed()
+
+    def _failed(self):
+        child, self._child = self._child, None
+        try:
+            child.stdin.close()
+        except OSError:
+            pass
+        child.wait()
+        raise OSError(f"{self.path}: {_last_line(child)}")
+
+
+#: Bytes of the pipe to the writer process: a block of rows fits, so handing
+#: it over does not wait for the formatting of the one before.
+_PIPE_BYTES = 1 << 20
+
+
+def _start_writer_process(file):
+    """The child formatting into `file` (flushed and closed here), or None."""
+    if not sys.executable:
+        return None
+    file.flush()
+    try:
+        child = subprocess.Popen(
+            [sys.executable, "-I", "-S", csvformat.__file__, str(file.name)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    except OSError:
+        return None
+    file.close()
+    try:
+        import fcntl
+        fcntl.fcntl(child.stdin.fileno(), getattr(fcntl, "F_SETPIPE_SZ", 1031), _PIPE_BYTES)
+    except (ImportError, OSError):
+        pass  # a smaller pipe only makes the hand-over wait more often
+    return child
+
+
+def _last_line(child):
+    text = child.stderr.read().decode("utf-8", "replace").strip()
+    return (text.splitlines() or [f"the CSV writer process exited with {child.returncode}"])[-1]
+
+
+#: array typecode of each numpy (kind, itemsize), for values sent as raw bytes.
+_TYPECODES = {}
+for _code in "bBhHiIlLqQfd":
+    _TYPECODES.setdefault(
+        (np.dtype(_code).kind, array(_code).itemsize), _code)
+_TYPECODES[("b", 1)] = "B"   # numpy bool: bytes 0 and 1
+
+
+def _cells(values):
+    """A column for the writer process: ``(typecode, bytes)`` of a numeric numpy
+    array, else the list of values."""
+    if isinstance(values, np.ndarray):
+        code = _TYPECODES.get((values.dtype.kind, values.dtype.itemsize))
+        if code is not None and values.dtype.isnative:
+            return code, np.ascontiguousarray(values).tobytes()
+        return values.tolist()
+    return list(values)
+
+
+def _scalars(values):
+    return values.tolist() if isinstance(values, np.ndarray) else list(values)
 
 
 class MemoryStore:
@@ -157,24 +255,6 @@ class MemoryStore:
 
 def _concatenate(type_, parts):
     return np.concatenate(parts) if parts else typed_array(type_, [])
-
-
-def _floats(values):
-    return values.tolist() if isinstance(values, np.ndarray) else [
-        float(v) for v in values]
-
-
-def _format_column(type_, values):
-    """The CSV text of one column's values (see :func:`format_value`)."""
-    if isinstance(values, np.ndarray):
-        values = values.tolist()
-    if type_ == "Real":
-        return list(map(repr, map(float, values)))
-    if type_ == "Boolean":
-        return ["1" if v else "0" for v in values]
-    if type_ in ("Integer", "Enumeration"):
-        return list(map(str, map(int, values)))
-    return [format_value(v) for v in values]
 
 
 def read_csv(path, types=None):
