@@ -1,0 +1,148 @@
+"""The compiled inner loop (cosim/_loop.c) gives the interpreted loop's bytes.
+
+Each system runs twice, once with the compiled loop and once with
+``COSIM_LOOP=interpreted``; the CSV files must be identical byte for byte and
+the summaries (steps, time reached, message, metrics) equal.  A spy checks
+that the first run really stepped in C, so no comparison is of the
+interpreted loop with itself.  The CSV writer process is compared with the
+in-process formatting the same way.
+"""
+
+import json
+import os
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import cosim.stepping as stepping
+from cosim import simulate
+from cosim.plan import Column
+from cosim.results import CsvWriter
+from test_master import _discarder, _failer, _timing_system
+
+ROOT = Path(__file__).resolve().parents[2]
+
+pytestmark = pytest.mark.skipif(not stepping.COMPILED_LOOP,
+                                reason="cosim._loop not built (no C compiler)")
+
+_VARYING = ("wall_time", "real_time_factor", "versions", "ssp", "parameter_origins")
+
+
+def _both(path, tmp_path, monkeypatch, **kw):
+    """(compiled result, interpreted result) of the same run."""
+    used = []
+    original = stepping.Runner.uses_compiled_loop
+
+    def spy(runner):
+        used.append(original(runner))
+        return used[-1]
+
+    monkeypatch.setattr(stepping.Runner, "uses_compiled_loop", spy)
+    monkeypatch.delenv("COSIM_LOOP", raising=False)
+    fast = simulate(path, output_dir=tmp_path / "compiled", **kw)
+    monkeypatch.setenv("COSIM_LOOP", "interpreted")
+    slow = simulate(path, output_dir=tmp_path / "interpreted", **kw)
+    assert used == [True, False], "the first run stepped in C, the second in Python"
+    return fast, slow
+
+
+def _assert_same(fast, slow):
+    assert fast.csv_path.read_bytes() == slow.csv_path.read_bytes()
+    a, b = (json.loads(r.summary_path.read_text()) for r in (fast, slow))
+    for key in _VARYING:
+        a.pop(key), b.pop(key)
+    assert a == b
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi", "jacobi-no-feedthrough"])
+def test_both_algorithms_identical(tmp_path, fmus, monkeypatch, algorithm):
+    fast, slow = _both(_timing_system(tmp_path, fmus), tmp_path, monkeypatch,
+                       algorithm=algorithm)
+    assert fast.success and fast.summary["steps"] == 8
+    _assert_same(fast, slow)
+
+
+def test_rollback_with_halved_steps_identical(tmp_path, fmus, monkeypatch):
+    fast, slow = _both(_discarder(tmp_path, fmus, 0.1), tmp_path, monkeypatch)
+    assert fast.success and fast["d.discards"].tolist() == [0, 3, 6, 9, 12]
+    _assert_same(fast, slow)
+
+
+@pytest.mark.parametrize("case", ["beyond_halvings", "exception"])
+def test_failures_identical(tmp_path, fmus, monkeypatch, case):
+    path = (_discarder(tmp_path, fmus, 0.25 / 2 ** (stepping.MAX_HALVINGS + 1), name="fine")
+            if case == "beyond_halvings" else _failer(tmp_path, fmus, 1))
+    fast, slow = _both(path, tmp_path, monkeypatch)
+    assert not fast.success and "fmi2DoStep failed with status 2" in fast.message
+    _assert_same(fast, slow)
+
+
+def test_rig_archive_bytes_and_metrics_identical(tmp_path, monkeypatch):
+    from cosim.rig.artefacts import ensure_built
+    ssp = ensure_built(ROOT / "ssp" / "rpbc_backlash.ssp", report=None)
+    fast, slow = _both(ssp, tmp_path, monkeypatch, stop_time=2.0, output_interval=None)
+    assert fast.success and fast.summary["steps"] == 4000
+    assert fast.metrics and fast.metrics == slow.metrics
+    _assert_same(fast, slow)
+
+
+def test_output_interval_and_recorded_subset_identical(tmp_path, fmus, monkeypatch):
+    fast, slow = _both(_timing_system(tmp_path, fmus), tmp_path, monkeypatch,
+                       output_interval=0.5, record=["plant.*", "ctl.u"])
+    assert fast.summary["rows"] == 5
+    _assert_same(fast, slow)
+
+
+# -- the CSV writer process ------------------------------------------------------
+
+_COLUMNS = [Column("a", "x", "Real", 0, "m"), Column("a", "k", "Integer", 1),
+            Column("a", "b", "Boolean", 2), Column("a", "s", "String", 3)]
+
+
+def _blocks():
+    rng = np.random.default_rng(7)
+    reals = np.concatenate([rng.normal(size=500) * 10.0 ** rng.integers(-20, 20, 500),
+                            [0.0, -0.0, 1e16, 1e-5, 0.1 + 0.2, np.inf, -np.inf, np.nan]])
+    n = len(reals)
+    ints = rng.integers(-2 ** 31, 2 ** 31, n).astype(np.int32)
+    bools = (rng.random(n) > 0.5).astype(np.int32)
+    text = [f'say "{k}", ok' for k in range(n)]
+    times = np.arange(n) * 5e-4
+    # a strided column, as the recorder hands them, and a block of Python lists
+    block = np.stack([reals, reals])[:, :].T
+    return [(times, [block[:, 0], ints, bools, text]),
+            ([0.25, 0.5], [[1.5, 2.5], [3, 4], [True, False], ["x", ""]])]
+
+
+def test_writer_process_writes_the_in_process_bytes(tmp_path):
+    files = []
+    for background in (True, False):
+        writer = CsvWriter(tmp_path / f"{background}.csv", _COLUMNS, background=background)
+        assert writer.background is background
+        for times, cols in _blocks():
+            writer.write_block(times, cols)
+        writer.flush()
+        writer.close()
+        writer.close()
+        files.append(writer.path.read_bytes())
+    assert files[0] == files[1]
+    assert files[0].count(b"\n") == 1 + 508 + 2
+
+
+def test_writer_flush_puts_the_rows_on_disk(tmp_path):
+    writer = CsvWriter(tmp_path / "f.csv", _COLUMNS[:1])
+    writer.write_block([0.0, 0.5], [np.array([1.0, 2.0])])
+    writer.flush()
+    assert writer.path.read_text().splitlines()[1:] == ["0.0,1.0", "0.5,2.0"]
+    writer.close()
+
+
+def test_a_dead_writer_process_is_an_error_naming_the_file(tmp_path):
+    writer = CsvWriter(tmp_path / "d.csv", _COLUMNS[:1])
+    os.kill(writer._child.pid, signal.SIGKILL)
+    writer._child.wait()
+    with pytest.raises(OSError, match=r"d\.csv: the CSV writer process exited with -9"):
+        writer.write_block([0.0], [np.array([1.0])])
+    writer.close()
