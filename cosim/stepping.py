@@ -48,6 +48,7 @@ keeps the rows recorded so far.
 from __future__ import annotations
 
 import ctypes
+import logging
 import os
 from ctypes import POINTER, byref, c_double, c_int, c_uint
 
@@ -71,6 +72,12 @@ _memmove = ctypes.memmove
 CHUNK_ROWS = 1024
 #: True when the compiled inner loop (``cosim._loop``, built by setup.py) loaded.
 COMPILED_LOOP = _loop is not None
+_log = logging.getLogger("cosim")
+#: Said once per process when the extension is missing.
+FAST_BUILD_HINT = ("the compiled inner loop (cosim._loop) is not built, the master runs its "
+                   "interpreted loop; for the fast build install a C compiler and Python's "
+                   "headers, then reinstall (pip install -e .)")
+_hinted = []
 #: Opcodes of the compiled loop's step program (see cosim/_loop.c).
 _OP_REFRESH, _OP_SET, _OP_STEP, _OP_GET = range(4)
 
@@ -673,6 +680,9 @@ class Runner:
         wanted = self.compiled
         if wanted is None:
             wanted = os.environ.get("COSIM_LOOP", "").lower() != "interpreted"
+        if wanted and _loop is None and not _hinted:
+            _hinted.append(True)
+            _log.warning(FAST_BUILD_HINT)
         if self.compiled and not possible:
             raise ValueError("the compiled loop is not built or cannot run this plan"
                              if _loop is None or not self.ports else

@@ -25,9 +25,9 @@ from cosim.rig.locations import CACHE_NAME, cache_dir
 tomllib = pytest.importorskip("tomllib")
 
 ROOT = Path(__file__).resolve().parents[1]
-_NOT_SOURCES = shutil.ignore_patterns(".git", ".venv", "build", "dist", "__pycache__",
-                                      "*.egg-info", "*.fmu", "*.ssp", "results", "out",
-                                      ".pytest_cache")
+_NOT_SOURCES_NAMES = (".git", ".venv", "build", "dist", "__pycache__", "*.egg-info", "*.fmu",
+                      "*.ssp", "results", "out", ".pytest_cache")
+_NOT_SOURCES = shutil.ignore_patterns(*_NOT_SOURCES_NAMES)
 
 
 def _run(*args, **kwargs) -> subprocess.CompletedProcess:
@@ -42,6 +42,17 @@ def _tree(folder: Path) -> dict[str, tuple[int, int]]:
             for p in folder.rglob("*") if p.is_file()}
 
 
+def _fresh_venv(venv: Path) -> tuple[Path, Path]:
+    """(python, site-packages) of a new venv that sees the test environment's packages."""
+    _run(sys.executable, "-m", "venv", "--without-pip", venv)
+    python = venv / "bin" / "python"
+    site = Path(_run(python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])")
+                .stdout.strip())
+    outer = {sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]}
+    (site / "test_environment.pth").write_text("\n".join(sorted(outer)) + "\n")
+    return python, site
+
+
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory):
     """(repository copy, venv python, venv site-packages, venv bin) of a non-editable install."""
@@ -52,12 +63,7 @@ def installed(tmp_path_factory):
          "--no-index", "-q", "-w", tmp / "wheel", source)
     (wheel,) = (tmp / "wheel").glob("*.whl")
     venv = tmp / "venv"
-    _run(sys.executable, "-m", "venv", "--without-pip", venv)
-    python = venv / "bin" / "python"
-    site = Path(_run(python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])")
-                .stdout.strip())
-    outer = {sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]}
-    (site / "test_environment.pth").write_text("\n".join(sorted(outer)) + "\n")
+    python, site = _fresh_venv(venv)
     _run(sys.executable, "-m", "pip", "--python", python, "install", "--no-deps",
          "--no-index", "-q", wheel)
     return source, python, site, venv / "bin"
@@ -143,3 +149,30 @@ def test_package_data_patterns_each_match_files():
 def test_cache_dir_honours_xdg_cache_home(monkeypatch, value, expected):
     monkeypatch.setenv("XDG_CACHE_HOME", value)
     assert cache_dir() == expected
+
+
+def test_without_a_c_compiler_the_install_succeeds_and_the_loop_runs_interpreted(tmp_path):
+    source = tmp_path / "checkout"
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(*_NOT_SOURCES_NAMES, "*.so"))
+    env = dict(os.environ, CC="/bin/false")
+    build = _run(sys.executable, "-m", "pip", "wheel", "-v", "--no-deps", "--no-build-isolation",
+                 "--no-index", "-w", tmp_path / "wheel", source, env=env)
+    hints = [line for line in (build.stdout + build.stderr).splitlines()
+             if "cosim: the compiled inner loop (cosim._loop) was not built" in line]
+    assert len(hints) == 1 and "pip install -e ." in hints[0], "one line says how to get it"
+    (wheel,) = (tmp_path / "wheel").glob("*.whl")
+    assert not [n for n in zipfile.ZipFile(wheel).namelist() if n.startswith("cosim/_loop") and n.endswith(".so")]
+    python, site = _fresh_venv(tmp_path / "venv")
+    _run(sys.executable, "-m", "pip", "--python", python, "install", "--no-deps", "--no-index",
+         "-q", wheel)
+    script = ("import logging; logging.basicConfig()\n"
+              "import cosim.stepping as s, cosim\n"
+              "assert not s.COMPILED_LOOP and cosim.__file__.startswith(%r)\n"
+              "r = cosim.simulate('rpbc_backlash.ssp', stop_time=0.01, output_dir='out')\n"
+              "cosim.simulate('rpbc_backlash.ssp', stop_time=0.01, output_dir='out')\n"
+              "print(r.success, r.summary['steps'])" % str(site))
+    from cosim.rig.artefacts import ensure_built
+    shutil.copy(ensure_built(ROOT / "ssp" / "rpbc_backlash.ssp", report=None), tmp_path)
+    run = _run(python, "-c", script, cwd=tmp_path)
+    assert run.stdout.split() == ["True", "20"]
+    assert run.stderr.count("the compiled inner loop (cosim._loop) is not built") == 1
