@@ -18,6 +18,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <string.h>
+#include <time.h>
 
 typedef void *Comp;
 typedef int (*set_real_t)(Comp, const unsigned int *, size_t, const double *);
@@ -258,19 +259,31 @@ static int do_step(Port *p, double t, double h, int max_halvings)
     return fail_port(p, "fmi2DoStep", t, st);
 }
 
-static int run_step(Program *g, double t, double h)
+static double now(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* spent: NULL, or seconds per (port, opcode), accumulated */
+static int run_step(Program *g, double t, double h, double *spent)
 {
     Py_ssize_t k;
-    double th = t + h;
+    double th = t + h, t0 = 0.0;
     for (k = 0; k < g->n_ops; k++) {
         Port *p = &g->ports[g->ops[k].port];
         int r;
+        if (spent)
+            t0 = now();
         switch (g->ops[k].op) {
         case OP_REFRESH: r = refresh(p, g->buf, t); break;
         case OP_SET: r = set_inputs(p, g->buf, t); break;
         case OP_STEP: r = do_step(p, t, h, g->max_halvings); break;
         default: r = get_outputs(p, th); break;
         }
+        if (spent)
+            spent[4 * g->ops[k].port + g->ops[k].op] += now() - t0;
         if (r < 0)
             return -1;
     }
@@ -620,7 +633,7 @@ static PyObject *loop_run(PyObject *self, PyObject *args)
     for (n = 0; n < n_steps; n++) {
         Py_ssize_t k = n + 1;
         double t = start + (double)k * h;
-        if (run_step(&g, start + (double)n * h, h) < 0 || set_progress(runner, k, t) < 0) {
+        if (run_step(&g, start + (double)n * h, h, NULL) < 0 || set_progress(runner, k, t) < 0) {
             failed = 1;
             break;
         }
@@ -676,30 +689,50 @@ done:
 }
 
 PyDoc_STRVAR(floor_doc,
-"floor(ports, ops, buf, delays, start, h, n_steps) -> None\n\n"
-"The same FMI calls as run() (state saving off in the specs given), without\n"
-"recording, feeds, progress or bookkeeping: the bench's floor.");
+"floor(ports, ops, buf, delays, start, h, n_steps, timed=False) -> None or list\n\n"
+"The same FMI calls as run(), without recording, feeds, progress or bookkeeping:\n"
+"the bench's floor.  timed: return, per port, the seconds spent in its\n"
+"[refresh, set, doStep, get] (each call timed with CLOCK_MONOTONIC).");
 
 static PyObject *loop_floor(PyObject *self, PyObject *args)
 {
-    PyObject *ports, *ops, *buf, *delays;
-    double start, h;
-    Py_ssize_t n_steps, n;
+    PyObject *ports, *ops, *buf, *delays, *out = NULL;
+    double start, h, *spent = NULL;
+    Py_ssize_t n_steps, n, k;
     Program g;
-    int failed = 0;
+    int timed = 0, failed = 0;
     (void)self;
-    if (!PyArg_ParseTuple(args, "OOOOddn", &ports, &ops, &buf, &delays, &start, &h, &n_steps))
+    if (!PyArg_ParseTuple(args, "OOOOddn|p", &ports, &ops, &buf, &delays, &start, &h, &n_steps,
+                          &timed))
         return NULL;
     if (parse_program(ports, ops, buf, delays, MAX_HALVINGS_DEFAULT, &g) < 0)
         return NULL;
+    if (timed && (spent = PyMem_Calloc(4 * (size_t)g.n_ports + 1, sizeof(double))) == NULL) {
+        free_program(&g);
+        return PyErr_NoMemory();
+    }
     for (n = 0; n < n_steps; n++)
-        if (run_step(&g, start + (double)n * h, h) < 0) {
+        if (run_step(&g, start + (double)n * h, h, spent) < 0) {
             failed = 1;
             break;
         }
+    if (!failed && timed && (out = PyList_New(g.n_ports)) != NULL) {
+        for (k = 0; k < g.n_ports; k++) {
+            PyObject *row = Py_BuildValue("[dddd]", spent[4 * k], spent[4 * k + 1],
+                                          spent[4 * k + 2], spent[4 * k + 3]);
+            if (row == NULL) {
+                Py_CLEAR(out);
+                break;
+            }
+            PyList_SET_ITEM(out, k, row);
+        }
+    }
+    PyMem_Free(spent);
     free_program(&g);
     if (failed)
         return NULL;
+    if (timed)
+        return out;
     Py_RETURN_NONE;
 }
 

@@ -650,9 +650,7 @@ class Runner:
             for read, callback in feeds:
                 callback(start, read(start))
             if self.uses_compiled_loop():
-                _loop.run(self, tuple(p.spec() for p in self._ports_listed),
-                          self._program(), self.buf.ctypes.data, self._delay_spec(),
-                          MAX_HALVINGS, rec.spec(every), rec,
+                _loop.run(self, *self.loop_program(), MAX_HALVINGS, rec.spec(every), rec,
                           tuple(r.feed_spec(cb) for r, cb in self._feed_recorders),
                           start, h, n_steps, progress, pace)
                 return
@@ -690,13 +688,12 @@ class Runner:
                              "non-Real exchange or recorded Strings)")
         return bool(wanted and possible)
 
-    @property
-    def _ports_listed(self):
-        return [self.ports[n] for n in self.plan.instances]
-
-    def _program(self):
-        """The steps of :meth:`step` as (opcode, port index) pairs."""
-        index = {id(p): k for k, p in enumerate(self._ports_listed)}
+    def loop_program(self):
+        """``(ports, ops, buffer address, delays)``: :meth:`step` for ``cosim._loop``
+        (its ``run``, and ``floor``, the bench's minimal loop); call after
+        :meth:`initialize`.  ``ports`` in ``plan.instances`` order."""
+        listed = [self.ports[n] for n in self.plan.instances]
+        index = {id(p): k for k, p in enumerate(listed)}
         ops = []
         if self.plan.algorithm != "gauss-seidel":
             ops += [(_OP_REFRESH, index[id(p)]) for p in self._ft]
@@ -706,13 +703,11 @@ class Runner:
             for refresh, p in self._gs:
                 ops += [(_OP_REFRESH, index[id(r)]) for r in refresh]
                 ops += [(op, index[id(p)]) for op in (_OP_SET, _OP_STEP, _OP_GET)]
-        return tuple(ops)
-
-    def _delay_spec(self):
-        if self._delay is None:
-            return None
-        dst, src = self._delay
-        return (dst.ctypes.data, src.ctypes.data, len(dst))
+        delays = None
+        if self._delay is not None:
+            dst, src = self._delay
+            delays = (dst.ctypes.data, src.ctypes.data, len(dst))
+        return (tuple(p.spec() for p in listed), tuple(ops), self.buf.ctypes.data, delays)
 
     def close(self):
         """Free the saved FMU states, the ports' and the loop solvers' (call
