@@ -6,41 +6,55 @@ failing FMU (pythonfmu reports Python exceptions as fmi2Fatal, after which a
 process may not instantiate FMUs again) cannot take the bench down and every
 memory figure starts from a clean interpreter.
 
-Kinds measured (default ``ssp/rpbc_backlash.ssp``, 10 s at 5e-4 s):
+Two configurations, each measured the same way (default
+``ssp/rpbc_backlash.ssp``, 10 s at 5e-4 s):
+
+``compiled``
+    The archive as built (the kernels compiled by ``cosim build`` where a C
+    compiler works) and the master's compiled inner loop (``cosim._loop``).
+``interpreted``
+    The same system packaged from FMUs built as without a C compiler (the
+    interpreted kernels, in ``<output-dir>/interpreted``) and the master's
+    interpreted loop (``COSIM_LOOP=interpreted``): what a machine without a
+    compiler gets.
+
+Kinds measured in each:
 
 ``master``
     :func:`cosim.simulate` recording every output, with the plugins'
-    analysers (the Sec. 5 metrics): what ``cosim run`` does.  ``wall_s`` is the whole call (extraction, instantiation,
-    initialization, loop, CSV, summary); ``loop_s`` the stepping loop alone
-    (from the progress callback of the first to the last step).
+    analysers (the Sec. 5 metrics): what ``cosim run`` does.  ``wall_s`` is
+    the whole call (extraction, instantiation, initialization, loop, CSV,
+    summary); ``loop_s`` the stepping loop alone (from the progress callback
+    of the first to the last step).
 ``floor``
     The same FMUs, extracted and initialized by the master's own code, then
-    a minimal loop: value references precomputed, one batched
-    ``fmi2SetReal``/``fmi2DoStep``/``fmi2GetReal`` per FMU per step with raw
-    ctypes calls on preallocated arrays, fixed Gauss-Seidel order gait,
-    hip_drive, thigh_drive, plant, controller, nothing recorded.
-    ``floor_refresh`` adds the master's direct-feedthrough refreshes (the same
-    FMI calls as the master, minus its bookkeeping).  An instrumented run
-    times each FMU's ``fmi2DoStep`` with ``time.perf_counter``.
+    ``cosim._loop.floor``: a minimal C loop making the master's FMI calls
+    (the same sets, doSteps, gets and direct-feedthrough refreshes, through
+    the FMUs' function pointers) and nothing else: no recording, no
+    analysers, no progress.  A second, timed run times each call per FMU
+    (``CLOCK_MONOTONIC``), which gives the split of the FMI time.
 ``fmpy``
     ``fmpy.ssp.simulate_ssp`` on the same archive, step and duration (it
     ignores the SSD's parameter bindings, so it runs another system; see
     ``fmpy_note`` in the output).
-``monolithic``
-    :func:`cosim.rig.monolithic.simulate_monolithic`: the same closed loop from
-    ``components`` alone, no FMI.
-``memory``
-    Peak RSS (``ru_maxrss``) of a master run of 10 s and of 60 s simulated.
 
-Ratios in ``bench.json``: ``vs_fmpy`` = master wall / fmpy wall,
-``vs_floor`` = master loop / floor loop, ``vs_floor_same_calls`` = master loop
-/ floor_refresh loop, ``vs_monolithic`` = master loop / monolithic loop,
-``real_time_factor`` = simulated time / master wall.
+and once: ``monolithic``, :func:`cosim.rig.monolithic.simulate_monolithic`
+(the same closed loop from ``components`` alone, no FMI), and ``memory``,
+the peak RSS (``ru_maxrss``) of a compiled master run of 10 s and of 60 s
+simulated.
+
+Figures of each configuration in ``bench.json`` (``compiled``,
+``interpreted``): ``real_time_factor`` = simulated time / master wall,
+``vs_fmpy`` = master wall / fmpy wall, ``vs_floor`` = master loop / floor
+loop, ``vs_monolithic`` = master loop / monolithic loop, and
+``time_split_s``: the master's wall time cut into setup and teardown, the
+FMI calls (the floor, per FMU and call) and the master's own work in the loop
+(recording, CSV hand-over, analysers, progress: master loop - floor).
 
 ``goals`` in ``bench.json`` lists the project's targets (``GOALS``): each with
 what it means, the measured value and ``met`` (true, false, or null when not
-measured); they are design targets, and the FMI floor of pythonfmu FMUs keeps
-the real-time factor well below 10 (README, Speed).
+measured).  Figures are wall-clock times: on a shared machine they depend on
+its load, which ``load_average`` records (``os.getloadavg`` before and after).
 
 ``--soak`` adds a 600 s run checking flat memory (RSS sampled during the run)
 and no drift of the knee range and peak ground force over the strides.
@@ -58,7 +72,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from ctypes import POINTER, c_double, c_uint, cast
 from pathlib import Path
 
 import numpy as np
@@ -67,10 +80,10 @@ from cosim.rig.commands import HelpFormatter, interruptible
 from components.sampling import SAMPLE_PERIOD
 
 __all__ = ["register", "run_bench", "floor_run", "stride_stats", "rss_mb",
-           "peak_rss_mb", "FLOOR_ORDER", "DEFAULT_SSP"]
+           "peak_rss_mb", "build_interpreted", "CONFIGURATIONS", "DEFAULT_SSP"]
 
-#: The Gauss-Seidel order of the floor loop.
-FLOOR_ORDER = ("gait", "hip_drive", "thigh_drive", "plant", "controller")
+#: The configurations measured: name -> environment of the master's process.
+CONFIGURATIONS = {"compiled": {}, "interpreted": {"COSIM_LOOP": "interpreted"}}
 #: The archive benchmarked by default.
 DEFAULT_SSP = Path(__file__).resolve().parents[2] / "ssp" / "rpbc_backlash.ssp"
 _MARK = "BENCH-JSON:"
@@ -120,88 +133,43 @@ def stride_stats(time_, phase, q3, fe, *, after=_RAMP_END):
 
 # -- the floor loop ----------------------------------------------------------------
 
-class _FloorPort:
-    def __init__(self, inst, ex, buf):
-        f = inst.fmu._functions
-        self.name, self.c = inst.name, inst.fmu.component
-        self.set, self.get, self.step = f["fmi2SetReal"], f["fmi2GetReal"], f["fmi2DoStep"]
-        self.n_in, self.n_out = len(ex.in_vrs), len(ex.out_vrs)
-        self.in_vr = (c_uint * max(self.n_in, 1))(*ex.in_vrs)
-        self.in_idx = np.array(ex.in_slots, dtype=np.intp)
-        self.in_val = np.zeros(max(self.n_in, 1))
-        self.in_ptr = self.in_val.ctypes.data_as(POINTER(c_double))
-        self.out_vr = (c_uint * max(self.n_out, 1))(*ex.out_vrs)
-        self.out_ptr = cast(buf.ctypes.data + 8 * ex.out_start, POINTER(c_double))
-        if any(f != 1.0 for f in ex.in_factor) or any(ex.in_offset):
-            raise ValueError(f"{inst.name}: the floor loop has no unit conversion")
+#: The calls timed by the floor, in the order of ``cosim._loop.floor``'s lists.
+FLOOR_CALLS = ("refresh", "set", "do_step", "get")
 
 
-def _floor_sequence(plan, ports, refresh):
-    seq = []
-    for name in FLOOR_ORDER:
-        pre = [ports[m] for m in plan.refresh.get(name, [])] if refresh else []
-        seq.append((pre, ports[name]))
-    return seq
-
-
-def _floor_loop(seq, buf, start, h, n, spent=None):
-    """The minimal loop: per FMU, refreshes, one batched set, doStep, one batched get.
-
-    With ``spent`` (a dict instance name -> seconds) each fmi2DoStep is timed.
-    """
-    take = np.take
-    clock = time.perf_counter
-    for k in range(n):
-        t = start + k * h
-        for pre, p in seq:
-            for r in pre:
-                take(buf, r.in_idx, out=r.in_val[:r.n_in])
-                r.set(r.c, r.in_vr, r.n_in, r.in_ptr)
-                r.get(r.c, r.out_vr, r.n_out, r.out_ptr)
-            if p.n_in:
-                take(buf, p.in_idx, out=p.in_val[:p.n_in])
-                if p.set(p.c, p.in_vr, p.n_in, p.in_ptr) > 1:
-                    raise RuntimeError(f"{p.name}: fmi2SetReal failed at t = {t!r} s")
-            if spent is None:
-                status = p.step(p.c, t, h, 1)
-            else:
-                t0 = clock()
-                status = p.step(p.c, t, h, 1)
-                spent[p.name] += clock() - t0
-            if status > 1:
-                raise RuntimeError(f"{p.name}: fmi2DoStep failed at t = {t!r} s")
-            if p.get(p.c, p.out_vr, p.n_out, p.out_ptr) > 1:
-                raise RuntimeError(f"{p.name}: fmi2GetReal failed at t = {t!r} s")
-    return spent
-
-
-def floor_run(ssp_path, duration, step_size, *, refresh=False, timed=False):
-    """Run the minimal loop over the archive's FMUs once.
+def floor_run(ssp_path, duration, step_size, *, timed=False):
+    """Run the minimal C loop (``cosim._loop.floor``) over the archive's FMUs once.
 
     Parameters
     ----------
     ssp_path : path
-        The archive; its components must be named as in :data:`FLOOR_ORDER`.
+        The archive.
     duration, step_size : float
         Simulated time and communication step (s).
-    refresh : bool
-        Also do the master's direct-feedthrough refreshes.
     timed : bool
-        Time each FMU's ``fmi2DoStep`` (slower; for the breakdown).
+        Time each FMI call per FMU (slower; for the split of the time).
 
     Returns
     -------
     dict
         ``loop_s``, ``steps``, ``final`` ({instance.variable: value} of the
-        exchanged outputs) and, if timed, ``do_step_s`` per instance.
+        exchanged outputs) and, if timed, ``calls_s``: instance ->
+        {refresh, set, do_step, get: seconds}.
+
+    Raises
+    ------
+    RuntimeError
+        If ``cosim._loop`` is not built.
     """
     import shutil
 
+    from cosim import stepping
     from cosim.instances import Instance
     from cosim.master import TEMP_PREFIX, load_system
     from cosim.plan import make_plan
-    from cosim.stepping import Runner
 
+    if not stepping.COMPILED_LOOP:
+        raise RuntimeError(stepping.FAST_BUILD_HINT)
     work = Path(tempfile.mkdtemp(prefix=TEMP_PREFIX))
     instances = {}
     try:
@@ -210,27 +178,51 @@ def floor_run(ssp_path, duration, step_size, *, refresh=False, timed=False):
         for name in plan.instances:
             instances[name] = Instance(name, system.fmu_dirs[name], system.models[name])
             instances[name].instantiate()
-        runner = Runner(plan, instances, [])
+        runner = stepping.Runner(plan, instances, [])
         de = system.ssd.default_experiment
         start = de.start_time or 0.0
         runner.initialize(start, start + duration)
-        buf = runner.buf
-        ports = {n: _FloorPort(instances[n], plan.exchanges[n], buf) for n in FLOOR_ORDER}
-        seq = _floor_sequence(plan, ports, refresh)
         n = int(round(duration / step_size))
+        program = runner.loop_program()
         t0 = time.perf_counter()
-        spent = _floor_loop(seq, buf, start, step_size, n,
-                            {p.name: 0.0 for _, p in seq} if timed else None)
+        spent = stepping._loop.floor(*program, start, step_size, n, timed)
         loop = time.perf_counter() - t0
+        buf = runner.buf
         final = {f"{i}.{v}": float(buf[k]) for k, (i, v) in enumerate(plan.slots)}
+        runner.close()
     finally:
         for inst in instances.values():
             inst.close()
         shutil.rmtree(work, ignore_errors=True)
     out = {"loop_s": loop, "steps": n, "final": final}
     if timed:
-        out["do_step_s"] = spent
+        out["calls_s"] = {name: dict(zip(FLOOR_CALLS, row))
+                          for name, row in zip(plan.instances, spent)}
     return out
+
+
+def build_interpreted(ssp, folder, report=None):
+    """The archive `ssp` packaged from FMUs built as without a C compiler.
+
+    The FMUs go to ``folder/fmus`` (built with ``CC=/bin/false`` and an empty
+    kernel cache, so they carry the interpreted kernels only), the archive to
+    ``folder/<name>.ssp``; `ssp` must be one of the rig's scenarios.
+    """
+    from cosim.rig import build, systems
+
+    folder = Path(folder)
+    old_cache, old_cc = build._kernel_cache_dir, os.environ.get("CC")
+    build._kernel_cache_dir = lambda: folder / "no-kernel-cache"
+    os.environ["CC"] = "/bin/false"
+    try:
+        fmus = build.build_all(folder / "fmus", report=None)
+    finally:
+        build._kernel_cache_dir = old_cache
+        if old_cc is None:
+            os.environ.pop("CC", None)
+        else:
+            os.environ["CC"] = old_cc
+    return systems.package(folder / Path(ssp).name, fmus, report=report)
 
 
 # -- workers (each in a fresh subprocess) ------------------------------------------
@@ -271,10 +263,16 @@ def _worker_master(a):
 
 
 def _worker_floor(a):
-    runs = [floor_run(a.ssp, a.duration, a.step, refresh=a.refresh) for _ in range(a.repeats)]
-    timed = floor_run(a.ssp, a.duration, a.step, refresh=a.refresh, timed=True)
+    runs = [floor_run(a.ssp, a.duration, a.step) for _ in range(a.repeats)]
+    timed = floor_run(a.ssp, a.duration, a.step, timed=True)
     return {"loop_s": [r["loop_s"] for r in runs], "final": runs[-1]["final"],
-            "timed_loop_s": timed["loop_s"], "do_step_s": timed["do_step_s"]}
+            "timed_loop_s": timed["loop_s"], "calls_s": timed["calls_s"]}
+
+
+def _worker_interpreted(a):
+    import warnings
+    warnings.simplefilter("ignore")
+    return {"ssp": str(build_interpreted(a.ssp, a.out))}
 
 
 def _worker_fmpy(a):
@@ -338,6 +336,7 @@ def _worker_soak(a):
 
 
 _WORKERS = {"master": _worker_master, "floor": _worker_floor, "fmpy": _worker_fmpy,
+            "interpreted": _worker_interpreted,
             "monolithic": _worker_monolithic, "memory": _worker_memory, "soak": _worker_soak}
 
 
@@ -349,7 +348,6 @@ def _worker_main(argv):
     p.add_argument("--step", type=float, required=True)
     p.add_argument("--repeats", type=int, default=1)
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--refresh", action="store_true")
     a = p.parse_args(argv)
     import warnings
     warnings.simplefilter("ignore")
@@ -358,12 +356,13 @@ def _worker_main(argv):
     return 0
 
 
-def _spawn(kind, ssp, duration, step, repeats, out, *extra, timeout=None):
+def _spawn(kind, ssp, duration, step, repeats, out, *extra, timeout=None, env=None):
     cmd = [sys.executable, "-m", "cosim.rig.bench", "_worker", kind, "--ssp", str(ssp),
            "--duration", repr(duration), "--step", repr(step), "--repeats", str(repeats),
            "--out", str(out), *extra]
     root = str(Path(__file__).resolve().parents[2])
-    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, **(env or {}),
+               PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
     for line in proc.stdout.splitlines():
         if line.startswith(_MARK):
@@ -412,16 +411,27 @@ def run_bench(ssp=DEFAULT_SSP, *, duration=10.0, step=SAMPLE_PERIOD, repeats=3, 
     out.mkdir(parents=True, exist_ok=True)
     say = report or (lambda s: None)
     bench = {"ssp": str(ssp), "duration_s": duration, "step_size_s": step,
-             "repeats": repeats, "steps": int(round(duration / step))}
-    m = _spawn("master", ssp, duration, step, repeats, out)
-    say(f"master: {m}" if "error" in m else f"master wall {_median(m['wall_s']):.3f} s")
-    f = _spawn("floor", ssp, duration, step, repeats, out)
-    fr = _spawn("floor", ssp, duration, step, repeats, out, "--refresh")
-    say("floor done")
+             "repeats": repeats, "steps": int(round(duration / step)),
+             "load_average": {"before": list(os.getloadavg())}}
     mono = _spawn("monolithic", ssp, duration, step, repeats, out)
     say("monolithic done")
-    fp = _spawn("fmpy", ssp, duration, step, repeats, out) if fmpy else {}
-    bench.update(_figures(m, f, fr, mono, fp, duration))
+    archives = {"compiled": {"ssp": str(ssp)},
+                "interpreted": _spawn("interpreted", ssp, duration, step, 1,
+                                      out / "interpreted")}
+    for name, env in CONFIGURATIONS.items():
+        archive = archives[name]
+        if archive.get("error"):
+            bench[name] = {"errors": {"build": archive["error"]}}
+            say(f"{name}: {archive['error']}")
+            continue
+        path = archive["ssp"]
+        m = _spawn("master", path, duration, step, repeats, out / name, env=env)
+        f = _spawn("floor", path, duration, step, repeats, out / name, env=env)
+        fp = _spawn("fmpy", path, duration, step, repeats, out / name, env=env) if fmpy else {}
+        bench[name] = dict(_figures(m, f, mono, fp, duration), ssp=path)
+        say(f"{name}: master wall {bench[name]['master_wall_s']} s, real-time factor "
+            f"{bench[name]['real_time_factor']}")
+    bench["monolithic_loop_s"] = _median(mono.get("loop_s", []))
     if memory:
         m10 = _spawn("memory", ssp, 10.0, step, 1, out)
         m60 = _spawn("memory", ssp, 60.0, step, 1, out)
@@ -432,6 +442,7 @@ def run_bench(ssp=DEFAULT_SSP, *, duration=10.0, step=SAMPLE_PERIOD, repeats=3, 
         say(f"memory: {bench['peak_rss_mb_10s']} MB (10 s), {bench['peak_rss_mb_60s']} MB (60 s)")
     if soak:
         bench["soak"] = _soak_figures(_spawn("soak", ssp, soak_duration, step, 1, out))
+    bench["load_average"]["after"] = list(os.getloadavg())
     bench["goals"] = _goals(bench)
     (out / "bench.json").write_text(json.dumps(bench, indent=2, sort_keys=True) + "\n")
     return bench
@@ -441,16 +452,14 @@ def _diff(a, b):
     return None if a is None or b is None else a - b
 
 
-def _figures(m, f, fr, mono, fp, duration):
+def _figures(m, f, mono, fp, duration):
+    """The figures of one configuration from its workers' outputs."""
     wall, loop = _median(m.get("wall_s", [])), _median(m.get("loop_s", []))
-    floor, floor_r = _median(f.get("loop_s", [])), _median(fr.get("loop_s", []))
+    floor = _median(f.get("loop_s", []))
     mono_loop, fp_wall = _median(mono.get("loop_s", [])), _median(fp.get("wall_s", []))
-    errors = {k: v["error"] for k, v in (("master", m), ("floor", f), ("floor_refresh", fr),
-                                         ("monolithic", mono), ("fmpy", fp)) if v.get("error")}
-    do_step = f.get("do_step_s", {})
-    timed = f.get("timed_loop_s")
+    errors = {k: v["error"] for k, v in (("master", m), ("floor", f), ("monolithic", mono),
+                                         ("fmpy", fp)) if v.get("error")}
     d_floor, n_floor = _max_diff(m.get("final"), f.get("final"))
-    d_floor_r, _ = _max_diff(m.get("final"), fr.get("final"))
     d_fmpy, _ = _max_diff(m.get("final"), fp.get("final"))
     d_mono, _ = _max_diff(m.get("final"), mono.get("final"))
     return {
@@ -458,25 +467,38 @@ def _figures(m, f, fr, mono, fp, duration):
         "master_wall_s": wall, "master_loop_s": loop,
         "real_time_factor": _ratio(duration, wall),
         "real_time_factor_loop": _ratio(duration, loop),
-        "floor_loop_s": floor, "floor_refresh_loop_s": floor_r,
-        "monolithic_loop_s": mono_loop, "fmpy_wall_s": fp_wall,
+        "floor_loop_s": floor, "fmpy_wall_s": fp_wall,
         "vs_fmpy": _ratio(wall, fp_wall), "vs_floor": _ratio(loop, floor),
-        "vs_floor_same_calls": _ratio(loop, floor_r), "vs_monolithic": _ratio(loop, mono_loop),
+        "vs_monolithic": _ratio(loop, mono_loop),
         "peak_rss_mb": m.get("peak_rss_mb"),
-        "time_split_s": {
-            "do_step_per_fmu": do_step,
-            "do_step_total": sum(do_step.values()) if do_step else None,
-            "fmi_set_get_and_loop": (timed - sum(do_step.values())) if do_step else None,
-            "master_bookkeeping": _diff(loop, floor),
-            "python_components_alone": mono_loop,
-        },
+        "time_split_s": _split(wall, loop, floor, f),
         "final_state_max_abs_diff_vs_master": {
-            "floor": d_floor, "floor_refresh": d_floor_r, "fmpy": d_fmpy,
-            "monolithic": d_mono, "compared_values": n_floor},
+            "floor": d_floor, "fmpy": d_fmpy, "monolithic": d_mono,
+            "compared_values": n_floor},
         "fmpy_note": ("fmpy.ssp.simulate_ssp ignores the SSD's ParameterBindings (.ssv and "
                       "inline), starts connected inputs at 0.0 and steps Jacobi: it ran the "
                       "archive with FMU default parameters (no thigh backlash), so its wall "
                       "time is for a cheaper system and its results differ"),
+    }
+
+
+def _split(wall, loop, floor, f):
+    """The master's wall time cut into its parts (s).
+
+    ``fmi_calls`` is the floor's loop; ``fmi_calls_per_fmu`` the seconds of
+    each FMU's calls in the floor's timed run (``fmi_calls_timed_run``: that
+    run's loop, a little slower for the timing); ``master_in_loop`` is what
+    the master adds inside the loop (recording, CSV hand-over, analysers,
+    progress).
+    """
+    per_fmu = f.get("calls_s") or {}
+    return {
+        "setup_and_teardown": _diff(wall, loop),
+        "fmi_calls": floor,
+        "fmi_calls_timed_run": f.get("timed_loop_s"),
+        "fmi_calls_per_fmu": per_fmu,
+        "do_step_total": sum(r["do_step"] for r in per_fmu.values()) if per_fmu else None,
+        "master_in_loop": _diff(loop, floor),
     }
 
 
@@ -496,17 +518,27 @@ def _soak_figures(s):
             "peak_fe_last_fifth": float(pf[-k:].mean()) if len(pf) else None}
 
 
-#: The project's speed and memory targets: (figure in bench.json, comparison, limit, meaning).
+#: The project's speed and memory targets: (figure in bench.json, comparison, limit, meaning);
+#: a dotted figure is one of a configuration.
 GOALS = (
-    ("real_time_factor", ">=", 10.0,
-     "simulated time / master wall time: the master runs the rig at least 10x faster than "
-     "real time"),
-    ("vs_fmpy", "<=", 0.5, "master wall / FMPy simulate_ssp wall: at most half of FMPy's time"),
-    ("vs_floor", "<=", 1.2,
-     "master loop / minimal raw-ctypes loop: at most 20 % overhead over the FMI floor"),
+    ("compiled.real_time_factor", ">=", 10.0,
+     "simulated time / master wall time, compiled FMUs and loop, every output recorded, "
+     "metrics on"),
+    ("interpreted.real_time_factor", ">=", 3.2,
+     "the same with the interpreted kernels and loop (a machine without a C compiler)"),
+    ("compiled.vs_fmpy", "<=", 0.25,
+     "master wall / FMPy simulate_ssp wall on the same archive"),
+    ("compiled.vs_floor", "<=", 1.3,
+     "master loop / the minimal C loop making the same FMI calls without recording"),
     ("memory_growth_mb_10s_to_60s", "<", 5.0,
      "peak RSS of a 60 s run minus a 10 s run, MB: memory stays flat"),
 )
+
+
+def _figure(b, dotted):
+    for key in dotted.split("."):
+        b = b.get(key) if isinstance(b, dict) else None
+    return b
 
 
 def _goals(b):
@@ -518,7 +550,7 @@ def _goals(b):
                "<": lambda v, lim: v < lim}
     rows = []
     for figure, op, limit, meaning in GOALS:
-        value = b.get(figure)
+        value = _figure(b, figure)
         rows.append({"goal": f"{figure} {op} {limit:g}", "meaning": meaning, "value": value,
                      "met": None if value is None else bool(compare[op](value, limit))})
     return rows
@@ -530,8 +562,9 @@ def register(subparsers):
     """Add ``cosim bench`` to an argparse subparsers object."""
     p = subparsers.add_parser(
         "bench", help="measure the master's speed and memory",
-        description="Benchmark the master on an SSP archive against FMPy, a minimal "
-                    "FMI loop (the floor) and the same loop without FMI; write bench.json.",
+        description="Benchmark the master on an SSP archive, compiled and interpreted, against "
+                    "FMPy, a minimal C loop making the same FMI calls (the floor) and the same "
+                    "closed loop without FMI; write bench.json.",
         epilog="examples:\n  cosim bench\n  cosim bench --duration 2 --repeats 1 "
                "--no-memory --output-dir /tmp/bench\n  cosim bench --soak",
         formatter_class=HelpFormatter)
@@ -566,9 +599,10 @@ def _handler(args):
     bench = run_bench(args.ssp, duration=args.duration, step=args.step_size,
                       repeats=args.repeats, output_dir=args.output_dir,
                       memory=not args.no_memory, fmpy=not args.no_fmpy, soak=args.soak)
-    print(json.dumps({k: bench.get(k) for k in ("real_time_factor", "vs_fmpy", "vs_floor",
-                                                "vs_monolithic", "peak_rss_mb", "errors")}))
-    return 1 if bench.get("errors", {}).get("master") else 0
+    print(json.dumps({name: {k: bench[name].get(k) for k in (
+        "real_time_factor", "vs_fmpy", "vs_floor", "vs_monolithic", "errors")}
+        for name in CONFIGURATIONS}))
+    return 1 if any(bench[n].get("errors", {}).get("master") for n in CONFIGURATIONS) else 0
 
 
 if __name__ == "__main__":  # pragma: no cover

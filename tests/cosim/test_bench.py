@@ -5,6 +5,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import zipfile
 
 from cosim.rig.bench import run_bench, stride_stats
 
@@ -28,15 +29,29 @@ def test_bench_smoke(tmp_path):
     b = run_bench(ssp, duration=0.2, repeats=1, output_dir=tmp_path, memory=False,
                   report=None)
     assert json.loads((tmp_path / "bench.json").read_text()) == json.loads(json.dumps(b))
-    assert b["errors"] == {}
     assert b["steps"] == 400
-    for key in ("real_time_factor", "vs_fmpy", "vs_floor", "vs_monolithic", "peak_rss_mb"):
-        assert isinstance(b[key], float) and math.isfinite(b[key]) and b[key] > 0, key
-    diff = b["final_state_max_abs_diff_vs_master"]
-    assert diff["compared_values"] == 21, "every exchanged Real output compared"
-    assert diff["floor_refresh"] == 0.0, "the floor with the master's calls is bit-identical"
-    assert diff["monolithic"] < 1e-6, "the no-FMI loop computes the same closed loop"
-    split = b["time_split_s"]
-    assert set(split["do_step_per_fmu"]) == {"gait", "hip_drive", "thigh_drive", "plant",
-                                             "controller"}
-    assert 0 < split["do_step_total"] and 0 < split["fmi_set_get_and_loop"], "doStep is part of the loop"
+    assert {g["goal"].split()[0] for g in b["goals"]} >= {
+        "compiled.real_time_factor", "interpreted.real_time_factor", "compiled.vs_fmpy",
+        "compiled.vs_floor"}
+    with zipfile.ZipFile(tmp_path / "interpreted" / "rpbc_backlash.ssp") as archive:
+        plant = archive.read("resources/Plant.fmu")
+    (tmp_path / "Plant.fmu").write_bytes(plant)
+    names = zipfile.ZipFile(tmp_path / "Plant.fmu").namelist()
+    assert not any("kernels_compiled" in n for n in names), "built without compiled kernels"
+    for name in ("compiled", "interpreted"):
+        c = b[name]
+        assert c["errors"] == {}, name
+        for key in ("real_time_factor", "vs_fmpy", "vs_floor", "vs_monolithic", "peak_rss_mb"):
+            assert isinstance(c[key], float) and math.isfinite(c[key]) and c[key] > 0, (name, key)
+        diff = c["final_state_max_abs_diff_vs_master"]
+        assert diff["compared_values"] == 21, "every exchanged Real output compared"
+        assert diff["floor"] == 0.0, "the floor makes the master's calls: bit-identical"
+        assert diff["monolithic"] < 1e-6, "the no-FMI loop computes the same closed loop"
+        split = c["time_split_s"]
+        assert set(split["fmi_calls_per_fmu"]) == {"gait", "hip_drive", "thigh_drive", "plant",
+                                                   "controller"}
+        calls = sum(sum(row.values()) for row in split["fmi_calls_per_fmu"].values())
+        assert 0.5 * split["fmi_calls_timed_run"] < calls < split["fmi_calls_timed_run"], \
+            "the timed calls make most of the timed loop"
+        assert 0 < split["do_step_total"] < calls
+        assert split["setup_and_teardown"] > 0
