@@ -15,12 +15,16 @@ with each column ``(fmi_type, cells)``, where cells are a list or
 ``(array typecode, bytes)``; ``("F",)`` asks for a flush, answered by one
 byte ``b"F"`` on its stdout once the file is flushed.  End of input: the
 child closes the file and exits 0; on a failure it prints one line on its
-stderr and exits 1.
+stderr and exits 1.  It ignores SIGINT and SIGTERM: a Ctrl-C in the terminal
+reaches the whole process group, and the rows already handed over must still
+be written while the parent ends the run cleanly; the child stops at the end
+of its input, also when the parent dies.
 """
 
 from __future__ import annotations
 
 import pickle
+import signal
 import struct
 import sys
 from array import array
@@ -101,6 +105,8 @@ def _serve(path):
 
 
 if __name__ == "__main__":
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
         sys.exit(_serve(sys.argv[1]))
     except Exception as e:  # one line for the parent's error

@@ -146,3 +146,14 @@ def test_a_dead_writer_process_is_an_error_naming_the_file(tmp_path):
     with pytest.raises(OSError, match=r"d\.csv: the CSV writer process exited with -9"):
         writer.write_block([0.0], [np.array([1.0])])
     writer.close()
+
+
+def test_the_writer_process_outlives_a_ctrl_c_to_the_process_group(tmp_path):
+    writer = CsvWriter(tmp_path / "i.csv", _COLUMNS[:1])
+    writer.write_block([0.0, 0.5], [np.array([1.0, 2.0])])
+    writer.flush()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        os.kill(writer._child.pid, sig)   # what the terminal sends to every process of the group
+    writer.write_block([1.0], [np.array([3.0])])
+    writer.close()
+    assert writer.path.read_text().splitlines()[1:] == ["0.0,1.0", "0.5,2.0", "1.0,3.0"]
