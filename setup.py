@@ -9,6 +9,7 @@ import sys
 
 from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
+from setuptools.command.build_py import build_py
 
 FAST_BUILD_HINT = ("cosim: the compiled inner loop (cosim._loop) was not built ({}); the master "
                    "runs its interpreted loop. For the fast build install a C compiler and "
@@ -32,6 +33,14 @@ class OptionalBuildExt(build_ext):
             print(FAST_BUILD_HINT.format(_reason(e)), file=sys.stderr)
 
 
+class BuildPy(build_py):
+    """build_py without this file: the package cosim.rig.sources maps to the root folder."""
+
+    def find_package_modules(self, package, package_dir):
+        return [m for m in super().find_package_modules(package, package_dir)
+                if not (package == "cosim.rig.sources" and m[1] == "setup")]
+
+
 def _reason(error):
     return (str(error).strip().splitlines() or [type(error).__name__])[-1]
 
@@ -41,5 +50,5 @@ setup(
         "cosim._loop", ["cosim/_loop.c"], optional=True,
         # the loop must round as the interpreted one: no fused multiply-add
         extra_compile_args=["-O2", "-ffp-contract=off"])],
-    cmdclass={"build_ext": OptionalBuildExt},
+    cmdclass={"build_ext": OptionalBuildExt, "build_py": BuildPy},
 )

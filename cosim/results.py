@@ -40,8 +40,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import csvformat
-from .csvformat import format_value
+from .csvformat import HEADER, format_rows, format_value
+
+#: The writer process's script (:mod:`cosim.csvformat` run by file name).
+_WRITER_SCRIPT = Path(__file__).with_name("csvformat.py")
 
 __all__ = ["CsvWriter", "MemoryStore", "header_name", "format_value",
            "typed_array", "write_summary", "read_csv", "read_columns", "package_versions",
@@ -116,7 +118,7 @@ class CsvWriter:
         if not n:
             return
         if self._child is None:
-            self._file.write(csvformat.format_rows(
+            self._file.write(format_rows(
                 _scalars(times), [(c.type, _scalars(v))
                                   for c, v in zip(self.columns, columns)]))
         else:
@@ -151,7 +153,7 @@ class CsvWriter:
     def _send(self, message):
         body = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
         try:
-            self._child.stdin.write(csvformat.HEADER.pack(len(body)))
+            self._child.stdin.write(HEADER.pack(len(body)))
             self._child.stdin.write(body)
             self._child.stdin.flush()
         except OSError:
@@ -179,7 +181,7 @@ def _start_writer_process(file):
     file.flush()
     try:
         child = subprocess.Popen(
-            [sys.executable, "-I", "-S", csvformat.__file__, str(file.name)],
+            [sys.executable, "-I", "-S", str(_WRITER_SCRIPT), str(file.name)],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     except OSError:
         return None

@@ -70,9 +70,12 @@ def test_every_option_help_says_its_default(command):
 
 
 def test_bench_goals_say_what_they_are():
-    rows = _goals({"real_time_factor": 2.6, "vs_fmpy": 0.6, "vs_floor": 1.19})
-    assert [r["goal"] for r in rows] == ["real_time_factor >= 10", "vs_fmpy <= 0.5",
-                                         "vs_floor <= 1.2", "memory_growth_mb_10s_to_60s < 5"]
-    assert [r["met"] for r in rows] == [False, False, True, None], "null: not measured"
+    rows = _goals({"compiled": {"real_time_factor": 10.5, "vs_fmpy": 0.3, "vs_floor": 1.19},
+                   "interpreted": {"real_time_factor": 2.6}})
+    assert [r["goal"] for r in rows] == [
+        "compiled.real_time_factor >= 10", "interpreted.real_time_factor >= 3.2",
+        "compiled.vs_fmpy <= 0.25", "compiled.vs_floor <= 1.3",
+        "memory_growth_mb_10s_to_60s < 5"]
+    assert [r["met"] for r in rows] == [True, False, False, True, None], "null: not measured"
     assert all(r["meaning"] for r in rows) and len(rows) == len(GOALS)
-    assert rows[0]["value"] == 2.6
+    assert rows[0]["value"] == 10.5 and rows[1]["value"] == 2.6
