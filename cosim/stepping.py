@@ -59,11 +59,11 @@ from .errors import StepError
 from .loops import LoopSolver
 
 try:
-    from . import _loop
+    from ._loop import floor as _c_floor, run as _c_run
 except ImportError:  # built without a C compiler: the interpreted loop runs
-    _loop = None
+    _c_floor = _c_run = None
 
-__all__ = ["Runner", "MAX_HALVINGS", "CHUNK_ROWS", "COMPILED_LOOP"]
+__all__ = ["Runner", "MAX_HALVINGS", "CHUNK_ROWS", "COMPILED_LOOP", "floor_loop"]
 
 #: Retries of a discarded step by halving (2**MAX_HALVINGS sub-steps at most).
 MAX_HALVINGS = 4
@@ -71,7 +71,7 @@ _memmove = ctypes.memmove
 #: Rows of the recording block handed to the writer at once.
 CHUNK_ROWS = 1024
 #: True when the compiled inner loop (``cosim._loop``, built by setup.py) loaded.
-COMPILED_LOOP = _loop is not None
+COMPILED_LOOP = _c_run is not None
 _log = logging.getLogger("cosim")
 #: Said once per process when the extension is missing.
 FAST_BUILD_HINT = ("the compiled inner loop (cosim._loop) is not built, the master runs its "
@@ -453,6 +453,23 @@ def _read_failure(inst, function):
     return fail
 
 
+def floor_loop(runner, start, h, n_steps, timed=False):
+    """The bench's floor: `runner`'s FMI calls for `n_steps` steps in C, nothing else.
+
+    No recording, feeds or progress (``cosim._loop.floor``); call after
+    ``runner.initialize``.  ``timed``: return, per instance of
+    ``plan.instances``, the seconds spent in its [refresh, set, doStep, get].
+
+    Raises
+    ------
+    RuntimeError
+        If the compiled loop is not built.
+    """
+    if not COMPILED_LOOP:
+        raise RuntimeError(FAST_BUILD_HINT)
+    return _c_floor(*runner.loop_program(), start, h, n_steps, timed)
+
+
 class Runner:
     """Runs a plan on instantiated FMUs.
 
@@ -650,7 +667,7 @@ class Runner:
             for read, callback in feeds:
                 callback(start, read(start))
             if self.uses_compiled_loop():
-                _loop.run(self, *self.loop_program(), MAX_HALVINGS, rec.spec(every), rec,
+                _c_run(self, *self.loop_program(), MAX_HALVINGS, rec.spec(every), rec,
                           tuple(r.feed_spec(cb) for r, cb in self._feed_recorders),
                           start, h, n_steps, progress, pace)
                 return
@@ -673,17 +690,17 @@ class Runner:
         """True if :meth:`run` steps in C: the extension is built, not switched
         off, and the plan needs nothing the compiled loop leaves to Python
         (algebraic loops, non-Real exchange, recorded Strings)."""
-        possible = (_loop is not None and not self.solvers and not self.recorder.strings
+        possible = (COMPILED_LOOP and not self.solvers and not self.recorder.strings
                     and not any(p.other_in or p.other_out for p in self.ports.values()))
         wanted = self.compiled
         if wanted is None:
             wanted = os.environ.get("COSIM_LOOP", "").lower() != "interpreted"
-        if wanted and _loop is None and not _hinted:
+        if wanted and not COMPILED_LOOP and not _hinted:
             _hinted.append(True)
             _log.warning(FAST_BUILD_HINT)
         if self.compiled and not possible:
             raise ValueError("the compiled loop is not built or cannot run this plan"
-                             if _loop is None or not self.ports else
+                             if not COMPILED_LOOP else
                              "the compiled loop cannot run this plan (algebraic loops, "
                              "non-Real exchange or recorded Strings)")
         return bool(wanted and possible)

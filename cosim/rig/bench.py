@@ -168,8 +168,6 @@ def floor_run(ssp_path, duration, step_size, *, timed=False):
     from cosim.master import TEMP_PREFIX, load_system
     from cosim.plan import make_plan
 
-    if not stepping.COMPILED_LOOP:
-        raise RuntimeError(stepping.FAST_BUILD_HINT)
     work = Path(tempfile.mkdtemp(prefix=TEMP_PREFIX))
     instances = {}
     try:
@@ -183,9 +181,8 @@ def floor_run(ssp_path, duration, step_size, *, timed=False):
         start = de.start_time or 0.0
         runner.initialize(start, start + duration)
         n = int(round(duration / step_size))
-        program = runner.loop_program()
         t0 = time.perf_counter()
-        spent = stepping._loop.floor(*program, start, step_size, n, timed)
+        spent = stepping.floor_loop(runner, start, step_size, n, timed)
         loop = time.perf_counter() - t0
         buf = runner.buf
         final = {f"{i}.{v}": float(buf[k]) for k, (i, v) in enumerate(plan.slots)}
