@@ -12,6 +12,16 @@ and ``fmi2GetReal`` writes straight into it; inputs are gathered with
 to ``fmi2SetReal``.  fmpy's raw ctypes functions are called directly, so a
 step makes no dict lookups and creates no objects beyond what ctypes does.
 
+Two implementations of :meth:`Runner.run`'s steps make the same calls with
+the same arithmetic: the compiled loop, ``cosim/_loop.c`` (a C extension
+that setup.py builds where a C compiler works; it calls the FMI functions
+through the addresses fmpy resolved and writes into the same numpy buffers),
+and the interpreted loop below, the fallback and the reference, which the
+tests hold to identical bytes.  The compiled loop runs unless
+``COSIM_LOOP=interpreted`` is set, the extension is missing (one warning per
+process says how to get it) or the plan needs what it leaves to Python:
+algebraic loops, non-Real exchange, recorded Strings.
+
 A direct-feedthrough refresh (see :mod:`cosim.plan`) is skipped when its
 instance's outputs were read after its last ``fmi2SetReal``/``fmi2DoStep``
 and the inputs it would be given are bit for bit the ones it has (the usual
