@@ -157,3 +157,33 @@ def test_the_writer_process_outlives_a_ctrl_c_to_the_process_group(tmp_path):
     writer.write_block([1.0], [np.array([3.0])])
     writer.close()
     assert writer.path.read_text().splitlines()[1:] == ["0.0,1.0", "0.5,2.0", "1.0,3.0"]
+
+
+def _runner_of(path, monkeypatch, **kw):
+    seen = []
+    original = stepping.Runner.uses_compiled_loop
+
+    def spy(runner):
+        seen.append(runner)
+        return original(runner)
+
+    monkeypatch.setattr(stepping.Runner, "uses_compiled_loop", spy)
+    assert simulate(path, stop_time=0.01, **kw).success
+    return seen[0]
+
+
+def test_reads_per_step_only_what_recording_and_analysers_need(monkeypatch):
+    """Every output recorded: the three Booleans are the only reads beyond the
+    exchange's one fmi2GetReal per instance; Reals recorded or fed are read in that
+    call.  Only exchanged Reals recorded: no extra read at all."""
+    from cosim.rig.artefacts import ensure_built
+    ssp = ensure_built(ROOT / "ssp" / "rpbc_backlash.ssp", report=None)
+    every = _runner_of(ssp, monkeypatch)
+    extra = [(group[6].name, group[7], group[3]) for group in every.recorder.groups]
+    assert sorted(extra) == [("hip_drive", "fmi2GetBoolean", 1), ("plant", "fmi2GetBoolean", 1),
+                             ("thigh_drive", "fmi2GetBoolean", 1)]
+    (metrics, _), = every._feed_recorders
+    assert metrics.n == 11 and metrics.n_buf == metrics.n and not metrics.groups
+    few = _runner_of(ssp, monkeypatch, record=["plant.q1", "controller.u1"],
+                     default_analysers=False)
+    assert few.recorder.groups == [] and few.recorder.n_buf == 2 and few.feeds == []
