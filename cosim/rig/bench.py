@@ -51,6 +51,11 @@ loop, ``vs_monolithic`` = master loop / monolithic loop, and
 FMI calls (the floor, per FMU and call) and the master's own work in the loop
 (recording, CSV hand-over, analysers, progress: master loop - floor).
 
+``cpu_s`` gives the processor times of the master's process (not of its CSV
+writer process) and of the floor, with the real-time factor and vs_floor
+they imply: on a loaded machine wall times stretch with the load, processor
+times much less.
+
 ``goals`` in ``bench.json`` lists the project's targets (``GOALS``): each with
 what it means, the measured value and ``met`` (true, false, or null when not
 measured).  Figures are wall-clock times: on a shared machine they depend on
@@ -181,9 +186,9 @@ def floor_run(ssp_path, duration, step_size, *, timed=False):
         start = de.start_time or 0.0
         runner.initialize(start, start + duration)
         n = int(round(duration / step_size))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         spent = stepping.floor_loop(runner, start, step_size, n, timed)
-        loop = time.perf_counter() - t0
+        loop, loop_cpu = time.perf_counter() - t0, time.process_time() - c0
         buf = runner.buf
         final = {f"{i}.{v}": float(buf[k]) for k, (i, v) in enumerate(plan.slots)}
         runner.close()
@@ -191,7 +196,7 @@ def floor_run(ssp_path, duration, step_size, *, timed=False):
         for inst in instances.values():
             inst.close()
         shutil.rmtree(work, ignore_errors=True)
-    out = {"loop_s": loop, "steps": n, "final": final}
+    out = {"loop_s": loop, "loop_cpu_s": loop_cpu, "steps": n, "final": final}
     if timed:
         out["calls_s"] = {name: dict(zip(FLOOR_CALLS, row))
                           for name, row in zip(plan.instances, spent)}
@@ -231,17 +236,19 @@ def _master_once(ssp, duration, step, out_dir):
 
     def progress(k, total):
         if k == 1 or k == total:
-            marks.append(time.perf_counter())
+            marks.append((time.perf_counter(), time.process_time()))
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = simulate(ssp, stop_time=duration, step_size=step, output_dir=out_dir,
                    progress=progress)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if not res.success:
         raise RuntimeError(f"master run failed: {res.message}")
     steps = res.summary["steps"]
-    loop = (marks[-1] - marks[0]) * steps / max(steps - 1, 1)
-    return {"wall_s": wall, "loop_s": loop, "csv": str(res.csv_path)}
+    scale = steps / max(steps - 1, 1)
+    return {"wall_s": wall, "loop_s": (marks[-1][0] - marks[0][0]) * scale,
+            "cpu_s": cpu, "loop_cpu_s": (marks[-1][1] - marks[0][1]) * scale,
+            "csv": str(res.csv_path)}
 
 
 def _final_values(csv_path):
@@ -255,15 +262,16 @@ def _worker_master(a):
     runs = [_master_once(a.ssp, a.duration, a.step, Path(a.out) / f"master{i}")
             for i in range(a.repeats)]
     final, _ = _final_values(runs[-1]["csv"])
-    return {"wall_s": [r["wall_s"] for r in runs], "loop_s": [r["loop_s"] for r in runs],
-            "final": final, "peak_rss_mb": peak_rss_mb()}
+    return {key: [r[key] for r in runs] for key in ("wall_s", "loop_s", "cpu_s", "loop_cpu_s")} | {
+        "final": final, "peak_rss_mb": peak_rss_mb()}
 
 
 def _worker_floor(a):
     runs = [floor_run(a.ssp, a.duration, a.step) for _ in range(a.repeats)]
     timed = floor_run(a.ssp, a.duration, a.step, timed=True)
-    return {"loop_s": [r["loop_s"] for r in runs], "final": runs[-1]["final"],
-            "timed_loop_s": timed["loop_s"], "calls_s": timed["calls_s"]}
+    return {"loop_s": [r["loop_s"] for r in runs], "loop_cpu_s": [r["loop_cpu_s"] for r in runs],
+            "final": runs[-1]["final"], "timed_loop_s": timed["loop_s"],
+            "calls_s": timed["calls_s"]}
 
 
 def _worker_interpreted(a):
@@ -468,6 +476,7 @@ def _figures(m, f, mono, fp, duration):
         "vs_fmpy": _ratio(wall, fp_wall), "vs_floor": _ratio(loop, floor),
         "vs_monolithic": _ratio(loop, mono_loop),
         "peak_rss_mb": m.get("peak_rss_mb"),
+        "cpu_s": _cpu_figures(m, f, duration),
         "time_split_s": _split(wall, loop, floor, f),
         "final_state_max_abs_diff_vs_master": {
             "floor": d_floor, "fmpy": d_fmpy, "monolithic": d_mono,
@@ -477,6 +486,15 @@ def _figures(m, f, mono, fp, duration):
                       "archive with FMU default parameters (no thigh backlash), so its wall "
                       "time is for a cheaper system and its results differ"),
     }
+
+
+def _cpu_figures(m, f, duration):
+    """Processor time of the master's process (its writer process excluded) and of
+    the floor: on a loaded machine wall times stretch, these much less."""
+    cpu, loop = _median(m.get("cpu_s", [])), _median(m.get("loop_cpu_s", []))
+    floor = _median(f.get("loop_cpu_s", []))
+    return {"master": cpu, "master_loop": loop, "floor_loop": floor,
+            "real_time_factor": _ratio(duration, cpu), "vs_floor": _ratio(loop, floor)}
 
 
 def _split(wall, loop, floor, f):
