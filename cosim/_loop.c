@@ -495,11 +495,12 @@ static int capture(Recorder *r, double t)
     }
     r->row = row + 1;
     if (r->row == r->rows) {
+        /* handed over even if the writer fails: the caller's flush must not repeat it */
         PyObject *x = PyObject_CallFunction(r->flush, "n", r->row);
+        r->row = 0;
         if (x == NULL)
             return -1;
         Py_DECREF(x);
-        r->row = 0;
     }
     return 0;
 }

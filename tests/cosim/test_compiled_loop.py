@@ -187,3 +187,45 @@ def test_reads_per_step_only_what_recording_and_analysers_need(monkeypatch):
     few = _runner_of(ssp, monkeypatch, record=["plant.q1", "controller.u1"],
                      default_analysers=False)
     assert few.recorder.groups == [] and few.recorder.n_buf == 2 and few.feeds == []
+
+
+class _FailingSink:
+    """A writer whose second block fails, as a full disk would."""
+
+    def __init__(self):
+        self.blocks = []
+
+    def write_block(self, times, columns):
+        self.blocks.append(np.array(times))
+        if len(self.blocks) == 2:
+            raise OSError("disk full")
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "interpreted"])
+def test_a_failing_writer_stops_the_run_and_no_block_is_handed_over_twice(fmus, tmp_path,
+                                                                           monkeypatch, compiled):
+    from cosim.instances import Instance
+    from cosim.master import load_system
+    from cosim.plan import make_plan, select_columns
+
+    monkeypatch.setattr(stepping._Recorder.__init__, "__defaults__", (3,))  # blocks of 3 rows
+    (tmp_path / "work").mkdir()
+    system = load_system(_timing_system(tmp_path, fmus), tmp_path / "work")
+    plan = make_plan(system.ssd, system.interfaces)
+    instances = {n: Instance(n, system.fmu_dirs[n], system.models[n]) for n in plan.instances}
+    try:
+        for inst in instances.values():
+            inst.instantiate()
+        runner = stepping.Runner(plan, instances, select_columns(system.interfaces, None),
+                                 compiled=compiled)
+        runner.initialize(0.0, 2.0)
+        sink = _FailingSink()
+        with pytest.raises(OSError, match="disk full"):
+            runner.run(0.0, 0.25, 8, sink)
+        assert runner.uses_compiled_loop() is compiled
+    finally:
+        runner.close()
+        for inst in instances.values():
+            inst.close()
+    assert [b.tolist() for b in sink.blocks] == [[0.0, 0.25, 0.5], [0.75, 1.0, 1.25]]
+    assert runner.steps == 5
