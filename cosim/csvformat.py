@@ -9,7 +9,9 @@ The one implementation of the CSV cells (format described in
 process (``python -I -S csvformat.py CSV``): formatting costs about 16 us per
 step of the rig, so it runs beside the stepping loop instead of inside it.
 The child needs the standard library only (no numpy, nothing of ``cosim``),
-so it starts in milliseconds.  Protocol on its stdin: messages of an 8-byte
+so it starts in milliseconds.  It says ``b"R"`` on its stdout once the file
+is open (before that, a parent may still fall back to formatting itself, as
+it does where ``sys.executable`` cannot run this script).  Protocol on its stdin: messages of an 8-byte
 little-endian length and a pickle; a block is ``("B", times, columns)``
 with each column ``(fmi_type, cells)``, where cells are a list or
 ``(array typecode, bytes)``; ``("F",)`` asks for a flush, answered by one
@@ -86,6 +88,8 @@ def _serve(path):
     """The child: append the blocks it is sent to the CSV at `path`."""
     source, answer = sys.stdin.buffer, sys.stdout.buffer
     with open(path, "a", newline="\n", encoding="utf-8") as out:
+        answer.write(b"R")   # ready: the parent may hand over rows
+        answer.flush()
         while True:
             head = _read_exactly(source, HEADER.size)
             if head is None:

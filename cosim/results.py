@@ -93,6 +93,7 @@ class CsvWriter:
                              for c in self.columns]
         self._file.write(",".join(head) + "\n")
         self._child = _start_writer_process(self._file) if background else None
+        self._ready = False
 
     @property
     def background(self):
@@ -117,6 +118,8 @@ class CsvWriter:
         n = len(times)
         if not n:
             return
+        if self._child is not None and not self._ready:
+            self._confirm()
         if self._child is None:
             self._file.write(format_rows(
                 _scalars(times), [(c.type, _scalars(v))
@@ -128,6 +131,8 @@ class CsvWriter:
 
     def flush(self):
         """Flush the file (the writer process has written every row sent when this returns)."""
+        if self._child is not None and not self._ready:
+            self._confirm()
         if self._child is None:
             self._file.flush()
             return
@@ -137,6 +142,8 @@ class CsvWriter:
 
     def close(self):
         """Close the file (twice is fine); OSError if the writer process failed."""
+        if self._child is not None and not self._ready:
+            self._confirm()
         if self._child is not None:
             child, self._child = self._child, None
             try:
@@ -149,6 +156,18 @@ class CsvWriter:
             child.stderr.close()
         if not self._file.closed:
             self._file.close()
+
+    def _confirm(self):
+        """Wait for the writer process's ready signal; without it, format here."""
+        if self._child.stdout.read(1) == b"R":
+            self._ready = True
+            return
+        child, self._child = self._child, None
+        child.kill()
+        child.wait()
+        for stream in (child.stdin, child.stdout, child.stderr):
+            stream.close()
+        self._file = open(self.path, "a", newline="\n", encoding="utf-8")
 
     def _send(self, message):
         body = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)

@@ -141,6 +141,7 @@ def test_writer_flush_puts_the_rows_on_disk(tmp_path):
 
 def test_a_dead_writer_process_is_an_error_naming_the_file(tmp_path):
     writer = CsvWriter(tmp_path / "d.csv", _COLUMNS[:1])
+    writer.flush()   # the writer process runs
     os.kill(writer._child.pid, signal.SIGKILL)
     writer._child.wait()
     with pytest.raises(OSError, match=r"d\.csv: the CSV writer process exited with -9"):
@@ -229,3 +230,17 @@ def test_a_failing_writer_stops_the_run_and_no_block_is_handed_over_twice(fmus, 
             inst.close()
     assert [b.tolist() for b in sink.blocks] == [[0.0, 0.25, 0.5], [0.75, 1.0, 1.25]]
     assert runner.steps == 5
+
+
+def test_where_the_writer_process_cannot_run_the_writer_formats_itself(tmp_path, monkeypatch):
+    import cosim.results as results
+    monkeypatch.setattr(results, "_WRITER_SCRIPT", tmp_path / "missing.py")
+    files = []
+    for background in (True, False):
+        writer = CsvWriter(tmp_path / f"{background}.csv", _COLUMNS, background=background)
+        for times, cols in _blocks():
+            writer.write_block(times, cols)
+        assert writer.background is False, "fell back before the first block"
+        writer.close()
+        files.append(writer.path.read_bytes())
+    assert files[0] == files[1]
