@@ -412,9 +412,13 @@ error:
 
 /* -- recording and feeds ------------------------------------------------------ */
 
+/* The row counter is the recorder object's attribute ``row``, read and written at
+ * each capture: Python may flush the block between two steps (the master's
+ * progress callback puts the rows on disk every second). */
 typedef struct {
+    PyObject *obj;                /* the stepping._Recorder */
     double *times;
-    Py_ssize_t rows, row, every;
+    Py_ssize_t rows, every;
     const double *src;            /* the exchange buffer (recorded Reals read from it) */
     const Py_ssize_t *buf_src;    /* their slots */
     Py_ssize_t n_buf;
@@ -422,7 +426,7 @@ typedef struct {
     Py_ssize_t rstride;           /* bytes per row */
     Group *groups;
     Py_ssize_t n_groups;
-    PyObject *flush;              /* flush(n_rows): hand the block to the writer */
+    PyObject *flush;              /* flush(): hand the block to the writer */
 } Recorder;
 
 typedef struct {
@@ -436,7 +440,7 @@ static int parse_recorder(PyObject *spec, Recorder *r)
     PyObject *times, *buf_src, *rblock, *groups, *src;
     Py_ssize_t k;
     memset(r, 0, sizeof(*r));
-    if (!PyArg_ParseTuple(spec, "OnnnOOnOnOO", &times, &r->rows, &r->row, &r->every, &src,
+    if (!PyArg_ParseTuple(spec, "OOnnOOnOnOO", &r->obj, &times, &r->rows, &r->every, &src,
                           &buf_src, &r->n_buf, &rblock, &r->rstride, &groups, &r->flush))
         return -1;
     r->times = addr_of(times);
@@ -474,10 +478,32 @@ static int parse_recorder(PyObject *spec, Recorder *r)
     return 0;
 }
 
+static int set_row(Recorder *r, Py_ssize_t row)
+{
+    PyObject *v = PyLong_FromSsize_t(row);
+    int res;
+    if (v == NULL)
+        return -1;
+    res = PyObject_SetAttr(r->obj, s_row, v);
+    Py_DECREF(v);
+    return res;
+}
+
 static int capture(Recorder *r, double t)
 {
-    Py_ssize_t k, row = r->row;
-    double *dst = (double *)((char *)r->rblock + row * r->rstride);
+    Py_ssize_t k, row;
+    double *dst;
+    PyObject *v = PyObject_GetAttr(r->obj, s_row);
+    if (v == NULL)
+        return -1;
+    row = PyLong_AsSsize_t(v);
+    Py_DECREF(v);
+    if (row < 0 || row >= r->rows) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "recorder row out of range");
+        return -1;
+    }
+    dst = (double *)((char *)r->rblock + row * r->rstride);
     r->times[row] = t;
     for (k = 0; k < r->n_buf; k++)
         dst[k] = r->src[r->buf_src[k]];
@@ -493,11 +519,11 @@ static int capture(Recorder *r, double t)
             return -1;
         }
     }
-    r->row = row + 1;
-    if (r->row == r->rows) {
-        /* handed over even if the writer fails: the caller's flush must not repeat it */
-        PyObject *x = PyObject_CallFunction(r->flush, "n", r->row);
-        r->row = 0;
+    if (set_row(r, row + 1) < 0)
+        return -1;
+    if (row + 1 == r->rows) {
+        /* recorder.flush() sets row to 0 before it hands the block over */
+        PyObject *x = PyObject_CallNoArgs(r->flush);
         if (x == NULL)
             return -1;
         Py_DECREF(x);
@@ -599,16 +625,15 @@ static PyObject *call2(PyObject *fn, Py_ssize_t k, Py_ssize_t n)
 }
 
 PyDoc_STRVAR(run_doc,
-"run(runner, ports, ops, buf, delays, max_halvings, recorder, feeds, start, h, n_steps,\n"
-"    progress, pace) -> None\n\n"
+"run(runner, ports, ops, buf, delays, max_halvings, recorder_spec, feeds, start, h,\n"
+"    n_steps, progress, pace) -> None\n\n"
 "Step n_steps times from start (t = start + n * h), as cosim.stepping.Runner.run's\n"
 "interpreted loop does after its initial row and feeds; sets runner.steps and\n"
-"runner.time after each step and recorder.row on every exit.");
+"runner.time after each step and recorder.row at each recorded row.");
 
 static PyObject *loop_run(PyObject *self, PyObject *args)
 {
-    PyObject *runner, *ports, *ops, *buf, *delays, *rec_spec, *rec_obj, *feeds_spec, *progress,
-        *pace;
+    PyObject *runner, *ports, *ops, *buf, *delays, *rec_spec, *feeds_spec, *progress, *pace;
     int max_halvings;
     double start, h;
     Py_ssize_t n_steps, n, n_feeds = 0, j;
@@ -617,8 +642,8 @@ static PyObject *loop_run(PyObject *self, PyObject *args)
     Feed *feeds = NULL;
     int failed = 0;
     (void)self;
-    if (!PyArg_ParseTuple(args, "OOOOOiOOOddnOO", &runner, &ports, &ops, &buf, &delays,
-                          &max_halvings, &rec_spec, &rec_obj, &feeds_spec, &start, &h, &n_steps,
+    if (!PyArg_ParseTuple(args, "OOOOOiOOddnOO", &runner, &ports, &ops, &buf, &delays,
+                          &max_halvings, &rec_spec, &feeds_spec, &start, &h, &n_steps,
                           &progress, &pace))
         return NULL;
     if (parse_program(ports, ops, buf, delays, max_halvings, &g) < 0)
@@ -671,16 +696,6 @@ static PyObject *loop_run(PyObject *self, PyObject *args)
         }
     }
 done:
-    {
-        /* keep the rows recorded so far for the caller's flush, on every path */
-        PyObject *exc_type, *exc, *tb, *row = PyLong_FromSsize_t(rec.row);
-        PyErr_Fetch(&exc_type, &exc, &tb);
-        if (row == NULL || PyObject_SetAttr(rec_obj, s_row, row) < 0)
-            failed = 1;
-        Py_XDECREF(row);
-        if (exc_type != NULL)
-            PyErr_Restore(exc_type, exc, tb);
-    }
     PyMem_Free(feeds);
     PyMem_Free(rec.groups);
     free_program(&g);

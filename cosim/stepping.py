@@ -395,9 +395,9 @@ class _Recorder:
         groups = tuple((_address(raw), c or 0, ctypes.addressof(vrs), n, addr, stride,
                         _read_failure(inst, fn_name))
                        for raw, c, vrs, n, addr, stride, inst, fn_name in self.groups)
-        return (self.times.ctypes.data, self.rows, self.row, every, self.buf.ctypes.data,
+        return (self, self.times.ctypes.data, self.rows, every, self.buf.ctypes.data,
                 self.buf_src.ctypes.data, self.n_buf, self.rblock.ctypes.data,
-                self.rblock.strides[0], groups, self._flush_rows)
+                self.rblock.strides[0], groups, self.flush)
 
     def feed_spec(self, callback):
         """A feed of these columns to ``callback(t, values)`` for the compiled loop:
@@ -407,10 +407,6 @@ class _Recorder:
             return (self.buf_src.ctypes.data, self.n, callback)
         read = self.read
         return (None, 0, lambda t: callback(t, read(t)))
-
-    def _flush_rows(self, n):
-        self.row = n
-        self.flush()
 
     def capture(self, t):
         """Record the current values as the next row at time `t`."""
@@ -677,9 +673,9 @@ class Runner:
             for read, callback in feeds:
                 callback(start, read(start))
             if self.uses_compiled_loop():
-                _c_run(self, *self.loop_program(), MAX_HALVINGS, rec.spec(every), rec,
-                          tuple(r.feed_spec(cb) for r, cb in self._feed_recorders),
-                          start, h, n_steps, progress, pace)
+                _c_run(self, *self.loop_program(), MAX_HALVINGS, rec.spec(every),
+                       tuple(r.feed_spec(cb) for r, cb in self._feed_recorders),
+                       start, h, n_steps, progress, pace)
                 return
             for n in range(n_steps):
                 step(start + n * h, h)

@@ -244,3 +244,43 @@ def test_where_the_writer_process_cannot_run_the_writer_formats_itself(tmp_path,
         writer.close()
         files.append(writer.path.read_bytes())
     assert files[0] == files[1]
+
+
+class _Sink:
+    def __init__(self):
+        self.times = []
+
+    def write_block(self, times, columns):
+        self.times.extend(np.array(times).tolist())
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "interpreted"])
+def test_rows_flushed_between_steps_are_neither_lost_nor_repeated(fmus, tmp_path, compiled):
+    """The master's progress callback may put the rows on disk between two steps."""
+    from cosim.instances import Instance
+    from cosim.master import load_system
+    from cosim.plan import make_plan, select_columns
+
+    (tmp_path / "work").mkdir()
+    system = load_system(_timing_system(tmp_path, fmus), tmp_path / "work")
+    plan = make_plan(system.ssd, system.interfaces)
+    instances = {n: Instance(n, system.fmu_dirs[n], system.models[n]) for n in plan.instances}
+    try:
+        for inst in instances.values():
+            inst.instantiate()
+        runner = stepping.Runner(plan, instances, select_columns(system.interfaces, None),
+                                 compiled=compiled)
+        runner.initialize(0.0, 2.0)
+        sink = _Sink()
+
+        def progress(k, n):
+            if k % 3 == 0:
+                runner.recorder.flush()
+
+        runner.run(0.0, 0.25, 8, sink, progress=progress)
+        assert runner.uses_compiled_loop() is compiled
+    finally:
+        runner.close()
+        for inst in instances.values():
+            inst.close()
+    assert sink.times == [0.25 * k for k in range(9)]
