@@ -464,7 +464,7 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None,
         feeds = [_Feed(a, view, everything) for a in chosen]
         run = _Run(path, loaded, plan, columns, out_dir, stem,
                    (start, stop, h, n_steps, every), feeds,
-                   allow_non_finite, timeout)
+                   allow_non_finite, timeout, call_timeout)
         emergency.run = run
         return run.execute(progress, real_time)
     finally:
@@ -654,8 +654,12 @@ class _Run:
     """
 
     def __init__(self, ssp_path, system, plan, columns, out_dir, stem,
-                 experiment, feeds, allow_non_finite=False, timeout=None):
+                 experiment, feeds, allow_non_finite=False, timeout=None,
+                 call_timeout=None):
         self.ssp_path, self.system, self.plan = ssp_path, system, plan
+        # The watchdog names a hanging call from the run thread's Python stack,
+        # which the compiled loop does not have: with a call limit, the Python loop.
+        self.compiled = False if call_timeout else None
         self.columns, self.out_dir, self.stem = columns, out_dir, stem
         self.start, self.stop, self.h, self.n_steps, self.every = experiment
         self.feeds = feeds
@@ -687,7 +691,8 @@ class _Run:
             self._raise_if_pending()
             self._instantiate()
             self.runner = Runner(self.plan, self.instances, self.columns,
-                                 [(f.columns, f.update) for f in self.feeds])
+                                 [(f.columns, f.update) for f in self.feeds],
+                                 compiled=self.compiled)
             self.runner.initialize(self.start, self.stop)
             self._check_exchange(self.start)
             for feed in self.feeds:

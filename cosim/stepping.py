@@ -12,6 +12,16 @@ and ``fmi2GetReal`` writes straight into it; inputs are gathered with
 to ``fmi2SetReal``.  fmpy's raw ctypes functions are called directly, so a
 step makes no dict lookups and creates no objects beyond what ctypes does.
 
+Two implementations of :meth:`Runner.run`'s steps make the same calls with
+the same arithmetic: the compiled loop, ``cosim/_loop.c`` (a C extension
+that setup.py builds where a C compiler works; it calls the FMI functions
+through the addresses fmpy resolved and writes into the same numpy buffers),
+and the interpreted loop below, the fallback and the reference, which the
+tests hold to identical bytes.  The compiled loop runs unless
+``COSIM_LOOP=interpreted`` is set, the extension is missing (one warning per
+process says how to get it) or the plan needs what it leaves to Python:
+algebraic loops, non-Real exchange, recorded Strings.
+
 A direct-feedthrough refresh (see :mod:`cosim.plan`) is skipped when its
 instance's outputs were read after its last ``fmi2SetReal``/``fmi2DoStep``
 and the inputs it would be given are bit for bit the ones it has (the usual
@@ -48,6 +58,8 @@ keeps the rows recorded so far.
 from __future__ import annotations
 
 import ctypes
+import logging
+import os
 from ctypes import POINTER, byref, c_double, c_int, c_uint
 
 import numpy as np
@@ -56,13 +68,33 @@ from fmpy.fmi2 import fmi2FMUstate
 from .errors import StepError
 from .loops import LoopSolver
 
-__all__ = ["Runner", "MAX_HALVINGS", "CHUNK_ROWS"]
+try:
+    from ._loop import floor as _c_floor, run as _c_run
+except ImportError:  # built without a C compiler: the interpreted loop runs
+    _c_floor = _c_run = None
+
+__all__ = ["Runner", "MAX_HALVINGS", "CHUNK_ROWS", "COMPILED_LOOP", "floor_loop"]
 
 #: Retries of a discarded step by halving (2**MAX_HALVINGS sub-steps at most).
 MAX_HALVINGS = 4
 _memmove = ctypes.memmove
 #: Rows of the recording block handed to the writer at once.
 CHUNK_ROWS = 1024
+#: True when the compiled inner loop (``cosim._loop``, built by setup.py) loaded.
+COMPILED_LOOP = _c_run is not None
+_log = logging.getLogger("cosim")
+#: Said once per process when the extension is missing.
+FAST_BUILD_HINT = ("the compiled inner loop (cosim._loop) is not built, the master runs its "
+                   "interpreted loop; for the fast build install a C compiler and Python's "
+                   "headers, then reinstall (pip install -e .)")
+_hinted = []
+#: Opcodes of the compiled loop's step program (see cosim/_loop.c).
+_OP_REFRESH, _OP_SET, _OP_STEP, _OP_GET = range(4)
+
+
+def _address(function):
+    """The C address of a ctypes function."""
+    return ctypes.cast(function, ctypes.c_void_p).value
 
 
 class _Port:
@@ -117,6 +149,21 @@ class _Port:
         gen = (inst.md.generationTool or "").lower()
         # pythonfmu 0.7.0 reports fmi2Terminated after every discard
         self.trust_terminated = "pythonfmu" not in gen
+
+    def spec(self):
+        """This port for the compiled loop: addresses and the Python objects it calls back."""
+        f = self.inst.fmu._functions
+        state = (_address(f["fmi2GetFMUstate"]), _address(f["fmi2SetFMUstate"]),
+                 _address(f["fmi2FreeFMUstate"])) if self.save_state else (0, 0, 0)
+        return (self.c or 0, _address(self._set_real), _address(self._get_real),
+                _address(self._do_step), *state, self.n_in, self.n_out,
+                ctypes.addressof(self.in_vr), self.in_idx.ctypes.data, self.in_f.ctypes.data,
+                self.in_o.ctypes.data, int(self.affine), self.in_val.ctypes.data,
+                self.scratch.ctypes.data, ctypes.addressof(self.out_vr),
+                _address(self.out_ptr), tuple(self.copies), int(self.save_state),
+                int(self.trust_terminated),
+                ctypes.addressof(self.state) if self.save_state else None,
+                self.inst, self._fail, int(self.synced))
 
     def set_inputs(self, t):
         """Set the instance's inputs from the buffer."""
@@ -335,13 +382,31 @@ class _Recorder:
         for raw, c, vrs, n, addr, stride, inst, fn_name in self.groups:
             st = raw(c, vrs, n, addr + row * stride)
             if st > 1:
-                raise StepError(inst.name, t, st, fn_name,
-                                inst.take_failure_messages())
+                _read_failure(inst, fn_name)(t, st)
         if self.strings:
             vals = self.svals[row]
             for k, (_, inst, col) in enumerate(self.strings):
                 v = inst.get(col.type, [col.valueReference], t)[0]
                 vals[k] = v.decode("utf-8") if isinstance(v, bytes) else v
+
+    def spec(self, every):
+        """This recorder for the compiled loop (see cosim/_loop.c), recording every
+        `every` steps."""
+        groups = tuple((_address(raw), c or 0, ctypes.addressof(vrs), n, addr, stride,
+                        _read_failure(inst, fn_name))
+                       for raw, c, vrs, n, addr, stride, inst, fn_name in self.groups)
+        return (self, self.times.ctypes.data, self.rows, every, self.buf.ctypes.data,
+                self.buf_src.ctypes.data, self.n_buf, self.rblock.ctypes.data,
+                self.rblock.strides[0], groups, self.flush)
+
+    def feed_spec(self, callback):
+        """A feed of these columns to ``callback(t, values)`` for the compiled loop:
+        read from the exchange buffer in C when every column is there, else through
+        :meth:`read`."""
+        if self.n_buf == self.n:
+            return (self.buf_src.ctypes.data, self.n, callback)
+        read = self.read
+        return (None, 0, lambda t: callback(t, read(t)))
 
     def capture(self, t):
         """Record the current values as the next row at time `t`."""
@@ -387,6 +452,30 @@ class _Recorder:
         return values
 
 
+def _read_failure(inst, function):
+    """``fail(t, status)``: raise the StepError of a failed read for the recording."""
+    def fail(t, status):
+        raise StepError(inst.name, t, status, function, inst.take_failure_messages())
+    return fail
+
+
+def floor_loop(runner, start, h, n_steps, timed=False):
+    """The bench's floor: `runner`'s FMI calls for `n_steps` steps in C, nothing else.
+
+    No recording, feeds or progress (``cosim._loop.floor``); call after
+    ``runner.initialize``.  ``timed``: return, per instance of
+    ``plan.instances``, the seconds spent in its [refresh, set, doStep, get].
+
+    Raises
+    ------
+    RuntimeError
+        If the compiled loop is not built.
+    """
+    if not COMPILED_LOOP:
+        raise RuntimeError(FAST_BUILD_HINT)
+    return _c_floor(*runner.loop_program(), start, h, n_steps, timed)
+
+
 class Runner:
     """Runs a plan on instantiated FMUs.
 
@@ -401,9 +490,14 @@ class Runner:
         Read those columns at the start time and after every step and call
         ``callback(t, values)`` (values in column order, Python scalars);
         see :mod:`cosim.analysers`.
+    compiled : bool, optional
+        Step with the compiled loop (``cosim._loop``): None (default) when it
+        is built and the plan allows it (see :meth:`uses_compiled_loop`),
+        unless the environment sets ``COSIM_LOOP=interpreted``; False: the
+        interpreted loop; True: the compiled loop or ValueError.
     """
 
-    def __init__(self, plan, instances, columns, feeds=()):
+    def __init__(self, plan, instances, columns, feeds=(), compiled=None):
         self.plan = plan
         self.instances = instances
         n_slots = max(len(plan.slots), 1)
@@ -429,8 +523,10 @@ class Runner:
         self.other = {}
         self.ports = {}
         self.recorder = _Recorder(instances, columns, slots, self._xbuf)
-        self.feeds = [(_Recorder(instances, cols, slots, self._xbuf, rows=1).read,
-                       callback) for cols, callback in feeds]
+        self._feed_recorders = [(_Recorder(instances, cols, slots, self._xbuf, rows=1),
+                                 callback) for cols, callback in feeds]
+        self.feeds = [(rec.read, callback) for rec, callback in self._feed_recorders]
+        self.compiled = compiled
         self.time = None
         self.steps = 0
         self.solvers = {}
@@ -576,6 +672,11 @@ class Runner:
                 capture(start)
             for read, callback in feeds:
                 callback(start, read(start))
+            if self.uses_compiled_loop():
+                _c_run(self, *self.loop_program(), MAX_HALVINGS, rec.spec(every),
+                       tuple(r.feed_spec(cb) for r, cb in self._feed_recorders),
+                       start, h, n_steps, progress, pace)
+                return
             for n in range(n_steps):
                 step(start + n * h, h)
                 self.steps = k = n + 1
@@ -590,6 +691,46 @@ class Runner:
                     pace(t)
         finally:
             rec.flush()
+
+    def uses_compiled_loop(self):
+        """True if :meth:`run` steps in C: the extension is built, not switched
+        off, and the plan needs nothing the compiled loop leaves to Python
+        (algebraic loops, non-Real exchange, recorded Strings)."""
+        possible = (COMPILED_LOOP and not self.solvers and not self.recorder.strings
+                    and not any(p.other_in or p.other_out for p in self.ports.values()))
+        wanted = self.compiled
+        if wanted is None:
+            wanted = os.environ.get("COSIM_LOOP", "").lower() != "interpreted"
+        if wanted and not COMPILED_LOOP and not _hinted:
+            _hinted.append(True)
+            _log.warning(FAST_BUILD_HINT)
+        if self.compiled and not possible:
+            raise ValueError("the compiled loop is not built or cannot run this plan"
+                             if not COMPILED_LOOP else
+                             "the compiled loop cannot run this plan (algebraic loops, "
+                             "non-Real exchange or recorded Strings)")
+        return bool(wanted and possible)
+
+    def loop_program(self):
+        """``(ports, ops, buffer address, delays)``: :meth:`step` for ``cosim._loop``
+        (its ``run``, and ``floor``, the bench's minimal loop); call after
+        :meth:`initialize`.  ``ports`` in ``plan.instances`` order."""
+        listed = [self.ports[n] for n in self.plan.instances]
+        index = {id(p): k for k, p in enumerate(listed)}
+        ops = []
+        if self.plan.algorithm != "gauss-seidel":
+            ops += [(_OP_REFRESH, index[id(p)]) for p in self._ft]
+            for op in (_OP_SET, _OP_STEP, _OP_GET):
+                ops += [(op, index[id(p)]) for p in self._order]
+        else:
+            for refresh, p in self._gs:
+                ops += [(_OP_REFRESH, index[id(r)]) for r in refresh]
+                ops += [(op, index[id(p)]) for op in (_OP_SET, _OP_STEP, _OP_GET)]
+        delays = None
+        if self._delay is not None:
+            dst, src = self._delay
+            delays = (dst.ctypes.data, src.ctypes.data, len(dst))
+        return (tuple(p.spec() for p in listed), tuple(ops), self.buf.ctypes.data, delays)
 
     def close(self):
         """Free the saved FMU states, the ports' and the loop solvers' (call
