@@ -700,7 +700,11 @@ class Engine:
         futures = {self.client.submit(run_task, run, blobs.get(run.system), pure=False,
                                       key=f"cosim-run-{run.name}-{token}"): run for run in runs}
         try:
-            for future in as_completed(futures):
+            # Tracked on this client's loop: as_completed defaults to the *current* client's
+            # loop, and a caller inside another client's ``with`` block would bind the
+            # futures' events to that loop; a result lost after it completed (its worker
+            # died) is then awaited again here and fails as "bound to a different event loop".
+            for future in as_completed(futures, loop=self.client.loop):
                 yield self._row(future, futures[future])
         finally:
             self.client.cancel([f for f in futures if not f.done()])
