@@ -564,6 +564,9 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._dirty_tunables = False
         self.failure = ""                # why the FMU failed, once it has
         self._host_logger = _HostLogger.find(kwargs.get("logger"), self.instance_name)
+        if self.resources:  # pythonfmu's native library frees its state twice at exit
+            from prosthesis_rig_native_exit import guard
+            guard(self.resources, self.MODEL_NAME)
         # At instantiation FMI has no other way to refuse than a failing call.
         notes = []
         self._guarded(lambda: notes.append(_check_stamp(self.resources)), "instantiation")

@@ -6,18 +6,15 @@ PYTHONPATH).  It runs the FMI 2.0 co-simulation call sequence and prints the
 outputs as CSV; ``fmpy_host.py`` runs the same sequence through fmpy's
 FMU2Slave, and the two must agree to round-off.
 
-pythonfmu 0.7.0 corrupts the heap while the process exits (docs/interop.md,
-"Crash at host exit"): here the C host aborts in exit-time destructors for
-GaitReference, Plant, RPBC, IJSMC and every whole system, after every FMI call
-has returned and every instance was freed.  So the exit status is checked
-apart from the values: the run must print DONE (printed after fmi2Terminate,
-fmi2FreeInstance and dlclose of every FMU), the values must be right, and a
-nonzero status is accepted only as a signal at exit; with ``--quick-exit``
-(flush, then ``_exit(0)``, skipping the destructors) the status must be 0.
+pythonfmu 0.7.0's native library releases its interpreter state twice at
+process exit (docs/interop.md, "Crash at host exit"); the adapter base empties
+the pointer in between (fmus/prosthesis_rig_native_exit.py), so every run here
+must print DONE (after fmi2Terminate, fmi2FreeInstance and dlclose of every
+FMU), give the right values and exit with status 0, with and without
+``--quick-exit`` (flush, then ``_exit(0)``, skipping exit-time destructors).
 """
 
 import shutil
-import signal
 import subprocess
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -31,8 +28,6 @@ from cosim.rig.interop import host_environment
 
 SOURCE = Path(__file__).parent / "c_host.c"
 SYSTEMS = ("rpbc", "smc")
-#: Signals seen when pythonfmu 0.7.0's corrupted heap is noticed during exit.
-EXIT_SIGNALS = (-signal.SIGABRT, -signal.SIGSEGV)
 
 
 @pytest.fixture(scope="session")
@@ -77,8 +72,8 @@ def compare(c_run, reference, what):
                                err_msg=f"C host and fmpy differ for {what}")
 
 
-def assert_crash_only_at_exit(run, what):
-    assert run.returncode == 0 or run.returncode in EXIT_SIGNALS, (
+def assert_clean_exit(run, what):
+    assert run.returncode == 0, (
         f"C host exited with status {run.returncode} for {what}: {run.stderr[-2000:]}")
     assert "c_host:" not in run.stderr, f"C host reported an FMI failure: {run.stderr[-2000:]}"
 
@@ -89,7 +84,7 @@ def test_every_fmu_alone_matches_fmpy(built_fmus, c_host, host_env, tmp_path):
         write_plan(plan, [(fmu, "only")])
         c_run = run_host([str(c_host), str(plan)], env=host_env)
         compare(c_run, run_fmpy_host(plan), model)
-        assert_crash_only_at_exit(c_run, model)
+        assert_clean_exit(c_run, model)
 
 
 def test_logger_receives_fmu_messages(built_fmus, c_host, host_env, tmp_path):
@@ -115,7 +110,7 @@ def test_whole_system_in_one_c_process_matches_fmpy(system, built_fmus, c_host, 
     reference = run_fmpy_host(plan)
     c_run = run_host([str(c_host), str(plan)], env=host_env)
     compare(c_run, reference, system)
-    assert_crash_only_at_exit(c_run, system)
+    assert_clean_exit(c_run, system)
     quick = run_host([str(c_host), str(plan), "--quick-exit"], env=host_env)
     compare(quick, reference, system)
     assert quick.returncode == 0, f"status {quick.returncode} with _exit(0): {quick.stderr[-2000:]}"
