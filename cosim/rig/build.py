@@ -59,6 +59,7 @@ __all__ = [
 ]
 
 _ADAPTER_MODULE = "prosthesis_rig_fmi"
+_NATIVE_EXIT_MODULE = "prosthesis_rig_native_exit"  # imported by the adapter base
 _PLATFORM_BINARIES = {"linux64": ".so", "win64": ".dll", "darwin64": ".dylib"}
 
 
@@ -366,8 +367,12 @@ def _members_for(source: FmuSource, components_dir: Path) -> dict[str, bytes]:
     # the checkout's file: the module loaded may be an FMU's own copy (prosthesis_rig_bundle)
     adapter_file = (_fmus_dir() / f"{_ADAPTER_MODULE}.py").resolve()
     scripts = {s.script for s in find_fmu_sources(folder)}
-    helpers = [p for p in _helper_modules(folder, scripts) if p.stem != _ADAPTER_MODULE]
-    members = _resource_members(source.script, helpers + [adapter_file], components_dir)
+    # the adapter base and the module it imports come from fmus/ whatever the script's folder
+    native_exit = (_fmus_dir() / f"{_NATIVE_EXIT_MODULE}.py").resolve()
+    helpers = [p for p in _helper_modules(folder, scripts)
+               if p.stem not in (_ADAPTER_MODULE, _NATIVE_EXIT_MODULE)]
+    members = _resource_members(source.script, helpers + [adapter_file, native_exit],
+                                components_dir)
     kernels = compile_kernels(components_dir)
     for name, data in kernels.members.items():
         members[f"resources/components/{name}"] = data
