@@ -54,7 +54,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-from . import plugins
+from .plugins import plugins as _plugins
 from .errors import CosimWarning, ExperimentError
 
 __all__ = ["SpecError", "RunSettings", "Parameter", "SweepSpec", "RunSpec", "SweepResult",
@@ -561,8 +561,8 @@ def _preload() -> None:
 
     Loads no FMU.
     """
-    from . import master  # noqa: F401
-    plugins.plugins()
+    from .master import simulate  # noqa: F401
+    _plugins()
 
 
 def _row(run: RunSpec, out: dict) -> dict:

@@ -24,6 +24,7 @@ BAD_INPUTS = {
     "bench": (["--duration", "0"], "--duration must be positive"),
     "crosscheck": (["/dev/null/tree"], "/dev/null/tree"),
     "plot": (["no_such_results.csv"], "no_such_results.csv"),
+    "sweep": (["no_such_spec.toml"], "no_such_spec.toml: cannot read the sweep spec"),
 }
 
 
