@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import multiprocessing.util
 import gc
 import signal
 import sys
@@ -80,6 +81,10 @@ def interruptible(what: str):
             # the interrupted frames are gone now: collect what they held (worker
             # pools and their semaphores) before ``cosim`` leaves with os._exit
             gc.collect()
+            # and unregister the semaphores of worker pools stopped mid-run, as a normal
+            # interpreter exit would: else multiprocessing's resource tracker warns of leaks
+            # after our last line
+            multiprocessing.util._run_finalizers(0)
             print(f"cosim: error: interrupted by {name}; {what}", file=sys.stderr, flush=True)
             return EXIT_INTERRUPTED
         return run
