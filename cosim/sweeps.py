@@ -43,6 +43,7 @@ import shutil
 import signal
 import sys
 import tempfile
+import threading
 import time as _time
 import uuid
 import warnings
@@ -651,6 +652,7 @@ class Engine:
         else:
             self.cluster = _local_cluster(self.workers)
             self.client = Client(self.cluster)
+            self.client.run(_leave_sigint_to_the_parent)
         return self
 
     def __exit__(self, *exc):
@@ -743,6 +745,19 @@ def _check_retries(client) -> None:
                       "(distributed.scheduler.allowed-failures); start it with "
                       "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=1 to retry once",
                       CosimWarning, stacklevel=3)
+
+
+def _leave_sigint_to_the_parent() -> bool:
+    """On a LocalCluster worker: ignore SIGINT; True if done (the worker's main thread).
+
+    Ctrl-C in a terminal signals the whole process group: the process that
+    owns the cluster stops its workers when it closes it, and a worker hit
+    directly would print its own traceback.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return False
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return True
 
 
 def _local_cluster(workers: int):

@@ -185,6 +185,8 @@ def _execute(jobs, workers, progress):
     archives = {p: Path(p).read_bytes() for p in {job["ssp"] for job in jobs}}
     results, began = {}, _time.perf_counter()
     with Engine(workers=workers) as engine:
+        # said once the workers are up (their start-up is not the runs)
+        progress(f"cosim report: {len(jobs)} runs on {workers} workers")
         for k, row in enumerate(engine.map(_run_specs(jobs), archives), 1):
             entry = _entry(by_name[row["run"]], row)
             raise_if_interrupted(entry["message"])
@@ -543,7 +545,6 @@ def run_report(output_dir, *, draws: int = 20, stop_time: float | None = None, s
         # build once here (workers would race) and run private copies of the archives
         snapshot([ssp_dir() / f"{n}.ssp" for n in load_scenarios()], folder)
         jobs = _jobs(stop_time, plant_draws, folder)
-        progress(f"cosim report: {len(jobs)} runs on {workers} workers")
         results = _execute(jobs, workers, progress)
     failed = [n for n in load_scenarios() if "metrics" not in results[n]]
     if failed:
