@@ -652,6 +652,7 @@ class Engine:
         else:
             self.cluster = _local_cluster(self.workers)
             self.client = Client(self.cluster)
+            self.client.run(_leave_sigint_to_the_parent)
         return self
 
     def __exit__(self, *exc):
@@ -701,7 +702,11 @@ class Engine:
         futures = {self.client.submit(run_task, run, blobs.get(run.system), pure=False,
                                       key=f"cosim-run-{run.name}-{token}"): run for run in runs}
         try:
-            for future in as_completed(futures):
+            # Tracked on this client's loop: as_completed defaults to the *current* client's
+            # loop, and a caller inside another client's ``with`` block would bind the
+            # futures' events to that loop; a result lost after it completed (its worker
+            # died) is then awaited again here and fails as "bound to a different event loop".
+            for future in as_completed(futures, loop=self.client.loop):
                 yield self._row(future, futures[future])
         finally:
             self.client.cancel([f for f in futures if not f.done()])
@@ -747,6 +752,19 @@ def _check_retries(client) -> None:
 #: workers, the tracker unlinks the semaphores they left and would say so in a
 #: multi-line warning after the command's last line.
 _TRACKER_FILTER = "ignore:resource_tracker:UserWarning"
+
+
+def _leave_sigint_to_the_parent() -> bool:
+    """On a LocalCluster worker: ignore SIGINT; True if done (the worker's main thread).
+
+    Ctrl-C in a terminal signals the whole process group: the process that
+    owns the cluster stops its workers when it closes it, and a worker hit
+    directly would print its own traceback.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return False
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return True
 
 
 def _local_cluster(workers: int):

@@ -195,6 +195,7 @@ def _execute(jobs, workers, progress):
     archives = {p: Path(p).read_bytes() for p in {job["ssp"] for job in jobs}}
     results, began = {}, _time.perf_counter()
     with Engine(workers=workers) as engine:
+        # said once the workers are up (their start-up is not the runs)
         progress(f"cosim report: {len(jobs)} runs on {workers} workers")
         for k, row in enumerate(engine.map(_run_specs(jobs), archives), 1):
             entry = _entry(by_name[row["run"]], row)
