@@ -31,8 +31,7 @@ BAD_INPUTS = {
 def _rig_subparsers():
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    generic = ("run", "info", "sweep")  # the master's own commands (sweep: tests/cosim/test_sweep.py)
-    return {name: p for name, p in sub.choices.items() if name not in generic}
+    return {name: p for name, p in sub.choices.items() if name not in ("run", "info")}
 
 
 def test_every_rig_command_has_a_bad_input_case():
