@@ -66,6 +66,7 @@ from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 from .kernel_loader import KERNELS as K
+from .parameters import require_parameter as _require
 
 __all__ = [
     "ActuatorParameters",
@@ -90,15 +91,6 @@ SUBSTEP_PER_TIME_SCALE = 0.05
 #: Velocity scale of the tanh-regularised back-drive friction, in load units
 #: per s (1e-2 rad/s is 0.6 deg/s at the thigh).
 BACKDRIVE_SLIP_VELOCITY = K.BACKDRIVE_SLIP_VELOCITY
-
-
-def _require(value: float, name: str, predicate, expected: str) -> None:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        number = math.nan
-    if not (math.isfinite(number) and predicate(number)):
-        raise ValueError(f"parameter {name} must be {expected}; got {value!r}")
 
 
 @dataclass(frozen=True)

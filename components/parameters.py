@@ -231,3 +231,17 @@ PARAMETER_SOURCES: dict[str, str] = {
     "q2_dot_start": "proposed: at rest",
     "q3_dot_start": "proposed: at rest",
 }
+
+
+def require_parameter(value, name: str, predicate, expected: str) -> None:
+    """Raise ValueError naming `name` unless `value` is a finite number meeting `predicate`.
+
+    ``expected`` says what was wanted (e.g. ``"> 0"``); used by every
+    component's parameter checks so that their messages read alike.
+    """
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = math.nan
+    if not (math.isfinite(number) and predicate(number)):
+        raise ValueError(f"parameter {name} must be {expected}; got {value!r}")

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from .kernel_loader import KERNELS as K
+from .parameters import require_parameter
 from .sampling import SAMPLE_PERIOD
 
 __all__ = ["SensorParameters", "SensorReading", "Sensors", "HIP_COUNT", "THIGH_COUNT",
@@ -91,13 +92,7 @@ class SensorParameters:
                   ("force_noise", lambda v: v >= 0.0, ">= 0"),
                   ("sample_period", lambda v: v > 0.0, "> 0"))
         for name, predicate, expected in checks:
-            value = getattr(self, name)
-            try:
-                number = float(value)
-            except (TypeError, ValueError):
-                number = math.nan
-            if not (math.isfinite(number) and predicate(number)):
-                raise ValueError(f"parameter {name} must be {expected}; got {value!r}")
+            require_parameter(getattr(self, name), name, predicate, expected)
 
     @property
     def smoothing(self) -> float:

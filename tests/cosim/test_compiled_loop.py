@@ -4,10 +4,10 @@ Each system runs twice, once with the compiled loop and once with
 ``COSIM_LOOP=interpreted``; the CSV files must be identical byte for byte and
 the summaries (steps, time reached, message, metrics) equal.  A spy checks
 that the first run really stepped in C, so no comparison is of the
-interpreted loop with itself.  The CSV writer process is compared with the
-in-process formatting the same way.
+interpreted loop with itself.
 """
 
+import contextlib
 import json
 import os
 import signal
@@ -147,6 +147,32 @@ def test_reads_per_step_only_what_recording_and_analysers_need(monkeypatch):
     assert few.recorder.groups == [] and few.recorder.n_buf == 2 and few.feeds == []
 
 
+@contextlib.contextmanager
+def _timing_runner(tmp_path, fmus, compiled):
+    """A Runner of the timing system, initialized at 0 for a run to 2 s; closed after."""
+    from cosim.instances import Instance
+    from cosim.master import load_system
+    from cosim.plan import make_plan, select_columns
+
+    (tmp_path / "work").mkdir()
+    system = load_system(_timing_system(tmp_path, fmus), tmp_path / "work")
+    plan = make_plan(system.ssd, system.interfaces)
+    instances = {n: Instance(n, system.fmu_dirs[n], system.models[n]) for n in plan.instances}
+    runner = None
+    try:
+        for inst in instances.values():
+            inst.instantiate()
+        runner = stepping.Runner(plan, instances, select_columns(system.interfaces, None),
+                                 compiled=compiled)
+        runner.initialize(0.0, 2.0)
+        yield runner
+    finally:
+        if runner is not None:
+            runner.close()
+        for inst in instances.values():
+            inst.close()
+
+
 class _FailingSink:
     """A writer whose second block fails, as a full disk would."""
 
@@ -162,29 +188,12 @@ class _FailingSink:
 @pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "interpreted"])
 def test_a_failing_writer_stops_the_run_and_no_block_is_handed_over_twice(fmus, tmp_path,
                                                                            monkeypatch, compiled):
-    from cosim.instances import Instance
-    from cosim.master import load_system
-    from cosim.plan import make_plan, select_columns
-
     monkeypatch.setattr(stepping._Recorder.__init__, "__defaults__", (3,))  # blocks of 3 rows
-    (tmp_path / "work").mkdir()
-    system = load_system(_timing_system(tmp_path, fmus), tmp_path / "work")
-    plan = make_plan(system.ssd, system.interfaces)
-    instances = {n: Instance(n, system.fmu_dirs[n], system.models[n]) for n in plan.instances}
-    try:
-        for inst in instances.values():
-            inst.instantiate()
-        runner = stepping.Runner(plan, instances, select_columns(system.interfaces, None),
-                                 compiled=compiled)
-        runner.initialize(0.0, 2.0)
+    with _timing_runner(tmp_path, fmus, compiled) as runner:
         sink = _FailingSink()
         with pytest.raises(OSError, match="disk full"):
             runner.run(0.0, 0.25, 8, sink)
         assert runner.uses_compiled_loop() is compiled
-    finally:
-        runner.close()
-        for inst in instances.values():
-            inst.close()
     assert [b.tolist() for b in sink.blocks] == [[0.0, 0.25, 0.5], [0.75, 1.0, 1.25]]
     assert runner.steps == 5
 
@@ -200,20 +209,7 @@ class _Sink:
 @pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "interpreted"])
 def test_rows_flushed_between_steps_are_neither_lost_nor_repeated(fmus, tmp_path, compiled):
     """The master's progress callback may put the rows on disk between two steps."""
-    from cosim.instances import Instance
-    from cosim.master import load_system
-    from cosim.plan import make_plan, select_columns
-
-    (tmp_path / "work").mkdir()
-    system = load_system(_timing_system(tmp_path, fmus), tmp_path / "work")
-    plan = make_plan(system.ssd, system.interfaces)
-    instances = {n: Instance(n, system.fmu_dirs[n], system.models[n]) for n in plan.instances}
-    try:
-        for inst in instances.values():
-            inst.instantiate()
-        runner = stepping.Runner(plan, instances, select_columns(system.interfaces, None),
-                                 compiled=compiled)
-        runner.initialize(0.0, 2.0)
+    with _timing_runner(tmp_path, fmus, compiled) as runner:
         sink = _Sink()
 
         def progress(k, n):
@@ -222,8 +218,4 @@ def test_rows_flushed_between_steps_are_neither_lost_nor_repeated(fmus, tmp_path
 
         runner.run(0.0, 0.25, 8, sink, progress=progress)
         assert runner.uses_compiled_loop() is compiled
-    finally:
-        runner.close()
-        for inst in instances.values():
-            inst.close()
     assert sink.times == [0.25 * k for k in range(9)]
