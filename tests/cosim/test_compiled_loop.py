@@ -9,8 +9,6 @@ interpreted loop with itself.
 
 import contextlib
 import json
-import os
-import signal
 from pathlib import Path
 
 import numpy as np
