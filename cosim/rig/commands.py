@@ -50,14 +50,32 @@ class Interrupted(KeyboardInterrupt):
         self.signal_name = signal_name
 
 
-def raise_if_interrupted(message: str) -> None:
-    """Raise :class:`Interrupted` when a master run's ``message`` says a signal stopped it."""
+#: Signals an :func:`interruptible` command received.  A signal handler raises
+#: where the interpreter happens to be, which may be a garbage-collector
+#: callback that swallows the exception: the record keeps the signal.
+_RECEIVED: list = []
+
+
+def raise_if_interrupted(message: str = "") -> None:
+    """Raise :class:`Interrupted` when a signal arrived, or a master run's
+    ``message`` says a signal stopped it."""
+    if _RECEIVED:
+        raise Interrupted(_RECEIVED[0])
     if (message or "").startswith(_INTERRUPTED_RUN):
         raise Interrupted(message[len(_INTERRUPTED_RUN):].split()[0])
 
 
-def _on_sigterm(signum, frame):
-    raise Interrupted("SIGTERM")
+def _on_signal(signum, frame):
+    name = signal.Signals(signum).name
+    _RECEIVED.append(name)
+    raise Interrupted(name)
+
+
+def _quiet_interruption(hook, unraisable) -> None:
+    """``sys.unraisablehook``: an :class:`Interrupted` raised where Python cannot
+    raise (a garbage-collector callback) is already in ``_RECEIVED``; say nothing."""
+    if not isinstance(unraisable.exc_value, Interrupted):
+        hook(unraisable)
 
 
 def interruptible(what: str):
@@ -70,14 +88,22 @@ def interruptible(what: str):
         @functools.wraps(handler)
         def run(args):
             main = threading.current_thread() is threading.main_thread()
-            previous = signal.signal(signal.SIGTERM, _on_sigterm) if main else None
+            _RECEIVED.clear()
+            previous = ({sig: signal.signal(sig, _on_signal)
+                         for sig in (signal.SIGINT, signal.SIGTERM)} if main else {})
+            unraisable = sys.unraisablehook
+            sys.unraisablehook = functools.partial(_quiet_interruption, unraisable)
             try:
-                return handler(args)
+                code = handler(args)
+                if not _RECEIVED:
+                    return code
+                name = _RECEIVED[0]
             except KeyboardInterrupt as e:
                 name = getattr(e, "signal_name", "SIGINT")
             finally:
-                if main:
-                    signal.signal(signal.SIGTERM, previous)
+                sys.unraisablehook = unraisable
+                for sig, handler_before in previous.items():
+                    signal.signal(sig, handler_before)
             # the interrupted frames are gone now: collect what they held (worker
             # pools and their semaphores) before ``cosim`` leaves with os._exit
             gc.collect()

@@ -705,6 +705,7 @@ def run_report(output_dir, *, draws: int = 20, stop_time: float | None = None, s
     report["time_series"] = _write_time_series(
         {n: results[n] for n in [*scenarios, *(f"{n}_ideal_sensors" for n in ideal)]}, out)
     report["timing"]["total_s"] = _time.perf_counter() - began
+    raise_if_interrupted()  # a signal whose exception was swallowed still stops the report
     _write_together({out / "report.json": json.dumps(report, indent=2) + "\n",
                      out / "report.md": _markdown(report)})
     progress(f"cosim report: wrote {out / 'report.md'} in {report['timing']['total_s']:.0f} s")
