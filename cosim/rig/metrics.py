@@ -75,7 +75,7 @@ from components.sampling import SAMPLE_PERIOD
 
 __all__ = [
     "WINDOW_START", "CHATTER_SAMPLE", "CHATTER_SEGMENT", "CHATTER_BAND_LOW", "DEFAULT_LIMITS",
-    "DEFAULT_STRIDE_PERIOD", "PAPER_CHATTER_FACTOR", "whole_strides_end",
+    "DEFAULT_STRIDE_PERIOD", "PAPER_CHATTER_FACTOR", "whole_strides_end", "chatter_mask",
     "SIGNALS",
     "window_start", "window_mask", "rms", "rms_error", "chatter", "saturation_fraction",
     "GaitMetrics", "GaitScaling", "gait_metrics", "summary_line", "scaling_line",
@@ -128,6 +128,20 @@ def whole_strides_end(start: float, end: float, stride_period: float) -> float:
         raise ValueError(f"stride period must be > 0 s; got {stride_period!r}")
     strides = math.floor((end - start) / stride_period + 1e-9)
     return start + strides * stride_period if strides >= 1 else math.inf
+
+
+def chatter_mask(time, stride_period: float = None, start: float = WINDOW_START) -> np.ndarray:
+    """Boolean mask of the chatter record: the whole strides of the metric window.
+
+    The samples with ``window_start <= t < whole_strides_end`` (the same
+    tolerances as the streaming :class:`GaitMetrics`); `stride_period` defaults
+    to the built-in walk's.
+    """
+    time = np.asarray(time, dtype=float)
+    first = window_start(time, start)
+    period = DEFAULT_STRIDE_PERIOD if stride_period is None else stride_period
+    end = whole_strides_end(first, float(time[-1]), period)
+    return (time >= first - 1e-12) & (time < end - 1e-9)
 
 
 def rms(x) -> float:

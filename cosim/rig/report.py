@@ -553,11 +553,7 @@ def _spectrum_figure(sigs, path):
         s = sigs.get(name)
         if s is None:
             continue
-        t = s["time"]
-        start = _metrics.window_start(t)
-        keep = (t >= start - 1e-12) & (t < _metrics.whole_strides_end(
-            start, t[-1], _metrics.DEFAULT_STRIDE_PERIOD) - 1e-9)
-        u = s["thigh_drive.u_applied"][keep]
+        u = s["thigh_drive.u_applied"][_metrics.chatter_mask(s["time"])]
         freq = np.fft.rfftfreq(u.size, _metrics.CHATTER_SAMPLE)
         amplitude = 2.0 * np.abs(np.fft.rfft(u)) / u.size
         ax.loglog(freq[1:], amplitude[1:], style, lw=0.5, label=_LABELS[name])
