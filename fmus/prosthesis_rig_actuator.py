@@ -1,10 +1,12 @@
-"""Shared adapter of the LinearActuator and RotaryActuator FMUs.
+"""Shared adapter of the drive FMUs (LinearActuator, RotaryActuator, RotaryActuatorWithState).
 
-Both FMU types wrap the one component :class:`components.actuator.Actuator`;
-they differ only in names, units and default parameters.  This helper module
-(no ``MODEL_NAME``, so the build bundles it into every FMU instead of making
-an FMU of it) holds the variable table, built from a :class:`DriveUnits`, and
-the hooks.
+Every drive FMU type wraps the one component :class:`components.actuator.Actuator`;
+the types differ only in names, units, default parameters and the feedthrough
+they declare.  This helper module (no ``MODEL_NAME``, so the build bundles it
+into every FMU instead of making an FMU of it) holds the variable table, built
+from a :class:`DriveUnits`, and the hooks; a type is a subclass of
+:class:`ActuatorSlave` that sets ``UNITS``, ``DEFAULTS``, ``X_LOAD_START`` and
+``WITH_STATE`` (the table follows from them).
 
 Direct feedthrough, per configuration (measured by
 ``tests/fmus/test_actuator_fmu.py``, which perturbs each input between steps):
@@ -17,12 +19,20 @@ Direct feedthrough, per configuration (measured by
   ``x_drive``, ``v_drive``, ``engaged`` are the drive state;
 * ``engaged`` never depends on an input.
 
-ModelStructure is written at build time, before any parameter is set, so it
-declares the union over both configurations (the ideal list): FMI 2.0
-dependencies list the inputs an output *may* depend on, and leaving one out
-would let a master feed the plant a stale ideal-drive effort.  For a drive
-with state the extra entries cost a master one needless refresh and nothing
-else: the plant has no feedthrough, so no algebraic loop can arise.
+ModelStructure is written at build time, before any parameter is set (FMI 2.0
+dependencies cannot depend on parameters), hence two kinds of type:
+
+* ideal-capable (``WITH_STATE = False``: LinearActuator, RotaryActuator) declares
+  the union over both configurations (the ideal list): leaving one out would let
+  a master feed the plant a stale ideal-drive effort.  With backlash or inertia
+  set, the extra entries cost a master one needless refresh per step;
+* with state (``WITH_STATE = True``: RotaryActuatorWithState) declares only
+  ``u_applied`` <- ``u`` and refuses, when initialization ends, the parameters
+  that would make it ideal (``backlash = 0`` and ``drive_inertia = 0``).  In
+  initialization mode its ``x_drive`` and ``v_drive`` start at ``x_load`` and
+  ``v_load`` (the drive starts centred on the load), so they list those inputs
+  among their InitialUnknowns dependencies.
+
 :meth:`ActuatorSlave.feedthrough` recomputes the outputs when an input was set.
 
 Start values: the inputs start where the plant starts (``x_load`` = the
@@ -40,12 +50,14 @@ other parameters are fixed.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from prosthesis_rig_fmi import RigSlave, Var
 
 from components.actuator import Actuator, ActuatorOutput, ActuatorParameters
 
-__all__ = ["DriveUnits", "LINEAR_UNITS", "ROTARY_UNITS", "actuator_variables", "ActuatorSlave"]
+__all__ = ["DriveUnits", "LINEAR_UNITS", "ROTARY_UNITS", "actuator_variables", "ActuatorSlave",
+           "IDEAL_CAPABLE_FEEDTHROUGH", "WITH_STATE_FEEDTHROUGH"]
 
 
 @dataclass(frozen=True)
@@ -85,8 +97,17 @@ ROTARY_UNITS = DriveUnits("N.m", "rad", "rad/s", "deg", "deg/s", "N.m/V", "kg.m2
                            **_COMMON_RANGES})
 
 
+#: Output -> the inputs it depends on within a step, for an ideal-capable drive type
+#: (the union of both configurations) and for a drive with state.
+IDEAL_CAPABLE_FEEDTHROUGH = {"effort": ("u", "v_load"), "u_applied": ("u",),
+                             "x_drive": ("x_load",), "v_drive": ("v_load",)}
+WITH_STATE_FEEDTHROUGH = {"u_applied": ("u",)}
+#: Output -> inputs during initialization mode of a drive with state (``Actuator.reset``).
+_WITH_STATE_INITIAL = {"u_applied": ("u",), "x_drive": ("x_load",), "v_drive": ("v_load",)}
+
+
 def actuator_variables(units: DriveUnits, defaults: ActuatorParameters,
-                       x_load_start: float) -> tuple[Var, ...]:
+                       x_load_start: float, with_state: bool = False) -> tuple[Var, ...]:
     """The FMI variable table of a drive FMU.
 
     Parameters
@@ -98,8 +119,17 @@ def actuator_variables(units: DriveUnits, defaults: ActuatorParameters,
     x_load_start : float
         Start value of ``x_load``: the plant's initial position of this axis
         (m or rad), so that start values alone begin in mesh.
+    with_state : bool
+        Declare the feedthrough of a drive with state (:data:`WITH_STATE_FEEDTHROUGH`)
+        instead of the ideal-capable union (:data:`IDEAL_CAPABLE_FEEDTHROUGH`).
     """
     u, word = units, units.effort_word
+    step_deps = WITH_STATE_FEEDTHROUGH if with_state else IDEAL_CAPABLE_FEEDTHROUGH
+
+    def dependencies(name):
+        deps = step_deps.get(name, ())
+        initial = _WITH_STATE_INITIAL.get(name, ()) if with_state else deps
+        return {"depends_on": deps, "initial_depends_on": None if initial == deps else initial}
 
     def parameter(name, description, unit, **kw):
         low, high = u.ranges[name]
@@ -113,13 +143,13 @@ def actuator_variables(units: DriveUnits, defaults: ActuatorParameters,
         Var("v_load", "input", "Load-side velocity (from the plant)", unit=u.velocity,
             display_unit=u.velocity_display, start=0.0),
         Var("effort", "output", f"Drive {word} on the load; mean over the last step",
-            unit=u.effort, start=0.0, depends_on=("u", "v_load")),
+            unit=u.effort, start=0.0, **dependencies("effort")),
         Var("u_applied", "output", "Amplifier command after saturation", unit="V",
-            start=0.0, depends_on=("u",)),
+            start=0.0, **dependencies("u_applied")),
         Var("x_drive", "output", "Drive-side position reflected to the load", unit=u.position,
-            display_unit=u.position_display, start=0.0, depends_on=("x_load",)),
+            display_unit=u.position_display, start=0.0, **dependencies("x_drive")),
         Var("v_drive", "output", "Drive-side velocity reflected to the load", unit=u.velocity,
-            display_unit=u.velocity_display, start=0.0, depends_on=("v_load",)),
+            display_unit=u.velocity_display, start=0.0, **dependencies("v_drive")),
         Var("engaged", "output", "True while the gear flanks touch (always without backlash)",
             type="Boolean", start=True),
         parameter("gain", f"Amplifier and motor gain, {word} per volt", u.gain,
@@ -140,10 +170,31 @@ def actuator_variables(units: DriveUnits, defaults: ActuatorParameters,
 
 
 class ActuatorSlave(RigSlave):
-    """Hooks shared by both drive FMUs; subclasses set the names and the table."""
+    """Hooks shared by the drive FMUs; a subclass names the type and sets the four below."""
+
+    #: Unit system, default parameters and ``x_load`` start of the type.
+    UNITS: ClassVar[DriveUnits | None] = None
+    DEFAULTS: ClassVar[ActuatorParameters | None] = None
+    X_LOAD_START: ClassVar[float] = 0.0
+    #: True: a drive with state only (declares and allows no ideal-drive feedthrough).
+    WITH_STATE: ClassVar[bool] = False
+    #: The ideal-capable type to name when a drive with state is given ideal parameters.
+    IDEAL_TYPE: ClassVar[str] = ""
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if cls.UNITS is not None:
+            cls.VARIABLES = actuator_variables(cls.UNITS, cls.DEFAULTS, cls.X_LOAD_START,
+                                               cls.WITH_STATE)
 
     def configure(self) -> None:
         params = self.parameters_as(ActuatorParameters)
+        if self.WITH_STATE and params.ideal:
+            raise ValueError(
+                f"{self.MODEL_NAME} is a drive with state: backlash = 0 and drive_inertia = 0 "
+                f"would make it the ideal drive, whose outputs follow x_load and v_load "
+                f"without a step (feedthrough this type does not declare); set backlash or "
+                f"drive_inertia > 0, or use {self.IDEAL_TYPE}")
         drive = getattr(self, "_drive", None)
         if drive is not None and drive.ideal == params.ideal:
             drive.params = params     # a tunable change keeps the drive state
@@ -161,8 +212,4 @@ class ActuatorSlave(RigSlave):
         self._write(self._drive.outputs(self.u, self.x_load, self.v_load))
 
     def _write(self, out: ActuatorOutput) -> None:
-        self.effort = out.effort
-        self.u_applied = out.u_applied
-        self.x_drive = out.x_drive
-        self.v_drive = out.v_drive
-        self.engaged = out.engaged
+        self.effort, self.u_applied, self.x_drive, self.v_drive, self.engaged = out

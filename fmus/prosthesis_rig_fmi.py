@@ -494,6 +494,14 @@ def _pythonfmu():
     return pythonfmu, enums
 
 
+def _no_values(values: dict) -> tuple:
+    return ()
+
+
+#: The reader of no variables (compared by identity to skip empty checks).
+_NO_VALUES = _no_values
+
+
 def _tuple_getter(names: list[str]) -> Callable[[dict], tuple]:
     """A fast reader of several keys of a dict as a tuple (one name gives a 1-tuple).
 
@@ -501,7 +509,7 @@ def _tuple_getter(names: list[str]) -> Callable[[dict], tuple]:
     search of an attribute lookup (half the time).
     """
     if not names:
-        return lambda values: ()
+        return _NO_VALUES
     getter = operator.itemgetter(*names)
     return getter if len(names) > 1 else (lambda values: (getter(values),))
 
@@ -570,8 +578,9 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._output_vrs = frozenset(i for i, v in enumerate(table) if v.causality == "output")
         self._real_outputs = [v.name for v in table if v.causality == "output" and v.type == "Real"]
         self._real_inputs = [v.name for v in table if v.causality == "input" and v.type == "Real"]
-        self._read_real_outputs = _tuple_getter(self._real_outputs)
         self._read_real_inputs = _tuple_getter(self._real_inputs)
+        self._read_real_io = _tuple_getter(self._real_inputs + self._real_outputs)
+        self._set_plans: dict[tuple, tuple[int, tuple[str, ...]]] = {}   # see _new_set_plan
         self._ranged = [v for v in table if v.causality == "parameter"
                         and (v.min is not None or v.max is not None)]
         for var in table:
@@ -668,16 +677,23 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     def get_string(self, vrs):
         return self._get_as(vrs, str)
 
+    def _new_set_plan(self, key: tuple) -> tuple[int, tuple[str, ...]]:
+        """What setting the value references `key` implies: (``_SETS_*`` flags, names)."""
+        flags = 0
+        for vr in key:
+            flags |= self._set_flags[vr]
+        plan = (flags, tuple(self._names[vr] for vr in key))
+        if len(self._set_plans) < _MAX_READERS:
+            self._set_plans[key] = plan
+        return plan
+
     def _set(self, vrs, values) -> None:
-        flags, what = 0, self._set_flags
-        for vr in vrs:
-            flags |= what[vr]
+        key = tuple(vrs)
+        flags, names = self._set_plans.get(key) or self._new_set_plan(key)
         if flags & _SETS_FIXED and self._mode not in _FIXED_SETTABLE:
             self._refuse_fixed(vrs)
             return
-        names, attributes = self._names, self.__dict__
-        for vr, value in zip(vrs, values):
-            attributes[names[vr]] = value
+        self.__dict__.update(zip(names, values))
         if self._mode != "stepping":
             self._dirty_init = True
         elif flags & _SETS_TUNABLE:
@@ -790,33 +806,48 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         """Advance one communication step; False (fmi2Discard, terminated) on failure."""
-        if self._mode == "failed":
-            self.report(f"{self.MODEL_NAME} instance {self.instance_name!r} failed earlier: "
-                        f"{self.failure}", _pythonfmu()[1].Fmi2Status.error)
-            return False
+        if self._mode != "stepping":
+            return self._refuse_step()
         try:
+            if current_time != self._time and not math.isclose(
+                    current_time, self._time, rel_tol=1e-12, abs_tol=1e-12):
+                self._fail(f"expected currentCommunicationPoint = {self._time!r} but was "
+                           f"{current_time!r}")
+            if not step_size > 0.0:
+                self._fail(f"communicationStepSize must be positive but is {step_size!r}")
+            if current_time + step_size > self._end_limit:
+                self._fail(f"doStep from t = {current_time!r} s by {step_size!r} s ends past "
+                           f"the stop time {self._stop_time!r} s given to setupExperiment")
+            if self._dirty_tunables:
+                self._dirty_tunables = False
+                self._guarded(self._configure_in_range,
+                              f"t = {current_time!r} s (tunable parameter change)")
             self._advance(current_time, step_size)
         except _FmuFailure:
             return False
         return True
 
-    def _advance(self, current_time: float, step_size: float) -> None:
-        if self._mode != "stepping":
+    def _refuse_step(self) -> bool:
+        """doStep outside stepping mode: report it (failing the FMU unless it failed already)."""
+        if self._mode == "failed":
+            self.report(f"{self.MODEL_NAME} instance {self.instance_name!r} failed earlier: "
+                        f"{self.failure}", _pythonfmu()[1].Fmi2Status.error)
+            return False
+        try:
             self._fail(f"doStep called in state {self._mode!r}; expected after "
                        f"exitInitializationMode")
-        if not math.isclose(current_time, self._time, rel_tol=1e-12, abs_tol=1e-12):
-            self._fail(f"expected currentCommunicationPoint = {self._time!r} but was "
-                       f"{current_time!r}")
-        if not step_size > 0.0:
-            self._fail(f"communicationStepSize must be positive but is {step_size!r}")
-        if current_time + step_size > self._end_limit:
-            self._fail(f"doStep from t = {current_time!r} s by {step_size!r} s ends past the "
-                       f"stop time {self._stop_time!r} s given to setupExperiment")
-        if self._dirty_tunables:
-            self._dirty_tunables = False
-            self._guarded(self._configure_in_range,
-                          f"t = {current_time!r} s (tunable parameter change)")
-        self._check_inputs_finite(current_time)
+        except _FmuFailure:
+            pass
+        return False
+
+    def _advance(self, current_time: float, step_size: float) -> None:
+        """``step()``, then one finiteness check of every Real input and output.
+
+        The inputs are checked after the step, together with the outputs (one sum):
+        a non-finite input fails the step naming that input, whatever the model
+        made of it, and so does a model error the step raised when an input is
+        non-finite.
+        """
         try:
             self.step(current_time, step_size)
         except _FmuFailure:
@@ -826,10 +857,14 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         else:
             message = None
         if message is not None:
+            self._check_inputs_finite(current_time)
             self._fail(message)  # outside the handler: no chained exception (see _guarded)
         self._time = current_time + step_size
         self._dirty_inputs = False
-        self._check_outputs_finite(current_time + step_size)
+        if self._read_real_io is not _NO_VALUES and not math.isfinite(
+                sum(self._read_real_io(self.__dict__))):
+            self._check_inputs_finite(current_time)
+            self._check_outputs_finite(current_time + step_size)
 
     def terminate(self):
         self._mode = "terminated"
@@ -851,17 +886,16 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         # A sum of floats is finite only if every term is (NaN and inf propagate);
         # the per-variable search runs only when it is not.
         if self._real_inputs and not math.isfinite(sum(self._read_real_inputs(self.__dict__))):
-            for name in self._real_inputs:
-                value = getattr(self, name)
-                if not math.isfinite(value):
-                    self._fail(f"{where}at t = {t!r} s: input {name} is {value!r}")
+            self._fail_first_non_finite(self._real_inputs, f"{where}at t = {t!r} s: input")
 
     def _check_outputs_finite(self, t: float) -> None:
-        if self._real_outputs and not math.isfinite(sum(self._read_real_outputs(self.__dict__))):
-            for name in self._real_outputs:
-                value = getattr(self, name)
-                if not math.isfinite(value):
-                    self._fail(f"at t = {t!r} s: output {name} is {value!r}")
+        self._fail_first_non_finite(self._real_outputs, f"at t = {t!r} s: output")
+
+    def _fail_first_non_finite(self, names: list[str], what: str) -> None:
+        for name in names:
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                self._fail(f"{what} {name} is {value!r}")
 
     def _guarded(self, action: Callable[[], None], where: str) -> None:
         try:

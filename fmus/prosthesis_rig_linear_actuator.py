@@ -9,7 +9,7 @@ from prosthesis_rig_bundle import use_bundled_modules
 
 use_bundled_modules(__file__)  # before any other import of this project (see there)
 
-from prosthesis_rig_actuator import LINEAR_UNITS, ActuatorSlave, actuator_variables
+from prosthesis_rig_actuator import LINEAR_UNITS, ActuatorSlave
 
 from components.actuator import HIP_DRIVE
 from components.parameters import NOMINAL_PLANT
@@ -22,4 +22,6 @@ class LinearActuator(ActuatorSlave):
 
     MODEL_NAME = "LinearActuator"
     DESCRIPTION = "Linear servo drive with amplifier saturation, drive inertia and backlash"
-    VARIABLES = actuator_variables(LINEAR_UNITS, HIP_DRIVE, NOMINAL_PLANT.q1_start)
+    UNITS = LINEAR_UNITS
+    DEFAULTS = HIP_DRIVE
+    X_LOAD_START = NOMINAL_PLANT.q1_start

@@ -11,7 +11,7 @@ from prosthesis_rig_bundle import use_bundled_modules
 
 use_bundled_modules(__file__)  # before any other import of this project (see there)
 
-from prosthesis_rig_actuator import ROTARY_UNITS, ActuatorSlave, actuator_variables
+from prosthesis_rig_actuator import ROTARY_UNITS, ActuatorSlave
 
 from components.actuator import THIGH_DRIVE
 from components.parameters import NOMINAL_PLANT
@@ -24,4 +24,6 @@ class RotaryActuator(ActuatorSlave):
 
     MODEL_NAME = "RotaryActuator"
     DESCRIPTION = "Rotary servo drive with amplifier saturation, drive inertia and backlash"
-    VARIABLES = actuator_variables(ROTARY_UNITS, THIGH_DRIVE, NOMINAL_PLANT.q2_start)
+    UNITS = ROTARY_UNITS
+    DEFAULTS = THIGH_DRIVE
+    X_LOAD_START = NOMINAL_PLANT.q2_start

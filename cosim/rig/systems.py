@@ -5,9 +5,11 @@ Sources, all under ``ssp/``:
 * ``rpbc.ssd`` and ``smc.ssd``: one topology per controller (schema-valid SSDs);
 * ``parameters/*.ssv``: parameter sets shared by scenarios, with names of the
   form ``component.variable``;
-* ``scenarios.json``: each scenario's topology, the parameter sets it uses (in
-  order: later ones win), its own parameter values, the seeded factors of the
-  off-nominal controller models, and the stepping its findings need.
+* ``scenarios.json``: each scenario's topology, the FMU types that replace the
+  topology's for some components (``fmu_types``: component -> model name, e.g.
+  the thigh drive with backlash), the parameter sets it uses (in order: later
+  ones win), its own parameter values, the seeded factors of the off-nominal
+  controller models, and the stepping its findings need.
 
 :func:`package` writes ``ssp/<scenario>.ssp`` (SSP 1.0 layout: the SSD as
 ``SystemStructure.ssd`` at the root, FMUs and .ssv files under ``resources/``).
@@ -254,8 +256,19 @@ def _ssd_bytes(tree: ET.ElementTree, bindings: dict[str, str], description: str,
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root) + b"\n"
 
 
+def _use_fmu_types(tree: ET.ElementTree, fmu_types: dict[str, str]) -> None:
+    """Point each named Component at ``resources/<type>.fmu`` (the scenario's FMU types)."""
+    components = {c.get("name"): c for c in tree.getroot().iter(f"{{{_NS['ssd']}}}Component")}
+    for component, model in fmu_types.items():
+        if component not in components:
+            raise ValueError(f"fmu_types names {component!r}, which is not a component of the "
+                             f"system (one of {', '.join(sorted(components))})")
+        components[component].set("source", f"resources/{model}.fmu")
+
+
 def _members(name: str, entry: dict, fmu_paths: list[Path], root: Path) -> dict[str, bytes]:
     tree = ET.parse(root / entry["system"])
+    _use_fmu_types(tree, entry.get("fmu_types", {}))
     by_file = {p.name: p for p in fmu_paths}
     components = {c.get("name"): by_file[Path(c.get("source")).name]
                   for c in tree.getroot().iter(f"{{{_NS['ssd']}}}Component")}

@@ -1,10 +1,12 @@
-"""LinearActuator and RotaryActuator FMUs: conformance, feedthrough, co-simulation accuracy."""
+"""The drive FMUs (LinearActuator, RotaryActuator, RotaryActuatorWithState): conformance,
+feedthrough, co-simulation accuracy."""
 
 import math
 from pathlib import Path
 
 import pytest
 from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
@@ -13,7 +15,10 @@ from cosim.rig.build import build_fmu
 
 FMUS = Path(__file__).parents[2] / "fmus"
 SCRIPTS = {"LinearActuator": FMUS / "prosthesis_rig_linear_actuator.py",
-           "RotaryActuator": FMUS / "prosthesis_rig_rotary_actuator.py"}
+           "RotaryActuator": FMUS / "prosthesis_rig_rotary_actuator.py",
+           "RotaryActuatorWithState": FMUS / "prosthesis_rig_rotary_actuator_with_state.py"}
+#: The types that accept the ideal drive (and declare its feedthrough).
+IDEAL_CAPABLE = ("LinearActuator", "RotaryActuator")
 UNITS = {
     "LinearActuator": {"effort": "N", "x_load": "m", "v_load": "m/s", "x_drive": "m",
                        "gain": "N/V", "drive_inertia": "kg", "mesh_stiffness": "N/m",
@@ -22,7 +27,9 @@ UNITS = {
                        "gain": "N.m/V", "drive_inertia": "kg.m2", "mesh_stiffness": "N.m/rad",
                        "mesh_damping": "N.m.s/rad", "backlash": "rad"},
 }
-NOMINAL = {"LinearActuator": (321.5, 8.0), "RotaryActuator": (18.85, 10.0)}
+UNITS["RotaryActuatorWithState"] = UNITS["RotaryActuator"]
+NOMINAL = {"LinearActuator": (321.5, 8.0), "RotaryActuator": (18.85, 10.0),
+           "RotaryActuatorWithState": (18.85, 10.0)}
 
 
 @pytest.fixture(scope="module")
@@ -31,16 +38,34 @@ def fmus(tmp_path_factory):
     return {name: build_fmu(script, dest) for name, script in SCRIPTS.items()}
 
 
+def _collecting(messages):
+    """fmi2CallbackFunctions whose logger appends each message of status error or worse."""
+    from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+    from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
+    from fmpy import calloc, free
+
+    def logger(component, instance, status, category, message):
+        if status >= 3:
+            messages.append(message.decode())
+
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    return callbacks
+
+
 class Drive:
     """A drive FMU instance, initialized, with named access."""
 
-    def __init__(self, path, name="drive", **parameters):
+    def __init__(self, path, name="drive", messages=None, **parameters):
         self.md = read_model_description(path)
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=extract(path),
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=name)
-        self.fmu.instantiate(loggingOn=True)
+        self.fmu.instantiate(loggingOn=True,
+                             callbacks=None if messages is None else _collecting(messages))
         self.fmu.setupExperiment(startTime=0.0)
         self.fmu.enterInitializationMode()
         for key, value in parameters.items():
@@ -80,7 +105,7 @@ def test_drive_fmu_declares_units_descriptions_and_variabilities(fmus, name):
     assert (variables["gain"].start, variables["u_max"].start) == tuple(map(str, NOMINAL[name]))
 
 
-@pytest.mark.parametrize("name", SCRIPTS)
+@pytest.mark.parametrize("name", IDEAL_CAPABLE)
 def test_drive_fmu_declares_the_ideal_drive_feedthrough(fmus, name):
     md = read_model_description(fmus[name])
     deps = {u.variable.name: sorted(d.name for d in u.dependencies) for u in md.outputs}
@@ -88,7 +113,45 @@ def test_drive_fmu_declares_the_ideal_drive_feedthrough(fmus, name):
                     "v_drive": ["v_load"], "engaged": []}
 
 
-@pytest.mark.parametrize("name", SCRIPTS)
+def test_drive_with_state_declares_only_the_saturation_feedthrough(fmus):
+    md = read_model_description(fmus["RotaryActuatorWithState"])
+    deps = {u.variable.name: sorted(d.name for d in u.dependencies) for u in md.outputs}
+    assert deps == {"effort": [], "u_applied": ["u"], "x_drive": [], "v_drive": [], "engaged": []}
+    parameters = {v.name for v in md.modelVariables if v.causality == "parameter"}
+    initial = {u.variable.name: sorted(d.name for d in u.dependencies if d.name not in parameters)
+               for u in md.initialUnknowns}
+    # in initialization mode the drive starts centred on the load
+    assert initial == {"effort": [], "u_applied": ["u"], "x_drive": ["x_load"],
+                       "v_drive": ["v_load"], "engaged": []}
+
+
+def test_drive_with_state_refuses_the_ideal_drive_in_initialization(fmus):
+    messages = []
+    drive = Drive(fmus["RotaryActuatorWithState"], messages=messages, backlash=0.0,
+                  drive_inertia=0.0)
+    try:
+        assert any("initialization" in m and "RotaryActuatorWithState is a drive with state: "
+                   "backlash = 0 and drive_inertia = 0" in m and "use RotaryActuator" in m
+                   for m in messages), messages
+        with pytest.raises(FMICallException, match="status 2"):  # fmi2Discard
+            drive.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=5e-4)
+    finally:
+        drive.fmu.freeInstance()
+
+
+def test_drive_with_state_accepts_inertia_without_backlash(fmus):
+    messages = []
+    drive = Drive(fmus["RotaryActuatorWithState"], messages=messages, backlash=0.0,
+                  drive_inertia=0.64, u=2.0)
+    try:
+        drive.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=5e-4)
+        assert messages == []
+        assert 0.0 < drive.real("effort") < 2.0 * 18.85, "the mesh passes part of the torque"
+    finally:
+        drive.close()
+
+
+@pytest.mark.parametrize("name", IDEAL_CAPABLE)
 def test_ideal_drive_fmu_outputs_follow_inputs_without_a_step(fmus, name):
     gain, u_max = NOMINAL[name]
     drive = Drive(fmus[name])
@@ -274,8 +337,13 @@ def measured_feedthrough(drive):
     return found
 
 
-@pytest.mark.parametrize("name", SCRIPTS)
-@pytest.mark.parametrize("configuration", CONFIGURATIONS)
+def _accepted(name):
+    """The configurations a drive type accepts: a drive with state refuses the ideal one."""
+    return [c for c in CONFIGURATIONS if name in IDEAL_CAPABLE or c != "ideal"]
+
+
+@pytest.mark.parametrize("name, configuration",
+                         [(n, c) for n in SCRIPTS for c in _accepted(n)])
 def test_drive_feedthrough_is_what_the_configuration_really_has(fmus, name, configuration):
     parameters, expected = CONFIGURATIONS[configuration]
     drive = Drive(fmus[name], **parameters)
@@ -286,17 +354,25 @@ def test_drive_feedthrough_is_what_the_configuration_really_has(fmus, name, conf
 
 
 @pytest.mark.parametrize("name", SCRIPTS)
-def test_declared_dependencies_are_the_union_of_the_configurations(fmus, name):
-    # ModelStructure is fixed at build time: it must hold for every parameter value
-    md = read_model_description(fmus[name])
-    declared = {u.variable.name: {d.name for d in u.dependencies} for u in md.outputs}
-    union = {out: set().union(*(c[1][out] for c in CONFIGURATIONS.values()))
-             for out in declared}
-    assert declared == union
+def test_declared_dependencies_equal_the_measured_feedthrough(fmus, name):
+    # ModelStructure is fixed at build time: it must hold for every parameter value the
+    # type accepts, and list nothing more (a needless refresh per step for a master)
+    declared = {u.variable.name: {d.name for d in u.dependencies}
+                for u in read_model_description(fmus[name]).outputs}
+    measured = {out: set() for out in declared}
+    for configuration in _accepted(name):
+        drive = Drive(fmus[name], **CONFIGURATIONS[configuration][0])
+        try:
+            for out, inputs in measured_feedthrough(drive).items():
+                measured[out] |= inputs
+        finally:
+            drive.close()
+    assert declared == measured
 
 
 @pytest.mark.parametrize("name, plant_start", [("LinearActuator", "q1_start"),
-                                               ("RotaryActuator", "q2_start")])
+                                               ("RotaryActuator", "q2_start"),
+                                               ("RotaryActuatorWithState", "q2_start")])
 def test_load_inputs_start_where_the_plant_starts(fmus, name, plant_start):
     from components.parameters import NOMINAL_PLANT
 
