@@ -268,9 +268,19 @@ class Actuator:
         self._substeps_n = 1
 
     @property
+    def params(self) -> ActuatorParameters:
+        """The drive parameters; may be replaced between steps (a tunable change)."""
+        return self._params
+
+    @params.setter
+    def params(self, params: ActuatorParameters) -> None:
+        self._params = params
+        self._ideal = params.ideal   # read on every call: kept, not recomputed
+
+    @property
     def ideal(self) -> bool:
         """True if the drive is an algebraic source (no state)."""
-        return self.params.ideal
+        return self._ideal
 
     def reset(self, x_load: float, v_load: float) -> None:
         """Start the drive at the load, centred in the gap, at rest relative to it.
@@ -293,10 +303,10 @@ class Actuator:
         Otherwise only ``u_applied`` does; ``effort`` is the mean mesh force
         of the last step and ``x_drive``, ``v_drive`` are the drive state.
         """
-        u_applied = saturate(float(u), self.params.u_max)
-        if self.ideal:
-            effort = (self.params.gain * u_applied
-                      - self.params.drive_damping * float(v_load))
+        p = self._params
+        u_applied = saturate(float(u), p.u_max)
+        if self._ideal:
+            effort = p.gain * u_applied - p.drive_damping * float(v_load)
             return ActuatorOutput(effort, u_applied, float(x_load), float(v_load), True)
         return ActuatorOutput(self._effort, u_applied, self._x_drive, self._v_drive,
                               self._engaged(self._x_load))
@@ -322,10 +332,11 @@ class Actuator:
         """
         if not h > 0.0:
             raise ValueError(f"step length h must be > 0; got {h!r}")
-        if self.ideal:
+        if self._ideal:
             return self.outputs(u, x_load, v_load)
-        self._u_applied = saturate(float(u), self.params.u_max)
-        effort_cmd = self.params.gain * self._u_applied
+        p = self._params
+        self._u_applied = saturate(float(u), p.u_max)
+        effort_cmd = p.gain * self._u_applied
         x_load, v_load = float(x_load), float(v_load)
         state = self._integrate(self._substeps(h), h, effort_cmd, x_load, v_load)
         self._x_drive, self._v_drive = state[0], state[1]
@@ -347,10 +358,10 @@ class Actuator:
                 + 0.5 * self.params.mesh_stiffness * p ** 2)
 
     def _engaged(self, x_load: float) -> bool:
-        return penetration(self._x_drive - x_load, self.params.backlash) != 0.0
+        return penetration(self._x_drive - x_load, self._params.backlash) != 0.0
 
     def _substeps(self, h: float) -> int:
-        p = self.params
+        p = self._params
         key = (p, h)
         if self._substeps_for != key:
             rate = max(math.sqrt(p.mesh_stiffness / p.drive_inertia),
@@ -377,7 +388,7 @@ class Actuator:
             x_drive and v_drive at the end of the step, and the impulse passed to
             the load over it (its mean force times h).
         """
-        p = self.params
+        p = self._params
         return K.drive_integrate(self._x_drive, self._v_drive, n_sub, h, effort_cmd, x_load,
                                  v_load, 0.5 * p.backlash, p.mesh_stiffness, p.mesh_damping,
                                  p.drive_damping, 1.0 / p.drive_inertia, p.backdrive_friction)

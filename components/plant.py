@@ -210,6 +210,7 @@ class PlantIntegrator:
         self.constants = PlantConstants(p)
         self.parameters = p
         self.substep = substep
+        self._substeps_of = (math.nan, math.nan, 1)   # (h, substep, substeps(h)) last used
 
     def substeps(self, h: float) -> int:
         """Number of equal internal steps for a communication step ``h``."""
@@ -237,13 +238,17 @@ class PlantIntegrator:
             State at the end of the step.
         """
         q1, q2, q3, qd1, qd2, qd3 = x
+        last_h, last_substep, n = self._substeps_of
+        if h != last_h or self.substep != last_substep:
+            n = self.substeps(h)
+            self._substeps_of = (h, self.substep, n)
         return K.plant_advance(self.constants.kernel, float(q1), float(q2), float(q3),
                                float(qd1), float(qd2), float(qd3), float(u[0]), float(u[1]),
-                               h, self.substeps(h))
+                               h, n)
 
     def outputs(self, x) -> PlantOutputs:
         """:func:`plant_outputs` of state ``x`` with this integrator's parameters."""
-        return _outputs(self.constants, tuple(float(v) for v in x))
+        return _outputs(self.constants, tuple(map(float, x)))
 
     def simulate(self, x0, u, duration: float, h: float) -> np.ndarray:
         """States at 0, h, 2h, ..., duration with a constant input ``u``.

@@ -86,7 +86,7 @@ class SampleClock:
         if self._step is None:
             self._steps_per_sample = self.steps_per_sample(step)
             self._step = step
-        elif not math.isclose(step, self._step, rel_tol=1e-9):
+        elif step != self._step and not math.isclose(step, self._step, rel_tol=1e-9):
             raise ValueError(f"communication step size changed from {self._step!r} s to "
                              f"{step!r} s; a sampled controller needs a fixed step")
         self._count += 1

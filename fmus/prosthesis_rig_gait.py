@@ -85,6 +85,6 @@ class GaitReferenceFmu(RigSlave):
         self._write(self._reference.evaluate(t + h))
 
     def _write(self, sample: GaitSample) -> None:
-        for name in ("q1_ref", "q1_ref_dot", "q1_ref_ddot", "q2_ref", "q2_ref_dot",
-                     "q2_ref_ddot", "phase"):
-            setattr(self, name, getattr(sample, name))
+        # GaitSample's fields in order
+        (self.q1_ref, self.q1_ref_dot, self.q1_ref_ddot, self.q2_ref, self.q2_ref_dot,
+         self.q2_ref_ddot, self.phase) = sample

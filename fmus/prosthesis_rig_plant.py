@@ -161,7 +161,8 @@ class PlantFmu(RigSlave):
             reason = str(exc)
         else:
             reason = "non-finite result"
-        if not all(math.isfinite(v) for v in state):
+        # a sum is finite if every term is; the search runs only when it is not
+        if not math.isfinite(sum(state)) and not all(math.isfinite(v) for v in state):
             raise ValueError(f"state became non-finite in the step from t = {t!r} s to "
                              f"{t + h!r} s ({reason}); state at t: " + _describe(self._state))
         self._state = state
@@ -169,6 +170,6 @@ class PlantFmu(RigSlave):
 
     def _write(self, state) -> None:
         (self.q1, self.q2, self.q3, self.q1_dot, self.q2_dot, self.q3_dot) = state
-        outputs = self._integrator.outputs(state)
-        self.Fe, self.Fx, self.z_foot = outputs.Fe, outputs.Fx, outputs.z_foot
-        self.in_contact, self.energy = outputs.in_contact, outputs.energy
+        # PlantOutputs' fields in order
+        self.Fe, self.Fx, self.z_foot, self.in_contact, self.energy = \
+            self._integrator.outputs(state)
