@@ -4,7 +4,9 @@ Adapter in ``prosthesis_rig_actuator``; physics in ``components.actuator``.
 Defaults: the ideal thigh drive, K_a2 = 18.85 N*m/V, +-10 V
 (``docs/parameters.md`` section 3), with the backlash scenario's mesh
 (5e4 N*m/rad, 100 N*m*s/rad, ``docs/feasibility.md``) ready for when
-``backlash`` and ``drive_inertia`` are set.
+``backlash`` and ``drive_inertia`` are set.  It declares the ideal drive's
+feedthrough; a system whose thigh drive has backlash or inertia uses
+RotaryActuatorWithState (``prosthesis_rig_rotary_actuator_with_state``) instead.
 """
 
 from prosthesis_rig_bundle import use_bundled_modules

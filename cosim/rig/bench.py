@@ -482,8 +482,8 @@ def _figures(m, f, mono, fp, duration):
             "compared_values": n_floor},
         "fmpy_note": ("fmpy.ssp.simulate_ssp ignores the SSD's ParameterBindings (.ssv and "
                       "inline), starts connected inputs at 0.0 and steps Jacobi: it ran the "
-                      "archive with FMU default parameters (no thigh backlash), so its wall "
-                      "time is for a cheaper system and its results differ"),
+                      "archive with FMU default parameters (not the scenario's), so its wall "
+                      "time is for another system and its results differ"),
     }
 
 

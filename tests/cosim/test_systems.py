@@ -93,6 +93,31 @@ def test_the_backlash_set_reaches_the_thigh_drive_and_the_plant(archives):
     assert "thigh_drive" not in _component_bindings(archives[0]["smc_nominal"])
 
 
+def _sources(path):
+    with zipfile.ZipFile(path) as archive:
+        root = ET.fromstring(archive.read("SystemStructure.ssd"))
+    return {c.get("name"): c.get("source") for c in root.iter(f"{SSD_NS}Component")}
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_a_thigh_drive_with_backlash_is_the_with_state_type(archives, name):
+    # the with-state type declares no ideal-drive feedthrough, so no needless refresh
+    expected = "RotaryActuatorWithState" if name.endswith("backlash") else "RotaryActuator"
+    assert _sources(archives[0][name])["thigh_drive"] == f"resources/{expected}.fmu"
+    assert _sources(archives[0][name])["hip_drive"] == "resources/LinearActuator.fmu"
+
+
+def test_fmu_types_of_an_unknown_component_is_refused(tmp_path):
+    sources = systems.source_dir()
+    (tmp_path / "parameters").mkdir()
+    (tmp_path / "rpbc.ssd").write_bytes((sources / "rpbc.ssd").read_bytes())
+    (tmp_path / "scenarios.json").write_text(json.dumps(
+        {"odd": {"system": "rpbc.ssd", "fmu_types": {"knee_drive": "RotaryActuatorWithState"}}}))
+    with pytest.raises(ValueError, match="fmu_types names 'knee_drive', which is not a "
+                                         "component of the system"):
+        systems.package(tmp_path / "odd.ssp", [], report=None)
+
+
 def test_our_master_applies_component_and_system_level_bindings_alike(archives, tmp_path):
     from cosim.master import load_system
     from cosim.plan import make_plan

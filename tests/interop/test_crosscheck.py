@@ -11,7 +11,8 @@ from fmpy.util import read_csv
 from interop_hosts import run_fmpy_host, write_plan
 from cosim.rig import crosscheck
 
-MODELS = ("GaitReference", "LinearActuator", "RotaryActuator", "Plant", "RPBC", "IJSMC")
+MODELS = ("GaitReference", "LinearActuator", "RotaryActuator", "RotaryActuatorWithState", "Plant",
+          "RPBC", "IJSMC")
 
 
 @pytest.fixture(scope="module")
