@@ -174,8 +174,8 @@ def plant_outputs(x, p: PlantParameters) -> PlantOutputs:
 
 
 def _outputs(k: PlantConstants, state) -> PlantOutputs:
-    fe, fx, z_foot, in_contact, energy = K.plant_outputs(k.kernel, *state)
-    return PlantOutputs(Fe=fe, Fx=fx, z_foot=z_foot, in_contact=in_contact, energy=energy)
+    # the kernel returns (Fe, Fx, z_foot, in_contact, energy): PlantOutputs' order
+    return PlantOutputs(*K.plant_outputs(k.kernel, *state))
 
 
 def initial_state(p: PlantParameters) -> tuple[float, ...]:

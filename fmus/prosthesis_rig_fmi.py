@@ -688,8 +688,10 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         return plan
 
     def _set(self, vrs, values) -> None:
-        key = tuple(vrs)
-        flags, names = self._set_plans.get(key) or self._new_set_plan(key)
+        try:
+            flags, names = self._set_plans[tuple(vrs)]
+        except KeyError:
+            flags, names = self._new_set_plan(tuple(vrs))
         if flags & _SETS_FIXED and self._mode not in _FIXED_SETTABLE:
             self._refuse_fixed(vrs)
             return

@@ -143,5 +143,5 @@ class RpbcFmu(SampledController):
             (self.q1_ref, self.q2_ref), (self.q1_ref_dot, self.q2_ref_dot),
             (self.q1_ref_ddot, self.q2_ref_ddot), (self.q1, self.q2, self.q3),
             (self.q1_dot, self.q2_dot, self.q3_dot), self.Fe)
-        self.u1, self.u2, self.s1, self.s2 = out.u1, out.u2, out.s1, out.s2
-        self.lyapunov, self.error_norm = out.lyapunov, out.error_norm
+        # RpbcOutput's fields in order (the unsaturated commands are not outputs)
+        self.u1, self.u2, self.s1, self.s2, self.lyapunov, self.error_norm = out[:6]
