@@ -274,6 +274,8 @@ class GaitReference:
         GaitSample
             Floats for a scalar ``t``, arrays shaped like ``t`` otherwise.
         """
+        if type(t) is float:   # the FMU's call, every step
+            return self._evaluate_scalar(t)
         if isinstance(t, (float, int)) and not isinstance(t, bool):
             return self._evaluate_scalar(float(t))
         p = self.params
