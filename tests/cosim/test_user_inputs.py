@@ -180,7 +180,9 @@ def test_info_lists_the_settable_parameters(capsys):
     rows = {line.split()[0]: line.split() for line in
             out.split("settable parameters")[1].splitlines()[2:] if line.startswith("  ")
             and not line.startswith("  feedback")}
-    assert rows["thigh_drive.backlash"] == ["thigh_drive.backlash", "Real", "rad", "0",
+    # the backlash archive's thigh drive is RotaryActuatorWithState: 0.75 deg by default too
+    assert rows["thigh_drive.backlash"] == ["thigh_drive.backlash", "Real", "rad",
+                                            f"{math.radians(0.75):.10g}",
                                             f"{math.radians(0.75):.10g}", "fixed", "0",
                                             f"{math.radians(5):.10g}"]
     assert rows["gait.hip_offset"][1:4] == ["Real", "m", "0.064"]
