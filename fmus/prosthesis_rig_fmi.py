@@ -44,8 +44,10 @@ The base class keeps the FMI 2.0 contract: a fixed parameter set after
 message names it, the FMU fails); ``do_step`` is guarded the way the Modelica
 Reference-FMUs do (the communication point must continue where the last step
 ended, the step must be positive, and it must not end past a stop time given
-to ``setupExperiment``); every Real output must be finite after each step; and
-an exception from a hook becomes a message on the FMU logger (status
+to ``setupExperiment``); every Real input and output must be finite (one check
+of both after each step: a non-finite input fails the step naming the input,
+even where the model raised on it, then a non-finite output naming the output);
+and an exception from a hook becomes a message on the FMU logger (status
 fmi2Error).  Warnings and errors reach the host's logger even with logging
 off, as FMI 2.0 expects (see ``RigSlave.report``).
 
@@ -627,6 +629,8 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     # references (a host asks for the same few lists every step): one C-level
     # ``operator.itemgetter`` over the instance ``__dict__``, so a variable
     # costs a dict-key lookup and nothing is copied after the hooks run.
+    # A set likewise looks up, per list of value references, its plan made once
+    # (the names, and what setting them implies: see _new_set_plan).
     # pythonfmu passes each set_* the Python type of its FMI type, and hands a
     # Real to the host with PyFloat_AsDouble, so nothing is converted on the
     # way in or out of a Real.

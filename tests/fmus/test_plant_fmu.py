@@ -94,6 +94,20 @@ def test_plant_fmu_non_finite_state_fails_do_step(plant_fmu):
                for m in messages), messages
 
 
+def test_plant_fmu_nan_input_fails_do_step_naming_the_input(plant_fmu):
+    # the plant's step raises on the state a NaN force makes; the input is named first
+    messages = []
+    inputs = np.array([(0.0, 0.0, 0.0), (0.001, 0.0, 0.0), (0.0015, math.nan, 0.0),
+                       (0.01, math.nan, 0.0)],
+                      dtype=[("time", float), ("F1", float), ("tau2", float)])
+    result = simulate_fmu(str(plant_fmu), stop_time=0.01, step_size=H, output_interval=H,
+                          input=inputs, output=OUTPUTS, debug_logging=True,
+                          logger=lambda c, i, s, cat, m: messages.append(m.decode()))
+    assert result["time"][-1] < 0.002, "the failed plant must stop the run"
+    assert any("at t = 0.0015 s: input F1 is nan" in m for m in messages), messages
+    assert not any("non-finite" in m or "initialization" in m for m in messages), messages
+
+
 def _isolated_path(tmp_path) -> Path:
     """A folder holding only fmpy, numpy and the packages fmpy itself imports."""
     import attr
