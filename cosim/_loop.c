@@ -6,17 +6,21 @@
  * file is built with -ffp-contract=off), doStep (state saved before each
  * step, rollback and halved sub-steps on discard), get, the feedthrough
  * refresh skipped when the inputs are bit for bit unchanged, recording into
- * the recorder's numpy blocks and the analysers' feeds.  The FMI functions
- * are called through the addresses fmpy already resolved; every array is a
- * numpy or ctypes buffer that the Python objects own and keep alive.
+ * the recorder's numpy blocks and the analysers' feed blocks, the steps made
+ * and the time reached into the runner's clock array, the finiteness check of
+ * the exchange buffer.  The FMI functions are called through the addresses
+ * fmpy already resolved; every array is a numpy or ctypes buffer that the
+ * Python objects own and keep alive.
  *
  * Anything rarely needed (a failed call's StepError, the retry decision of a
- * pythonfmu FMU, a full recording block, the analysers, progress) calls back
- * into the Python objects the interpreted loop uses, so both loops raise the
- * same errors and the analysers see the same values.
+ * pythonfmu FMU, a full recording or feed block, the between-steps progress
+ * callback every progress_every steps, at an alarm or a non-finite value)
+ * calls back into the Python objects the interpreted loop uses, so both loops
+ * raise the same errors and the analysers see the same values.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <math.h>
 #include <string.h>
 #include <time.h>
 
@@ -85,7 +89,7 @@ typedef struct {
     int max_halvings;
 } Program;
 
-static PyObject *s_errors_logged, *s_terminated, *s_steps, *s_time, *s_row;
+static PyObject *s_errors_logged, *s_terminated, *s_row, *s_capture, *s_deliver;
 
 /* -- small helpers ---------------------------------------------------------- */
 
@@ -429,10 +433,14 @@ typedef struct {
     PyObject *flush;              /* flush(): hand the block to the writer */
 } Recorder;
 
+/* An analyser's feed block (stepping._FeedBlock): filled here row by row with a
+ * count of its own, handed over by obj.deliver(n) when full; obj.capture(t) per
+ * step instead when it reads Strings (has_rec 0). */
 typedef struct {
-    const Py_ssize_t *idx;  /* NULL: call read_and_update(t) */
-    Py_ssize_t n;
-    PyObject *callback;     /* callback(t, values), or read_and_update(t) */
+    PyObject *obj;
+    int has_rec;
+    Recorder rec;
+    Py_ssize_t row;
 } Feed;
 
 static int parse_recorder(PyObject *spec, Recorder *r)
@@ -478,32 +486,39 @@ static int parse_recorder(PyObject *spec, Recorder *r)
     return 0;
 }
 
-static int set_row(Recorder *r, Py_ssize_t row)
+static int set_row(PyObject *obj, Py_ssize_t row)
 {
     PyObject *v = PyLong_FromSsize_t(row);
     int res;
     if (v == NULL)
         return -1;
-    res = PyObject_SetAttr(r->obj, s_row, v);
+    res = PyObject_SetAttr(obj, s_row, v);
     Py_DECREF(v);
     return res;
 }
 
-static int capture(Recorder *r, double t)
+static Py_ssize_t get_row(PyObject *obj, Py_ssize_t rows)
 {
-    Py_ssize_t k, row;
-    double *dst;
-    PyObject *v = PyObject_GetAttr(r->obj, s_row);
+    Py_ssize_t row;
+    PyObject *v = PyObject_GetAttr(obj, s_row);
     if (v == NULL)
         return -1;
     row = PyLong_AsSsize_t(v);
     Py_DECREF(v);
-    if (row < 0 || row >= r->rows) {
+    if (row < 0 || row >= rows) {
         if (!PyErr_Occurred())
-            PyErr_SetString(PyExc_ValueError, "recorder row out of range");
+            PyErr_SetString(PyExc_ValueError, "block row out of range");
         return -1;
     }
-    dst = (double *)((char *)r->rblock + row * r->rstride);
+    return row;
+}
+
+/* Row `row` of the recorder's blocks: the time, the Reals of the exchange buffer,
+ * one raw fmi2Get* per group. */
+static int fill_row(Recorder *r, Py_ssize_t row, double t)
+{
+    Py_ssize_t k;
+    double *dst = (double *)((char *)r->rblock + row * r->rstride);
     r->times[row] = t;
     for (k = 0; k < r->n_buf; k++)
         dst[k] = r->src[r->buf_src[k]];
@@ -519,7 +534,15 @@ static int capture(Recorder *r, double t)
             return -1;
         }
     }
-    if (set_row(r, row + 1) < 0)
+    return 0;
+}
+
+static int capture(Recorder *r, double t)
+{
+    Py_ssize_t row = get_row(r->obj, r->rows);
+    if (row < 0 || fill_row(r, row, t) < 0)
+        return -1;
+    if (set_row(r->obj, row + 1) < 0)
         return -1;
     if (row + 1 == r->rows) {
         /* recorder.flush() sets row to 0 before it hands the block over */
@@ -531,41 +554,51 @@ static int capture(Recorder *r, double t)
     return 0;
 }
 
-static int feed(Feed *f, const double *buf, double t)
+static int feed(Feed *f, double t)
 {
-    PyObject *tt = PyFloat_FromDouble(t), *res;
-    if (tt == NULL)
-        return -1;
-    if (f->idx == NULL) {
-        res = PyObject_CallOneArg(f->callback, tt);
-    } else {
-        Py_ssize_t k;
-        PyObject *values = PyList_New(f->n), *args[2];
-        if (values == NULL) {
-            Py_DECREF(tt);
+    PyObject *r;
+    if (!f->has_rec) {
+        PyObject *tt = PyFloat_FromDouble(t);
+        if (tt == NULL)
             return -1;
-        }
-        for (k = 0; k < f->n; k++) {
-            PyObject *v = PyFloat_FromDouble(buf[f->idx[k]]);
-            if (v == NULL) {
-                Py_DECREF(values);
-                Py_DECREF(tt);
-                return -1;
-            }
-            PyList_SET_ITEM(values, k, v);
-        }
-        args[0] = tt;
-        args[1] = values;
-        res = PyObject_Vectorcall(f->callback, args, 2, NULL);
-        Py_DECREF(values);
+        r = PyObject_CallMethodOneArg(f->obj, s_capture, tt);
+        Py_DECREF(tt);
+        if (r == NULL)
+            return -1;
+        Py_DECREF(r);
+        return 0;
     }
-    Py_DECREF(tt);
-    if (res == NULL)
+    if (fill_row(&f->rec, f->row, t) < 0)
         return -1;
-    Py_DECREF(res);
+    if (++f->row < f->rec.rows)
+        return 0;
+    {
+        /* the block is handed over once, even if the analyser's callback raises */
+        PyObject *n = PyLong_FromSsize_t(f->row);
+        f->row = 0;
+        if (n == NULL)
+            return -1;
+        r = PyObject_CallMethodOneArg(f->obj, s_deliver, n);
+        Py_DECREF(n);
+    }
+    if (r == NULL)
+        return -1;
+    Py_DECREF(r);
     return 0;
 }
 
+static void free_feeds(Feed *feeds, Py_ssize_t n)
+{
+    Py_ssize_t k;
+    if (feeds == NULL)
+        return;
+    for (k = 0; k < n; k++)
+        PyMem_Free(feeds[k].rec.groups);
+    PyMem_Free(feeds);
+}
+
+/* feeds: tuple of (feed block, recorder spec or None); the rows collected so far
+ * are read from each block's ``row`` */
 static int parse_feeds(PyObject *feeds, Feed **out, Py_ssize_t *n)
 {
     Py_ssize_t k;
@@ -580,36 +613,42 @@ static int parse_feeds(PyObject *feeds, Feed **out, Py_ssize_t *n)
         return -1;
     }
     for (k = 0; k < *n; k++) {
-        PyObject *idx;
+        PyObject *spec;
         Feed *f = &(*out)[k];
-        if (!PyArg_ParseTuple(PyTuple_GET_ITEM(feeds, k), "OnO", &idx, &f->n, &f->callback))
+        if (!PyArg_ParseTuple(PyTuple_GET_ITEM(feeds, k), "OO", &f->obj, &spec))
             return -1;
-        f->idx = addr_of(idx);
-        if (PyErr_Occurred())
+        if (spec == Py_None)
+            continue;
+        if (parse_recorder(spec, &f->rec) < 0)
+            return -1;
+        f->has_rec = 1;
+        if ((f->row = get_row(f->obj, f->rec.rows)) < 0)
             return -1;
     }
     return 0;
 }
 
-/* -- entry points ------------------------------------------------------------- */
-
-static int set_progress(PyObject *runner, Py_ssize_t k, double t)
+/* Each block's ``row`` = the rows the loop collected, for its flush after the run. */
+static int store_feed_rows(Feed *feeds, Py_ssize_t n)
 {
-    PyObject *n = PyLong_FromSsize_t(k), *tt;
-    int r;
-    if (n == NULL)
-        return -1;
-    r = PyObject_SetAttr(runner, s_steps, n);
-    Py_DECREF(n);
-    if (r < 0)
-        return -1;
-    tt = PyFloat_FromDouble(t);
-    if (tt == NULL)
-        return -1;
-    r = PyObject_SetAttr(runner, s_time, tt);
-    Py_DECREF(tt);
-    return r;
+    Py_ssize_t k;
+    int failed = 0;
+    for (k = 0; k < n; k++)
+        if (feeds[k].has_rec && set_row(feeds[k].obj, feeds[k].row) < 0)
+            failed = 1;
+    return failed ? -1 : 0;
 }
+
+static int all_finite(const double *buf, Py_ssize_t n)
+{
+    Py_ssize_t k;
+    for (k = 0; k < n; k++)
+        if (!isfinite(buf[k]))
+            return 0;
+    return 1;
+}
+
+/* -- entry points ------------------------------------------------------------- */
 
 static PyObject *call2(PyObject *fn, Py_ssize_t k, Py_ssize_t n)
 {
@@ -625,27 +664,38 @@ static PyObject *call2(PyObject *fn, Py_ssize_t k, Py_ssize_t n)
 }
 
 PyDoc_STRVAR(run_doc,
-"run(runner, ports, ops, buf, delays, max_halvings, recorder_spec, feeds, start, h,\n"
-"    n_steps, progress, pace) -> None\n\n"
+"run(ports, ops, buf, delays, max_halvings, recorder_spec, feeds, start, h,\n"
+"    n_steps, progress, pace, progress_every, alarm, n_finite, clock) -> None\n\n"
 "Step n_steps times from start (t = start + n * h), as cosim.stepping.Runner.run's\n"
-"interpreted loop does after its initial row and feeds; sets runner.steps and\n"
-"runner.time after each step and recorder.row at each recorded row.");
+"interpreted loop does after its initial row and feeds.  After each step: clock\n"
+"(address of 2 doubles) = (steps made, time), the recorded row, a row of each\n"
+"feed, then progress(k, n_steps) if k is a multiple of progress_every or\n"
+"n_steps, the list alarm is not empty or one of the first n_finite values of\n"
+"buf is not finite; then pace(t).");
 
 static PyObject *loop_run(PyObject *self, PyObject *args)
 {
-    PyObject *runner, *ports, *ops, *buf, *delays, *rec_spec, *feeds_spec, *progress, *pace;
+    PyObject *ports, *ops, *buf, *delays, *rec_spec, *feeds_spec, *progress, *pace,
+        *alarm;
     int max_halvings;
-    double start, h;
-    Py_ssize_t n_steps, n, n_feeds = 0, j;
+    double start, h, *clock;
+    unsigned long long clock_addr;
+    Py_ssize_t n_steps, n, n_feeds = 0, j, every_progress, n_finite;
     Program g;
     Recorder rec;
     Feed *feeds = NULL;
     int failed = 0;
     (void)self;
-    if (!PyArg_ParseTuple(args, "OOOOOiOOddnOO", &runner, &ports, &ops, &buf, &delays,
+    if (!PyArg_ParseTuple(args, "OOOOiOOddnOOnO!nK", &ports, &ops, &buf, &delays,
                           &max_halvings, &rec_spec, &feeds_spec, &start, &h, &n_steps,
-                          &progress, &pace))
+                          &progress, &pace, &every_progress, &PyList_Type, &alarm, &n_finite,
+                          &clock_addr))
         return NULL;
+    clock = (double *)(uintptr_t)clock_addr;
+    if (every_progress < 1 || clock == NULL) {
+        PyErr_SetString(PyExc_ValueError, "progress_every must be >= 1 and clock an address");
+        return NULL;
+    }
     if (parse_program(ports, ops, buf, delays, max_halvings, &g) < 0)
         return NULL;
     if (parse_recorder(rec_spec, &rec) < 0) {
@@ -653,28 +703,34 @@ static PyObject *loop_run(PyObject *self, PyObject *args)
         return NULL;
     }
     if (parse_feeds(feeds_spec, &feeds, &n_feeds) < 0) {
-        failed = 1;
-        goto done;
+        free_feeds(feeds, n_feeds);
+        PyMem_Free(rec.groups);
+        free_program(&g);
+        return NULL;
     }
     for (n = 0; n < n_steps; n++) {
         Py_ssize_t k = n + 1;
         double t = start + (double)k * h;
-        if (run_step(&g, start + (double)n * h, h, NULL) < 0 || set_progress(runner, k, t) < 0) {
+        if (run_step(&g, start + (double)n * h, h, NULL) < 0) {
             failed = 1;
             break;
         }
+        clock[0] = (double)k;
+        clock[1] = t;
         if (k % rec.every == 0 && capture(&rec, t) < 0) {
             failed = 1;
             break;
         }
-        for (j = 0; j < n_feeds; j++)
-            if (feed(&feeds[j], rec.src, t) < 0) {
-                failed = 1;
-                break;
-            }
-        if (failed)
+        for (j = 0; j < n_feeds && !failed; j++)
+            failed = feed(&feeds[j], t) < 0;
+        /* Python's signal handlers run here when no Python ran during the step */
+        if (failed || PyErr_CheckSignals() < 0) {
+            failed = 1;
             break;
-        if (progress != Py_None) {
+        }
+        if (progress != Py_None
+            && (k % every_progress == 0 || k == n_steps || PyList_GET_SIZE(alarm) > 0
+                || (n_finite && !all_finite(g.buf, n_finite)))) {
             PyObject *r = call2(progress, k, n_steps);
             if (r == NULL) {
                 failed = 1;
@@ -695,8 +751,16 @@ static PyObject *loop_run(PyObject *self, PyObject *args)
             Py_DECREF(r);
         }
     }
-done:
-    PyMem_Free(feeds);
+    {
+        /* keep the loop's error, if any, while the feeds' counts are stored */
+        PyObject *type, *value, *tb;
+        PyErr_Fetch(&type, &value, &tb);
+        if (store_feed_rows(feeds, n_feeds) < 0)
+            failed = 1;
+        if (type != NULL)
+            PyErr_Restore(type, value, tb);
+    }
+    free_feeds(feeds, n_feeds);
     PyMem_Free(rec.groups);
     free_program(&g);
     if (failed || PyErr_Occurred())
@@ -768,10 +832,10 @@ PyMODINIT_FUNC PyInit__loop(void)
 {
     s_errors_logged = PyUnicode_InternFromString("errors_logged");
     s_terminated = PyUnicode_InternFromString("terminated");
-    s_steps = PyUnicode_InternFromString("steps");
-    s_time = PyUnicode_InternFromString("time");
     s_row = PyUnicode_InternFromString("row");
-    if (!s_errors_logged || !s_terminated || !s_steps || !s_time || !s_row)
+    s_capture = PyUnicode_InternFromString("capture");
+    s_deliver = PyUnicode_InternFromString("deliver");
+    if (!s_errors_logged || !s_terminated || !s_row || !s_capture || !s_deliver)
         return NULL;
     return PyModule_Create(&module);
 }

@@ -9,9 +9,15 @@ names or glob patterns of ``instance.variable``).  For a run, the master
 2. calls ``start(context)`` once after initialization with an
    :class:`AnalysisContext` (the names delivered, their units and types, the
    experiment and the parameters applied);
-3. calls ``update(t, values)`` at the start time and after every step, with
-   ``values`` in the order of ``context.names`` (Reals as float, Integers as
-   int, Booleans as bool, Strings as str);
+3. calls ``update_block(times, values)`` with the values of the start time
+   and of every step after it, in blocks of consecutive steps (up to
+   :data:`cosim.stepping.FEED_ROWS` of them, the last block of a run shorter);
+   ``times`` is a 1-D float array (s) and ``values[j]`` the 1-D column of
+   ``context.names[j]``, one entry per time (see :meth:`Analyser.update_block`
+   for the types).  The default ``update_block`` calls ``update(t, row)`` for
+   each time in turn, with ``row`` a list in the order of ``context.names``
+   (Reals as float, Integers as int, Booleans as bool, Strings as str), so an
+   analyser may implement either;
 4. calls ``finish() -> dict`` when the run ends, on every path (also after a
    failure or an interruption, with the steps made so far), before the signal
    handlers are restored; the dicts of all analysers are merged into the
@@ -29,6 +35,8 @@ import fnmatch
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
+
+import numpy as np
 
 __all__ = ["Analyser", "AnalysisContext", "SystemView", "VariableInfo"]
 
@@ -145,8 +153,9 @@ class AnalysisContext:
 class Analyser:
     """Base class of a streaming analyser (see the module docstring).
 
-    Subclasses set :attr:`variables` and override :meth:`update` and
-    :meth:`finish` (and :meth:`start` to prepare).  ``name`` (default: the
+    Subclasses set :attr:`variables` and override :meth:`update` (or
+    :meth:`update_block`, which takes a block of steps at once and so can work
+    on numpy columns) and :meth:`finish` (and :meth:`start` to prepare).  ``name`` (default: the
     class name) labels the analyser in error reports.
     """
 
@@ -162,9 +171,49 @@ class Analyser:
         """Called once after initialization, before the first :meth:`update`."""
 
     def update(self, time: float, values: Sequence) -> None:
-        """Called at the start time and after every communication step."""
+        """The values at one communication point (start time and every step).
+
+        Called by the default :meth:`update_block`, row by row; ``values`` is a
+        list in the order of ``context.names``.
+        """
+
+    def update_block(self, times, values) -> None:
+        """The values of consecutive communication points, a block at a time.
+
+        Parameters
+        ----------
+        times : numpy.ndarray
+            Shape (m,), s, increasing; m >= 1.
+        values : numpy.ndarray or list
+            One column per name of ``context.names``, in that order, each of
+            length m: a 2-D float array of shape ``(len(names), m)`` when every
+            variable is a Real (``values[j]`` is a column, not necessarily
+            contiguous); otherwise a list of columns: float arrays for Reals,
+            int64 arrays for Integers and Enumerations, bool arrays for
+            Booleans, lists of str for Strings.
+
+        Both arguments are the master's buffers, valid during the call only:
+        copy what is kept.  The default calls :meth:`update` for each row, as
+        Python scalars (nothing when ``update`` is not overridden).
+        """
+        if type(self).update is Analyser.update:
+            return
+        update = self.update
+        for t, row in zip(times.tolist(), _rows(values, len(times))):
+            update(t, row)
 
     def finish(self) -> dict:
         """Called once when the run ends; the metrics (JSON-able values)."""
         return {}
 
+
+
+def _rows(values, m: int) -> list:
+    """The rows of a block's columns as lists of Python scalars (see
+    :meth:`Analyser.update_block`)."""
+    if isinstance(values, np.ndarray):
+        return values.T.tolist()
+    if not len(values):
+        return [[] for _ in range(m)]
+    columns = [c.tolist() if isinstance(c, np.ndarray) else c for c in values]
+    return [list(row) for row in zip(*columns)]

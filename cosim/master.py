@@ -51,6 +51,9 @@ __all__ = ["simulate", "Result", "prepare", "load_system", "make_workdir",
 TEMP_PREFIX = "cosim-"
 #: Wall-clock seconds after which the rows recorded so far go to disk.
 FLUSH_SECONDS = 1.0
+#: Steps between two calls of the between-steps work (flush, ``progress``); a
+#: signal, a time limit or a non-finite exchanged value is answered at once.
+PROGRESS_EVERY = 64
 
 _log = logging.getLogger("cosim")
 
@@ -388,7 +391,8 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None,
         Streaming analysers (:mod:`cosim.analysers`) fed at every step, in
         addition to the plugins' ones for this system.
     progress : callable, optional
-        ``progress(step, n_steps)`` after each step.
+        ``progress(step, n_steps)`` every :data:`PROGRESS_EVERY` (64) steps
+        and after the last step.
     real_time : bool, optional
         Pace the run to the wall clock.
     name : str, optional
@@ -540,7 +544,7 @@ class _Feed:
         names = view.resolve([wanted] if isinstance(wanted, str) else list(wanted))
         self.columns = [everything[n] for n in names]
         self.error = None
-        self._update = analyser.update
+        self._update_block = analyser.update_block
 
     def start(self):
         cols = self.columns
@@ -549,10 +553,10 @@ class _Feed:
                               tuple(c.type for c in cols), self.view)
         self._guard(self.analyser.start, ctx)
 
-    def update(self, t, values):
+    def update_block(self, times, values):
         if self.error is None:
             try:
-                self._update(t, values)
+                self._update_block(times, values)
             except Exception as e:  # a broken analyser must not lose the run
                 self.error = f"{type(e).__name__}: {e}"
 
@@ -691,7 +695,7 @@ class _Run:
             self._raise_if_pending()
             self._instantiate()
             self.runner = Runner(self.plan, self.instances, self.columns,
-                                 [(f.columns, f.update) for f in self.feeds],
+                                 [(f.columns, f.update_block) for f in self.feeds],
                                  compiled=self.compiled)
             self.runner.initialize(self.start, self.stop)
             self._check_exchange(self.start)
@@ -700,7 +704,9 @@ class _Run:
             pace = _pacer(self.start) if real_time else None
             self.runner.run(self.start, self.h, self.n_steps,
                             _CheckedSink(self), self.every,
-                            self._between_steps(progress), pace)
+                            self._between_steps(progress), pace,
+                            progress_every=PROGRESS_EVERY, alarm=PENDING,
+                            watch_finite=not self.allow_non_finite)
         except CosimError as e:
             success, message = False, str(e)
         except KeyboardInterrupt as e:
@@ -746,8 +752,10 @@ class _Run:
         return str(InterruptedRun(t, why))
 
     def _between_steps(self, progress):
-        """The progress callback of the loop: stop on a signal or a time
-        limit, check the exchanged values, put the rows on disk each second."""
+        """The progress callback of the loop, every :data:`PROGRESS_EVERY` steps
+        and at once after a signal, a time limit or a non-finite exchanged value
+        (see :meth:`Runner.run`): stop on a signal or a time limit, check the
+        exchanged values, put the rows on disk each second, call `progress`."""
         pending_list = PENDING
         runner, check = self.runner, not self.allow_non_finite
         buf, add, isfinite = runner.buf, np.add.reduce, math.isfinite

@@ -38,7 +38,18 @@ from the FMU; other recorded variables are read with one raw
 straight into the block row.  A full block (and the partial one when the run ends, on every path) is
 handed to the writer's ``write_block``, so memory stays flat.  Feeds (the
 analysers' variables, :mod:`cosim.analysers`) are read the same way, one row
-at the start time and after every step, whatever is recorded.
+at the start time and after every step, whatever is recorded, into a block of
+:data:`FEED_ROWS` rows per analyser (:class:`_FeedBlock`); a full block and,
+when the run ends on any path, the rows so far go to the analyser at once, so
+the compiled loop calls no Python per step for them.
+
+Between steps: ``progress(n, n_steps)`` runs every ``progress_every`` steps,
+after the last one, and at once after a step when the ``alarm`` list is not
+empty or (``watch_finite``) the exchange buffer holds a NaN or an infinity
+(checked after every step, in C by the compiled loop): a callback that raises
+on those stops the run at that step.  :attr:`Runner.steps` and
+:attr:`Runner.time` read a small array the loop writes after every step, so
+another thread (the watchdog) sees where the run is.
 
 Failures: a status above warning raises :class:`~cosim.errors.StepError`
 with the instance, the time and the status.  ``fmi2Discard`` from
@@ -73,13 +84,15 @@ try:
 except ImportError:  # built without a C compiler: the interpreted loop runs
     _c_floor = _c_run = None
 
-__all__ = ["Runner", "MAX_HALVINGS", "CHUNK_ROWS", "COMPILED_LOOP", "floor_loop"]
+__all__ = ["Runner", "MAX_HALVINGS", "CHUNK_ROWS", "FEED_ROWS", "COMPILED_LOOP", "floor_loop"]
 
 #: Retries of a discarded step by halving (2**MAX_HALVINGS sub-steps at most).
 MAX_HALVINGS = 4
 _memmove = ctypes.memmove
 #: Rows of the recording block handed to the writer at once.
 CHUNK_ROWS = 1024
+#: Rows of an analyser's block (:meth:`cosim.analysers.Analyser.update_block`).
+FEED_ROWS = 1024
 #: True when the compiled inner loop (``cosim._loop``, built by setup.py) loaded.
 COMPILED_LOOP = _c_run is not None
 _log = logging.getLogger("cosim")
@@ -399,15 +412,6 @@ class _Recorder:
                 self.buf_src.ctypes.data, self.n_buf, self.rblock.ctypes.data,
                 self.rblock.strides[0], groups, self.flush)
 
-    def feed_spec(self, callback):
-        """A feed of these columns to ``callback(t, values)`` for the compiled loop:
-        read from the exchange buffer in C when every column is there, else through
-        :meth:`read`."""
-        if self.n_buf == self.n:
-            return (self.buf_src.ctypes.data, self.n, callback)
-        read = self.read
-        return (None, 0, lambda t: callback(t, read(t)))
-
     def capture(self, t):
         """Record the current values as the next row at time `t`."""
         self._fill(self.row, t)
@@ -452,6 +456,71 @@ class _Recorder:
         return values
 
 
+class _FeedBlock:
+    """One analyser's values, collected a block of steps at a time.
+
+    Every communication point is a row of a :class:`_Recorder` block of
+    `rows` rows (default :data:`FEED_ROWS`); a full block, and the rows so far
+    at :meth:`flush`, go to ``callback(times, values)``, the arguments of
+    :meth:`cosim.analysers.Analyser.update_block`: ``values`` a 2-D float array
+    (names x rows, a view of the block) when every column is a Real, else a
+    list of columns (float, int64, bool arrays; lists of str).
+    """
+
+    def __init__(self, instances, columns, slots, buf, callback, rows=None):
+        self.recorder = rec = _Recorder(instances, columns, slots, buf, rows or FEED_ROWS)
+        self.callback = callback
+        self.row = 0   # rows collected; the compiled loop keeps its own count meanwhile
+        reals = [j for kind, j in rec.where if kind == "r"]
+        self._reals = None
+        if len(reals) == rec.n:
+            self._reals = slice(0, rec.n) if reals == list(range(rec.n)) else reals
+
+    def capture(self, t):
+        """Collect the current values as the row at time `t`."""
+        self.recorder._fill(self.row, t)
+        self.row += 1
+        if self.row == self.recorder.rows:
+            self.deliver(self.row)
+
+    def deliver(self, n):
+        """Hand the first `n` rows to the callback; the block is free again."""
+        self.row = 0
+        if n:
+            self.callback(self.recorder.times[:n], self._values(n))
+
+    def flush(self):
+        """Hand the rows collected so far to the callback."""
+        self.deliver(self.row)
+
+    def spec(self):
+        """This feed for the compiled loop: ``(self, recorder spec)``, the spec None
+        when the loop must call :meth:`capture` (Strings are read in Python)."""
+        rec = self.recorder
+        return (self, None if rec.strings else rec.spec(1))
+
+    def _values(self, n):
+        rec = self.recorder
+        if self._reals is not None:
+            return rec.rblock[:n, self._reals].T
+        out = []
+        for col, (kind, j) in zip(rec.columns, rec.where):
+            if kind == "r":
+                out.append(rec.rblock[:n, j])
+            elif kind == "i":
+                ints = rec.iblock[:n, j]
+                out.append(ints.astype(bool if col.type == "Boolean" else np.int64))
+            else:
+                out.append([rec.svals[r][j] for r in range(n)])
+        return out
+
+
+def _non_finite(buf, add=np.add.reduce, isfinite=np.isfinite):
+    """True if the buffer holds a NaN or an infinity (the sum first: one pass
+    when all is well)."""
+    return not isfinite(add(buf)) and not isfinite(buf).all()
+
+
 def _read_failure(inst, function):
     """``fail(t, status)``: raise the StepError of a failed read for the recording."""
     def fail(t, status):
@@ -487,9 +556,9 @@ class Runner:
     columns : list of Column
         What to record.
     feeds : list of (list of Column, callable), optional
-        Read those columns at the start time and after every step and call
-        ``callback(t, values)`` (values in column order, Python scalars);
-        see :mod:`cosim.analysers`.
+        Read those columns at the start time and after every step and hand
+        them over in blocks, ``callback(times, values)`` (see
+        :meth:`cosim.analysers.Analyser.update_block` and :class:`_FeedBlock`).
     compiled : bool, optional
         Step with the compiled loop (``cosim._loop``): None (default) when it
         is built and the plan allows it (see :meth:`uses_compiled_loop`),
@@ -523,12 +592,11 @@ class Runner:
         self.other = {}
         self.ports = {}
         self.recorder = _Recorder(instances, columns, slots, self._xbuf)
-        self._feed_recorders = [(_Recorder(instances, cols, slots, self._xbuf, rows=1),
-                                 callback) for cols, callback in feeds]
-        self.feeds = [(rec.read, callback) for rec, callback in self._feed_recorders]
+        self.feeds = [_FeedBlock(instances, cols, slots, self._xbuf, callback)
+                      for cols, callback in feeds]
         self.compiled = compiled
-        self.time = None
-        self.steps = 0
+        # steps made and time reached (nan before initialize), written by the loop
+        self._clock = np.array([0.0, np.nan])
         self.solvers = {}
         # broken loop links read a copy of their source taken after each step
         self._delay = None
@@ -559,7 +627,18 @@ class Runner:
             self.instances[name].exit_initialization_mode(start)
         self._refresh_all(start)
         self._copy_delays()
-        self.time = start
+        self._clock[1] = start
+
+    @property
+    def steps(self) -> int:
+        """Communication steps made so far."""
+        return int(self._clock[0])
+
+    @property
+    def time(self):
+        """Time reached, s (None before :meth:`initialize`)."""
+        t = float(self._clock[1])
+        return None if t != t else t
 
     def _copy_delays(self):
         if self._delay is not None:
@@ -654,43 +733,56 @@ class Runner:
             self._copy_delays()
 
     def run(self, start, h, n_steps, writer, every=1, progress=None,
-            pace=None, initial_row=True):
+            pace=None, initial_row=True, progress_every=1, alarm=None,
+            watch_finite=False):
         """Step ``n_steps`` times, recording a row every `every` steps.
 
         Rows go to ``writer.write_block(times, columns)`` in blocks (see
         :class:`~cosim.results.CsvWriter`); the rows recorded so far are
-        handed over also when a step fails.  The feeds are called at `start`
-        and after every step.  ``initial_row``: record the row
-        at `start` first.  ``progress(n, n_steps)`` and ``pace(t)`` are
-        optional callables.
+        handed over also when a step fails.  The feeds collect a row at
+        `start` and after every step and are handed their rows so far when the
+        run ends, on every path.  ``initial_row``: record the row at `start`
+        first.  ``progress(n, n_steps)`` (optional) runs after step n when n is
+        a multiple of `progress_every` or ``n_steps``, and at once when the
+        list `alarm` is not empty or, with `watch_finite`, the exchange buffer
+        holds a NaN or an infinity; ``pace(t)`` (optional) after every step.
         """
+        progress_every = max(int(progress_every), 1)
         rec = self.recorder
         rec.sink = writer.write_block
-        step, capture, feeds = self.step, rec.capture, self.feeds
+        step, capture, feeds, clock = self.step, rec.capture, self.feeds, self._clock
         try:
             if initial_row:
                 capture(start)
-            for read, callback in feeds:
-                callback(start, read(start))
+            for feed in feeds:
+                feed.capture(start)
             if self.uses_compiled_loop():
-                _c_run(self, *self.loop_program(), MAX_HALVINGS, rec.spec(every),
-                       tuple(r.feed_spec(cb) for r, cb in self._feed_recorders),
-                       start, h, n_steps, progress, pace)
+                _c_run(*self.loop_program(), MAX_HALVINGS, rec.spec(every),
+                       tuple(feed.spec() for feed in feeds), start, h, n_steps, progress, pace,
+                       progress_every, [] if alarm is None else alarm,
+                       len(self.buf) if watch_finite else 0, clock.ctypes.data)
                 return
+            buf = self.buf
             for n in range(n_steps):
                 step(start + n * h, h)
-                self.steps = k = n + 1
-                self.time = t = start + k * h
+                k = n + 1
+                t = start + k * h
+                clock[0], clock[1] = k, t
                 if k % every == 0:
                     capture(t)
-                for read, callback in feeds:
-                    callback(t, read(t))
-                if progress is not None:
+                for feed in feeds:
+                    feed.capture(t)
+                if progress is not None and (k % progress_every == 0 or k == n_steps or alarm
+                                             or (watch_finite and _non_finite(buf))):
                     progress(k, n_steps)
                 if pace is not None:
                     pace(t)
         finally:
-            rec.flush()
+            try:
+                rec.flush()
+            finally:
+                for feed in feeds:
+                    feed.flush()
 
     def uses_compiled_loop(self):
         """True if :meth:`run` steps in C: the extension is built, not switched

@@ -96,14 +96,12 @@ def test_a_broken_analyser_does_not_stop_the_run(tmp_path, fmus):
 
 
 class Interrupting(Watch):
-    """Sends SIGINT to its own process: after 3 updates, and again in finish."""
+    """Sends SIGINT to its own process as the run starts, and again in finish."""
 
     variables = ("f.y",)
 
-    def update(self, time, values):
-        super().update(time, values)
-        if len(self.seen) == 3:
-            os.kill(os.getpid(), signal.SIGINT)
+    def start(self, context):
+        os.kill(os.getpid(), signal.SIGINT)
 
     def finish(self):
         # the run's handlers are still in place: this only sets a flag
@@ -111,13 +109,17 @@ class Interrupting(Watch):
         return {"updates": len(self.seen)}
 
 
-def test_interrupted_run_keeps_the_metrics_so_far(tmp_path, fmus):
-    # the failer at fail_time 0.5 with step 0.125; interrupted after t = 0.25
+@pytest.mark.parametrize("loop", ["compiled", "interpreted"])
+def test_interrupted_run_keeps_the_metrics_so_far(tmp_path, fmus, monkeypatch, loop):
+    """A signal is answered after the step it arrived in, not at the next
+    progress call, and the analyser gets the rows of the steps made."""
+    monkeypatch.setenv("COSIM_LOOP", loop)
+    # the failer at fail_time 0.5 with step 0.125; the signal before the first step
     r = cosim.simulate(_failer(tmp_path, fmus, 0), analysers=[Interrupting()])
     assert not r.success
-    assert r.message == "run interrupted by SIGINT at t = 0.25 s"
-    assert r.metrics == {"updates": 3}
-    assert r.time.tolist() == [0.0, 0.125, 0.25]
+    assert r.message == "run interrupted by SIGINT at t = 0.125 s"
+    assert r.metrics == {"updates": 2}
+    assert r.time.tolist() == [0.0, 0.125]
 
 
 def _types_system(tmp_path, fmus):

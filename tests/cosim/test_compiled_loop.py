@@ -137,7 +137,7 @@ def test_reads_per_step_only_what_recording_and_analysers_need(monkeypatch):
     extra = [(group[6].name, group[7], group[3]) for group in every.recorder.groups]
     assert sorted(extra) == [("hip_drive", "fmi2GetBoolean", 1), ("plant", "fmi2GetBoolean", 1),
                              ("thigh_drive", "fmi2GetBoolean", 1)]
-    metrics, scaling = (recorder for recorder, _ in every._feed_recorders)
+    metrics, scaling = (feed.recorder for feed in every.feeds)
     assert metrics.n == 11 and metrics.n_buf == metrics.n and not metrics.groups
     assert scaling.n == 0, "the gait scaling analyser reads parameters only"
     few = _runner_of(ssp, monkeypatch, record=["plant.q1", "controller.u1"],
