@@ -248,7 +248,7 @@ class GaitMetrics(Analyser):
     one chattering segment at a time (time, the three tracking errors, the two
     applied voltages), then reduced to sums of squares and a chatter value;
     the peak force, the knee extremes and the saturation counts are running
-    values.  The arithmetic is the one of the array functions above, so a
+    values.  Fed in blocks (:meth:`update_block`), it works on numpy columns.  The arithmetic is the one of the array functions above, so a
     window of one segment gives, to the last digit, what they give on the
     recorded signals.
     """
@@ -288,39 +288,67 @@ class GaitMetrics(Analyser):
         self._saturated = {key: 0 for key, cmd, *_ in self._voltages if cmd is not None}
 
     def update(self, time: float, values) -> None:
-        if not self._active or time < self._from:
-            return
-        q2r = values[self._q2r]
-        row = [time, values[self._q1] - values[self._q1r], values[self._motor] - q2r,
-               values[self._q2] - q2r]
-        for key, cmd, applied, limit, threshold in self._voltages:
-            u = values[cmd] if cmd is not None else None
-            if applied is not None:
-                row.append(values[applied])
-            elif u is not None:
-                row.append(min(max(u, -limit), limit))
-            if u is not None and abs(u) >= threshold:
-                self._saturated[key] += 1
-        if self._fe is not None:
-            self._peak = _running(max, self._peak, values[self._fe])
-        if self._q3 is not None:
-            q3 = values[self._q3]
-            self._q3_min = _running(min, self._q3_min, q3)
-            self._q3_max = _running(max, self._q3_max, q3)
-            if self._fe is not None:
-                self._track_rebound(q3, values[self._fe] > 0.0)
-        self._block[:, self._k] = row
-        self._k += 1
-        if self._k == self._block.shape[1]:
-            self._reduce()
+        """One communication point: :meth:`update_block` with a block of one row."""
+        self.update_block(np.array([time], dtype=float),
+                          np.asarray(values, dtype=float).reshape(-1, 1))
 
-    def _track_rebound(self, q3: float, loaded: bool) -> None:
-        """Follow the airborne knee: a new peak resets the trough; a rise above it is a rebound."""
-        if loaded or self._swing_peak is None or q3 >= self._swing_peak:
-            self._swing_peak = self._swing_trough = None if loaded else q3
+    def update_block(self, times, values) -> None:
+        """Consecutive communication points (see :meth:`Analyser.update_block`):
+        the window's rows go into the segment kept, the running values and
+        counts are updated with numpy, the airborne knee row by row."""
+        if not self._active:
             return
-        self._swing_trough = min(self._swing_trough, q3)
-        self._rebound = max(self._rebound, q3 - self._swing_trough)
+        first = int(np.searchsorted(times, self._from, side="left"))
+        if first == len(times):
+            return
+
+        def column(j):
+            return np.asarray(values[j], dtype=float)[first:]
+
+        q2r = column(self._q2r)
+        rows = [np.asarray(times, dtype=float)[first:], column(self._q1) - column(self._q1r),
+                column(self._motor) - q2r, column(self._q2) - q2r]
+        for key, cmd, applied, limit, threshold in self._voltages:
+            u = column(cmd) if cmd is not None else None
+            if applied is not None:
+                rows.append(column(applied))
+            elif u is not None:
+                rows.append(np.minimum(np.maximum(u, -limit), limit))
+            if u is not None:
+                self._saturated[key] += int(np.count_nonzero(np.abs(u) >= threshold))
+        fe = column(self._fe) if self._fe is not None else None
+        if fe is not None:
+            self._peak = _running(max, self._peak, float(np.max(fe)))
+        if self._q3 is not None:
+            q3 = column(self._q3)
+            self._q3_min = _running(min, self._q3_min, float(np.min(q3)))
+            self._q3_max = _running(max, self._q3_max, float(np.max(q3)))
+            if fe is not None:
+                self._track_rebound(q3.tolist(), (fe > 0.0).tolist())
+        self._keep(rows)
+
+    def _keep(self, rows) -> None:
+        """Append the rows' columns to the segment kept, reducing each full segment."""
+        block, n, done = self._block, len(rows[0]), 0
+        while done < n:
+            take = min(n - done, block.shape[1] - self._k)
+            for i, row in enumerate(rows):
+                block[i, self._k:self._k + take] = row[done:done + take]
+            self._k += take
+            done += take
+            if self._k == block.shape[1]:
+                self._reduce()
+
+    def _track_rebound(self, q3s, loaded) -> None:
+        """Follow the airborne knee: a new peak resets the trough; a rise above it is a rebound."""
+        peak, trough, rebound = self._swing_peak, self._swing_trough, self._rebound
+        for q3, on_ground in zip(q3s, loaded):
+            if on_ground or peak is None or q3 >= peak:
+                peak = trough = None if on_ground else q3
+                continue
+            trough = min(trough, q3)
+            rebound = max(rebound, q3 - trough)
+        self._swing_peak, self._swing_trough, self._rebound = peak, trough, rebound
 
     def _reduce(self) -> None:
         """Fold the segment kept into the sums of squares and the chatter list."""
@@ -439,10 +467,7 @@ def gait_metrics(columns, time, context=None) -> dict:
                       start, end, (end - start) / steps, steps, end)
     analyser = GaitMetrics()
     analyser.start(AnalysisContext(tuple(names), (None,) * len(names), ("Real",) * len(names), view))
-    rows = np.column_stack([np.asarray(columns[k], dtype=float) for k in names]).tolist() \
-        if names else []
-    for t, row in zip(time.tolist(), rows):
-        analyser.update(t, row)
+    analyser.update_block(time, np.array([np.asarray(columns[k], dtype=float) for k in names]))
     return analyser.finish()
 
 
