@@ -24,8 +24,8 @@ Kinds measured in each:
     :func:`cosim.simulate` recording every output, with the plugins'
     analysers (the Sec. 5 metrics): what ``cosim run`` does.  ``wall_s`` is
     the whole call (extraction, instantiation, initialization, loop, CSV,
-    summary); ``loop_s`` the stepping loop alone (from the progress callback
-    of the first to the last step).
+    summary); ``loop_s`` the stepping loop alone (from the first to the last
+    call of the progress callback, scaled to all steps).
 ``floor``
     The same FMUs, extracted and initialized by the master's own code, then
     ``cosim._loop.floor``: a minimal C loop making the master's FMI calls
@@ -231,11 +231,11 @@ def build_interpreted(ssp, folder, report=None):
 def _master_once(ssp, duration, step, out_dir):
     from cosim import simulate
 
-    marks = []
+    marks = []   # (step, wall, cpu) at the first and the last progress call
 
     def progress(k, total):
-        if k == 1 or k == total:
-            marks.append((time.perf_counter(), time.process_time()))
+        if not marks or k == total:
+            marks.append((k, time.perf_counter(), time.process_time()))
 
     t0, c0 = time.perf_counter(), time.process_time()
     res = simulate(ssp, stop_time=duration, step_size=step, output_dir=out_dir,
@@ -243,10 +243,10 @@ def _master_once(ssp, duration, step, out_dir):
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if not res.success:
         raise RuntimeError(f"master run failed: {res.message}")
-    steps = res.summary["steps"]
-    scale = steps / max(steps - 1, 1)
-    return {"wall_s": wall, "loop_s": (marks[-1][0] - marks[0][0]) * scale,
-            "cpu_s": cpu, "loop_cpu_s": (marks[-1][1] - marks[0][1]) * scale,
+    (k0, wall0, cpu0), (k1, wall1, cpu1) = marks[0], marks[-1]
+    scale = res.summary["steps"] / max(k1 - k0, 1)
+    return {"wall_s": wall, "loop_s": (wall1 - wall0) * scale,
+            "cpu_s": cpu, "loop_cpu_s": (cpu1 - cpu0) * scale,
             "csv": str(res.csv_path)}
 
 
@@ -322,8 +322,8 @@ def _worker_soak(a):
     samples = []
     every = max(1, int(round(10.0 / a.step)))   # RSS every 10 s simulated
 
-    def progress(k, total):
-        if k % every == 0:
+    def progress(k, total):   # called every few steps: sample at the first call past each mark
+        if k >= every * (len(samples) + 1):
             samples.append(((k * a.step), rss_mb()))
 
     out_dir = Path(a.out) / "soak"

@@ -177,3 +177,44 @@ def test_the_plugin_adds_the_metrics_only_to_gait_systems():
     found = plugin.analysers(view(metrics.SIGNALS[:4]))
     assert [type(a) for a in found] == [metrics.GaitMetrics, metrics.GaitScaling]
     assert plugin.analysers(view(metrics.SIGNALS[1:])) == [], "no plant.q1: no metrics"
+
+
+def _fed(cols, t, blocks, **parameters):
+    """GaitMetrics of a run fed in blocks of the given sizes (0: row by row via update)."""
+    from pathlib import Path
+
+    from cosim.analysers import AnalysisContext, SystemView, VariableInfo
+
+    names = [n for n in metrics.SIGNALS if n in cols]
+    view = SystemView(Path(), {n: VariableInfo("Real", "output") for n in names}, parameters,
+                      float(t[0]), float(t[-1]), DT, t.size - 1, float(t[-1]))
+    analyser = metrics.GaitMetrics()
+    analyser.start(AnalysisContext(tuple(names), (None,) * len(names), ("Real",) * len(names),
+                                   view))
+    values = np.array([cols[n] for n in names])
+    if not blocks:
+        for k, row in enumerate(values.T.tolist()):
+            analyser.update(float(t[k]), row)
+    edges = np.cumsum([0, *blocks])
+    for a, b in zip(edges[:-1], edges[1:]):
+        analyser.update_block(t[a:b], values[:, a:b])
+    return analyser.finish()
+
+
+def test_blocks_give_the_row_by_row_metrics_to_the_last_digit():
+    """Blocks of any size, across the window's start and the 10 s segments, with
+    the foot in the air half the time (the knee rebound state carried over)."""
+    cols, t = _synthetic_run(24.0)
+    phase = 2 * math.pi * 0.87 * t
+    cols["plant.Fe"] = np.maximum(0.0, 1000.0 * np.sin(phase))
+    cols["plant.q3"] = np.radians(30 + 30 * np.sin(phase) + 3 * np.sin(7 * phase))
+    rng = np.random.default_rng(3)
+    sizes = rng.integers(1, 3000, 200)
+    sizes = sizes[np.cumsum(sizes) < t.size]
+    sizes = [*sizes.tolist(), t.size - int(np.sum(sizes))]
+    params = {"hip_drive.u_max": 8.0, "gait.stride_period": 1.0}
+    by_row = _fed(cols, t, [], **params)
+    assert by_row["knee_rebound_deg"] > 1.0, "the foot leaves the ground: a rebound to follow"
+    assert _fed(cols, t, sizes, **params) == by_row
+    assert _fed(cols, t, [t.size], **params) == by_row
+    assert metrics.gait_metrics(cols, t, {"parameters": params}) == by_row
