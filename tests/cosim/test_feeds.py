@@ -144,3 +144,33 @@ def test_a_signal_stops_the_run_after_the_step_it_arrived_in(tmp_path, fmus, mon
     assert calls == [master.PROGRESS_EVERY], "the interrupted step calls no user progress"
     assert r.metrics == {"rows_plant.x": master.PROGRESS_EVERY + 2}
     assert len(r.time) == master.PROGRESS_EVERY + 2
+
+
+@pytest.mark.skipif(not stepping.COMPILED_LOOP, reason="cosim._loop not built")
+def test_the_compiled_loop_runs_no_master_python_per_step(tmp_path, fmus, monkeypatch):
+    """200 steps with an analyser and a progress callback: the master's Python
+    runs at the progress calls and the block hand-overs, not at every step."""
+    import sys
+    from pathlib import Path
+
+    monkeypatch.delenv("COSIM_LOOP", raising=False)
+    path, kw = _fine(tmp_path, fmus)
+    watched = {str(Path(m.__file__)) for m in (stepping, master, cosim.analysers)}
+    calls = []
+
+    def profile(frame, event, arg):
+        if event == "call" and frame.f_code.co_filename in watched:
+            calls.append(frame.f_code.co_name)
+
+    progress = []
+    fed = Rows()
+    fed.variables = ("plant.x",)
+    sys.setprofile(profile)
+    try:
+        r = cosim.simulate(path, analysers=[fed], progress=lambda k, n: progress.append(k), **kw)
+    finally:
+        sys.setprofile(None)
+    assert r.success and len(fed.rows) == 201 and len(progress) == 4
+    assert calls.count("between") == 4, "the between-steps work at the progress calls only"
+    assert calls.count("capture") == 2, "the start rows (recording, feed) only: C fills the rest"
+    assert calls.count("deliver") == 1, "one block of 201 rows, handed over at the end"
