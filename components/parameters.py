@@ -126,7 +126,7 @@ class PlantParameters:
     b_ext: float = 533.0
     o_d: float = 0.15
     r_d: float = 0.025
-    knee_stop_stiffness: float = 2.0e4
+    knee_stop_stiffness: float = 3.0e3
     knee_stop_damping: float = 50.0
     knee_cushion_angle: float = math.radians(15.0)
     knee_cushion_damping: float = 10.0
@@ -206,8 +206,13 @@ PARAMETER_SOURCES: dict[str, str] = {
     "b_ext": "paper: 0.533 N s/mm, Mauch setting 2 (Sec. 5)",
     "o_d": _PROPOSED,
     "r_d": _PROPOSED,
-    "knee_stop_stiffness": "proposed: docs/feasibility.md s. 3 scenario default",
-    "knee_stop_damping": "proposed: docs/feasibility.md s. 3 scenario default",
+    "knee_stop_stiffness": "proposed: an elastomer bumper, 1.5 deg deep at the stance's "
+                           "hyperextension moment; the stiffer 2e4 N m/rad of "
+                           "docs/feasibility.md s. 3 made the knee's snap onto the stop in "
+                           "mid-stance the largest source of the IJ-SMC's u2 band "
+                           "(docs/parameters.md, knee)",
+    "knee_stop_damping": "proposed: about critical, 2 sqrt(k_s I_3) = 43 N m s/rad with I_3 "
+                         "about the knee 0.152 kg m^2 (docs/parameters.md, knee)",
     "knee_cushion_angle": "proposed: the Mauch's extension cushion acts over the last 15 deg "
                           "(docs/parameters.md, knee)",
     "knee_cushion_damping": "proposed: absorbs the terminal-swing extension (about 2.7 J at "
