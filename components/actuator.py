@@ -55,7 +55,7 @@ momentum is exchanged consistently, whatever the substep.
 
 Nominal values (``docs/parameters.md`` section 3, ``docs/feasibility.md``
 section 3): hip drive K_a1 = 321.5 N/V, +-8 V, ideal; thigh
-drive K_a2 = 18.85 N*m/V, +-10 V; for the backlash scenario 0.75 deg total,
+drive K_a2 = 18.85 N*m/V, +-10 V; for the backlash scenarios 0.2 deg total,
 mesh 5e4 N*m/rad and 100 N*m*s/rad, drive inertia J_m r^2 = 0.64 kg*m^2.
 """
 
@@ -163,11 +163,11 @@ HIP_DRIVE = ActuatorParameters(gain=321.5, u_max=8.0,
 #: Thigh worm-gear drive, ideal (``docs/parameters.md`` section 3: K_a2, +-10 V).
 THIGH_DRIVE = ActuatorParameters(gain=18.85, u_max=10.0)
 
-#: Thigh drive with the backlash that reproduces the paper's Fig. 12
-#: (``docs/feasibility.md`` section 3, setting 4): 0.75 deg total gap,
-#: J_m r^2 = 1e-4 * 80^2 = 0.64 kg*m^2 moved out of the plant.
+#: Thigh drive of the backlash scenarios (``ssp/parameters/thigh_backlash.ssv``,
+#: ``docs/parameters.md`` section 3): 0.2 deg total gap, J_m r^2 = 1e-4 * 80^2
+#: = 0.64 kg*m^2 moved out of the plant; the scenarios add a back-drive friction.
 THIGH_DRIVE_BACKLASH = replace(
-    THIGH_DRIVE, backlash=math.radians(0.75), drive_inertia=0.64,
+    THIGH_DRIVE, backlash=math.radians(0.2), drive_inertia=0.64,
     mesh_stiffness=5.0e4, mesh_damping=100.0)
 
 

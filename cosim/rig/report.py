@@ -370,6 +370,15 @@ _LIMITS_TEXT = """\
   stops the terminal-swing extension near 5 deg, but the point foot lands only
   at about 25 % of the cycle, so the shank swings back under gravity by some
   10-15 deg in the air (`knee_rebound_deg`); on the rig the heel lands at 0 %.
+  Biasing the thigh back (`gait.thigh_offset` < 0) to land earlier makes the
+  gait multi-stable and the IJ-SMC's thigh error exceed Table 1
+  (`docs/model.md`, section 6).
+* **The RPBC's u2 chatter with ideal sensors is mostly a 1 kHz burst just
+  after toe-off**: the robust term's gain rho12 ||Y2||^2 / eps12 grows with the
+  thigh's reference acceleration beyond what the 5e-4 s sampled loop holds,
+  for about 25 ms per stride: a trait of the paper's gains at its sample
+  period, which a continuous-time simulation would not show
+  (`docs/model.md`, section 6).
 * **Fig. 4 draws perturb masses, inertias, c2, b and f**, not link lengths
   (measured on the rig; moving them moves the foot and would need re-biasing
   each draw), and they keep the nominal-plant hip bias.
@@ -573,7 +582,7 @@ def _backlash_figure(sigs, path):
     fig, ax = plt.subplots(2, 1, figsize=(8, 4.6), sharex=True)
     for a, ctrl, label in ((ax[0], "rpbc", "RPBC"), (ax[1], "smc", "IJ-SMC")):
         for name, style, what in ((f"{ctrl}_nominal", "k", "no backlash"),
-                                  (f"{ctrl}_backlash", "r", "backlash 0.75 deg")):
+                                  (f"{ctrl}_backlash", "r", "thigh backlash")):
             s = sigs[name]
             w = _window(s)
             a.plot(s["time"][w], s["thigh_drive.u_applied"][w], style, lw=0.6, label=what)

@@ -1,6 +1,8 @@
 """Tests of components.actuator: amplifier, backlash mesh, passivity, momentum."""
 
 import math
+from pathlib import Path
+from xml.etree import ElementTree
 
 import pytest
 
@@ -10,6 +12,7 @@ from components.actuator import (
 from components.sampling import SAMPLE_PERIOD
 
 H = SAMPLE_PERIOD  # the paper's sampling period, s
+SSV_NAMESPACES = {"ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues"}
 VOLTAGES = (-25.0, -10.0, -9.999, -3.3, 0.0, 0.7, 10.0, 10.001, 40.0)
 
 
@@ -187,8 +190,17 @@ def test_step_rejects_nonpositive_length():
 def test_nominal_sets_match_the_research_notes():
     assert (HIP_DRIVE.gain, HIP_DRIVE.u_max, HIP_DRIVE.ideal) == (321.5, 8.0, True)
     assert (THIGH_DRIVE.gain, THIGH_DRIVE.u_max, THIGH_DRIVE.ideal) == (18.85, 10.0, True)
-    assert THIGH_DRIVE_BACKLASH.backlash == pytest.approx(math.radians(0.75))
     assert THIGH_DRIVE_BACKLASH.drive_inertia == pytest.approx(1e-4 * 80 ** 2)
+
+
+def test_backlash_set_is_the_backlash_scenarios_drive():
+    # the constant the drive tests use is the drive of ssp/parameters/thigh_backlash.ssv
+    ssv = Path(__file__).resolve().parents[2] / "ssp" / "parameters" / "thigh_backlash.ssv"
+    values = {p.get("name"): float(p.find("ssv:Real", SSV_NAMESPACES).get("value"))
+              for p in ElementTree.parse(ssv).getroot().iter(f"{{{SSV_NAMESPACES['ssv']}}}Parameter")}
+    for name in ("backlash", "drive_inertia", "mesh_stiffness", "mesh_damping"):
+        assert getattr(THIGH_DRIVE_BACKLASH, name) == pytest.approx(values[f"thigh_drive.{name}"])
+    assert values["plant.Jm"] == 0.0  # the rotor inertia moved onto the drive
 
 
 def _reference_rk4(state, tau, dt, effort_cmd, x_load, v_load, params):
