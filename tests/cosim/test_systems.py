@@ -88,7 +88,7 @@ def test_every_value_is_bound_on_its_component_with_a_plain_name(archives, name)
 
 def test_the_backlash_set_reaches_the_thigh_drive_and_the_plant(archives):
     bound = _component_bindings(archives[0]["smc_backlash"])
-    assert bound["thigh_drive"]["backlash"] == pytest.approx(math.radians(0.75), rel=1e-12)
+    assert bound["thigh_drive"]["backlash"] == pytest.approx(math.radians(0.2), rel=1e-12)
     assert bound["plant"] == {"Jm": 0.0}, "the rotor inertia moves onto the drive side"
     assert "thigh_drive" not in _component_bindings(archives[0]["smc_nominal"])
 
