@@ -181,7 +181,7 @@ def test_info_lists_the_settable_parameters(capsys):
             out.split("settable parameters")[1].splitlines()[2:] if line.startswith("  ")
             and not line.startswith("  feedback")}
     assert rows["thigh_drive.backlash"] == ["thigh_drive.backlash", "Real", "rad", "0",
-                                            f"{math.radians(0.75):.10g}", "fixed", "0",
+                                            f"{math.radians(0.2):.10g}", "fixed", "0",
                                             f"{math.radians(5):.10g}"]
     assert rows["gait.hip_offset"][1:4] == ["Real", "m", "0.064"]
     assert rows["gait.profile"][:4] == ["gait.profile", "String", "-", "''"]

@@ -86,7 +86,7 @@ def test_libcosim_applies_exactly_the_parameters_our_master_applies(archives, ru
 
 def test_backlash_reaches_libcosim_only_in_the_backlash_archives(runs):
     backlash = {n: float(runs[n][0]["param:thigh_drive.backlash"]) for n in SCENARIOS}
-    assert backlash == {n: (np.radians(0.75) if n.endswith("backlash") else 0.0)
+    assert backlash == {n: (np.radians(0.2) if n.endswith("backlash") else 0.0)
                         for n in SCENARIOS}
 
 
