@@ -88,7 +88,7 @@ LINEAR_UNITS = DriveUnits("N", "m", "m/s", "mm", "mm/s", "N/V", "kg", "N.s/m", "
                            "drive_inertia": (0.0, 500.0), "drive_damping": (0.0, 1e5),
                            "mesh_stiffness": (0.0, 1e9), "mesh_damping": (0.0, 1e6),
                            **_COMMON_RANGES})
-#: The thigh's worm gear: backlash up to 5 deg (the paper's is 0.75 deg).
+#: The thigh's worm gear: backlash up to 5 deg (the paper gives no size; the scenarios use 0.2 deg, docs/parameters.md).
 ROTARY_UNITS = DriveUnits("N.m", "rad", "rad/s", "deg", "deg/s", "N.m/V", "kg.m2",
                           "N.m.s/rad", "N.m/rad", "torque",
                           {"gain": (0.0, 1e4), "backlash": (0.0, 0.08726646259971647),

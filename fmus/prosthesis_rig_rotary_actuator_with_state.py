@@ -5,7 +5,7 @@ The RotaryActuator's adapter (``prosthesis_rig_actuator``) and physics
 (``u_applied`` <- ``u``), so a master need not refresh it after setting
 ``x_load`` and ``v_load``.  It refuses ``backlash = 0`` with ``drive_inertia = 0``
 (the ideal drive: use RotaryActuator).  Defaults: the backlash scenario's thigh
-drive, ``THIGH_DRIVE_BACKLASH`` (0.75 deg, 0.64 kg*m^2, mesh 5e4 N*m/rad and
+drive, ``THIGH_DRIVE_BACKLASH`` (0.2 deg, 0.64 kg*m^2, mesh 5e4 N*m/rad and
 100 N*m*s/rad, ``docs/feasibility.md`` section 3).
 """
 

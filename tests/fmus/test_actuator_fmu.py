@@ -204,7 +204,7 @@ def test_backlash_drive_fmu_starts_centred_with_zero_effort(fmus):
 
 
 # --- co-simulation against a monolithic integration ------------------------------------
-# The RotaryActuator with the backlash scenario's drive (0.75 deg, 0.64 kg*m^2, mesh
+# The RotaryActuator with the backlash scenario's drive (0.2 deg, 0.64 kg*m^2, mesh
 # 5e4 / 100) drives a rigid load J_L x'' = F - K_L x - B_L v (J_L ~ the thigh without the
 # motor, B_L = the thigh's viscous b).  u is a +-3 V square wave of period 0.2 s, so the
 # gear crosses the gap at every reversal; its edges lie on every communication grid used.
@@ -281,7 +281,7 @@ def test_monolithic_reference_is_converged_and_crosses_the_gap(monolithic):
     dt, reference = monolithic
     finer = _monolithic(dt / 2)[::2]
     assert math.degrees(max(abs(a - b) for a, b in zip(reference, finer))) < 2e-4
-    assert math.degrees(max(reference) - min(reference)) > 10 * 0.75
+    assert max(reference) - min(reference) > 10 * THIGH_DRIVE_BACKLASH.backlash
 
 
 def test_cosimulated_drive_matches_the_monolithic_two_mass_system(fmus, monolithic):
