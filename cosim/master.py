@@ -701,6 +701,7 @@ class _Run:
             self.runner.run(self.start, self.h, self.n_steps,
                             _CheckedSink(self), self.every,
                             self._between_steps(progress), pace)
+            writer.flush()   # the writer process has put every row on disk
         except CosimError as e:
             success, message = False, str(e)
         except KeyboardInterrupt as e:
@@ -805,6 +806,8 @@ class _Run:
         steps = self.runner.steps if self.runner else 0
         reached = self._time_reached()
         sim = (reached - self.start) if reached is not None else 0.0
+        if self.files is not None:
+            self.writer.close()   # the rows are in the file: its count is final
         rows = self.writer.rows
 
         def summary_of(csv_name, problem=None):
@@ -834,7 +837,6 @@ class _Run:
         if self.files is None:
             return Result(summary_of(None), self.columns, None, None,
                           self.plan, self.writer.data())
-        self.writer.close()
         done = self.files.commit(success, summary_of)
         if done is None:   # the watchdog (or this thread) committed first
             return None

@@ -12,10 +12,12 @@ them back; quoted means text, unquoted means a number.  One deliberate
 departure: a column name carries the variable's unit, ``"instance.variable
 [unit]"``, when it has one.  No time stamps inside.
 
-Rows are written as they come, in blocks (:meth:`CsvWriter.write_block`,
-formatted column by column with C loops: ``map(repr, ...)`` over each
-column, then one join), so memory stays flat; :class:`MemoryStore` keeps the
-blocks instead when nothing is to be written.  :func:`read_csv` is the one
+Rows are written as they come, in blocks (:meth:`CsvWriter.write_block`),
+so memory stays flat.  The text is made by :mod:`cosim.csvformat` (column by
+column with C loops: ``map(repr, ...)`` over each column, then one join) in a
+writer process beside the stepping loop, which only hands it the raw values;
+where no process can run the writer formats in-process, to the same bytes.
+:class:`MemoryStore` keeps the blocks instead when nothing is to be written.  :func:`read_csv` is the one
 reader of such files (and of any CSV with a header line of names).
 
 The JSON summary (``<stem>.json``) holds ``success``, ``complete``,
@@ -26,11 +28,17 @@ run's analysers (:mod:`cosim.analysers`).
 
 from __future__ import annotations
 
+import collections
 import csv
 import json
 import math
 import os
+import pickle
+import select
+import subprocess
+import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +47,7 @@ __all__ = ["CsvWriter", "ResultFiles", "OutputLocked", "ResultsError", "MemorySt
            "typed_array", "write_summary", "read_csv", "read_columns", "package_versions",
            "summary_json"]
 
+from .csvformat import HEADER, RECORD, block_text, format_value
 from .errors import CosimError, ExperimentError
 
 
@@ -60,17 +69,6 @@ def header_name(column):
     return column.name + (f" [{column.unit}]" if column.unit else "")
 
 
-def format_value(value):
-    """Deterministic text of one value (repr for floats, 0/1 for bools)."""
-    if isinstance(value, bool):
-        return "1" if value else "0"
-    if isinstance(value, float):
-        return repr(value)
-    if isinstance(value, str):
-        return '"' + value.replace('"', '""') + '"'
-    return str(value)
-
-
 def typed_array(type_, values):
     """`values` as a numpy array of the FMI type's dtype (see :data:`DTYPES`)."""
     if type_ == "String":
@@ -80,37 +78,118 @@ def typed_array(type_, values):
     return np.asarray(values).astype(DTYPES[type_])
 
 
+#: Seconds the writer waits for its process (a sync, the end of the file)
+#: before it ends that process and writes the rows it held here.
+PROCESS_TIMEOUT = 10.0
+
+#: Bytes of the pipe to the writer process: a block of rows fits, so handing
+#: it over does not wait for the formatting of the one before.
+_PIPE_BYTES = 1 << 20
+
+#: The writer process's script (:mod:`cosim.csvformat` run by file name).
+_WRITER_SCRIPT = Path(__file__).with_name("csvformat.py")
+
+_INT_TYPES = ("Integer", "Enumeration", "Boolean")
+
+
+def pack_block(types, times, columns):
+    """A block of rows as raw bytes, as :func:`cosim.csvformat.block_text` reads it.
+
+    ``(types, times, reals, ints, strings)``: the times and the Real columns
+    (column-major) as float64 bytes, the Integer, Enumeration and Boolean
+    columns as int64 bytes, the String columns as lists (see
+    :meth:`CsvWriter.write_block` for what `columns` may hold).
+    """
+    n = len(times)
+    reals = [c for t, c in zip(types, columns) if t == "Real"]
+    ints = [_integers(t, c) for t, c in zip(types, columns) if t in _INT_TYPES]
+    strings = [list(c) for t, c in zip(types, columns)
+               if t != "Real" and t not in _INT_TYPES]
+    return (types, np.asarray(times, dtype=np.float64).tobytes(),
+            np.array(reals, dtype=np.float64).reshape(len(reals), n).tobytes(),
+            np.array(ints, dtype=np.int64).reshape(len(ints), n).tobytes(),
+            strings)
+
+
+def _integers(type_, values):
+    """An Integer column as int64 (``int`` truncates), a Boolean one as 0/1."""
+    if type_ == "Boolean":
+        if isinstance(values, np.ndarray) and values.dtype.kind in "biuf":
+            return (values != 0).astype(np.int64)
+        return np.fromiter((1 if v else 0 for v in _scalars(values)),
+                           dtype=np.int64, count=len(values))
+    return np.asarray(values).astype(np.int64)
+
+
+def _scalars(values):
+    return values.tolist() if isinstance(values, np.ndarray) else values
+
+
 class CsvWriter:
     """Write rows to a CSV file as they come, whole rows only.
 
-    Each block of rows goes to the file in one unbuffered write, so the file
-    on disk always ends on a whole row, also when the process is ended at
-    once (``os._exit``); a write that fails part way (a full disk) is cut
-    back to the last whole row and raises :class:`ResultsError`.  The writer
-    is thread-safe (:attr:`lock`): the master's watchdog may write the last
-    rows and :meth:`seal` the file while the run's thread is stuck in an FMU.
+    The text is made in a writer process beside the stepping loop (the
+    formatting costs about 16 us per step of the rig, under the GIL that
+    pythonfmu FMUs also need): :meth:`write_block` only packs the values into
+    raw bytes (:func:`pack_block`) and hands them over through a pipe, and
+    the process formats them with :func:`cosim.csvformat.block_text`.  Until
+    it says it is ready, and where it cannot run (no fork or exec, resource
+    limits, an interpreter that cannot run the script), the same function
+    formats the same bytes here: the file is the same byte for byte, and no
+    error is raised.
+
+    Each block goes to the file in one unbuffered write, by whichever process
+    formats it, so the file on disk always ends on a whole row, also when
+    this process is ended at once (``os._exit``, SIGKILL: the writer process
+    still writes every block it received, then stops).  A write that fails
+    part way (a full disk) is cut back to the last whole row and raises
+    :class:`ResultsError` (from the write, or from the first
+    :meth:`write_block` or :meth:`flush` after the writer process reported
+    it).  A writer process lost otherwise (killed, or silent for
+    :data:`PROCESS_TIMEOUT` s) is ended, the file cut back to the last block
+    it confirmed and the blocks it had not written are formatted here.  The
+    writer is thread-safe (:attr:`lock`): the master's watchdog may write the
+    last rows and :meth:`seal` the file while the run's thread is stuck in an
+    FMU.
 
     Parameters
     ----------
     path : Path
-        The CSV file (its folder is created).
+        The CSV file (its folder is created; an existing file is replaced by
+        a new one).
     columns : list of Column
         The recorded variables, in order.
+    background : bool
+        Format in a writer process where one can run (default); False: always
+        in this process.
     """
 
-    def __init__(self, path, columns):
+    def __init__(self, path, columns, background=True):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.columns = list(columns)
+        self.types = tuple(c.type for c in self.columns)
+        #: Rows written or handed over (after :meth:`close`: rows in the file).
         self.rows = 0
         self.lock = threading.RLock()
         self._sealed = False
         self._size = 0
+        _remove(self.path)   # a new file: an earlier writer process keeps its own
         self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC,
                            0o666)
         head = ['"time"'] + [format_value(header_name(c))
                              for c in self.columns]
         self._write(",".join(head) + "\n", 0)
+        self._process = _WriterProcess.start(self._fd) if background else None
+
+    def ready(self, timeout=0.0):
+        """True once a writer process takes the blocks (waits up to `timeout` s)."""
+        with self.lock:
+            try:
+                return self._process is not None and self._process.wait_ready(timeout)
+            except _Lost:
+                self._take_back()
+                return False
 
     def write(self, time, values):
         """Write one row; `values` in column order (Python scalars)."""
@@ -130,27 +209,66 @@ class CsvWriter:
         n = len(times)
         if not n:
             return
-        text = [list(map(repr, _floats(times)))]
-        for col, values in zip(self.columns, columns):
-            text.append(_format_column(col.type, values))
-        self._write("\n".join(map(",".join, zip(*text))) + "\n", n)
-
-    def _write(self, text, rows):
+        block = pack_block(self.types, times, columns)
         with self.lock:
             if self._sealed:
                 return
-            data = memoryview(text.encode("utf-8"))
-            try:
-                while data:
-                    done = os.write(self._fd, data)
-                    data = data[done:]
-            except OSError as e:
-                self._cut_back()
-                raise ResultsError(f"cannot write the results into "
-                                   f"{self.path.parent}: {e.strerror or e}"
-                                   ) from None
-            self._size += len(data.obj)
-            self.rows += rows
+            if not self._handed_over(block, n):
+                self._write(block_text(block), n)
+
+    def _handed_over(self, block, n):
+        """Give `block` to the writer process if it is ready; False: not given."""
+        process = self._process
+        try:
+            if process is None or not process.ready():
+                return False
+            process.send(self.rows, self._size, n, block)
+            process.poll()
+        except _Lost:
+            self._take_back()
+            return False
+        self.rows += n
+        self._raise_if_failed(process)
+        return True
+
+    def _raise_if_failed(self, process):
+        """ResultsError once the writer process reported a failed write."""
+        if process.error is None:
+            return
+        self._sealed = True
+        self._process = None
+        self.rows, self._size = process.rows, process.size
+        process.end()
+        raise self._error(process.error)
+
+    def _error(self, reason):
+        return ResultsError(f"cannot write the results into {self.path.parent}: "
+                            f"{reason}")
+
+    def _take_back(self):
+        """The writer process is gone: cut the file back to the last block it
+        confirmed and write the blocks it had not here."""
+        process, self._process = self._process, None
+        process.end()
+        if not process.sent:
+            return
+        self.rows, self._size = process.rows, process.size
+        os.ftruncate(self._fd, self._size)
+        os.lseek(self._fd, self._size, os.SEEK_SET)
+        for _, n, block in process.pending:
+            self._write(block_text(block), n)
+
+    def _write(self, text, rows):
+        data = memoryview(text.encode("utf-8"))
+        try:
+            while data:
+                done = os.write(self._fd, data)
+                data = data[done:]
+        except OSError as e:
+            self._cut_back()
+            raise self._error(e.strerror or e) from None
+        self._size += len(data.obj)
+        self.rows += rows
 
     def _cut_back(self):
         """Cut the file back to its last whole row and stop writing."""
@@ -162,21 +280,232 @@ class CsvWriter:
             pass
 
     def flush(self):
-        """Nothing is buffered: every block is on disk once written."""
+        """Every row handed over is on disk when this returns (it waits for the
+        writer process); ResultsError if the disk refused some."""
+        with self.lock:
+            process = self._process
+            if process is None or not process.sent or self._sealed:
+                return
+            try:
+                process.sync(PROCESS_TIMEOUT)
+            except _Lost:
+                self._take_back()
+                return
+            self._raise_if_failed(process)
 
     def seal(self):
         """Write nothing more (the watchdog's last word; rows so far stay)."""
-        with self.lock:
-            self._sealed = True
+        self._sealed = True
 
     def close(self):
-        """Close the file (twice is fine)."""
-        with self.lock:
+        """Close the file (twice is fine): the writer process writes the rows
+        it holds and ends; :attr:`rows` is then the file's rows.  A write that
+        failed only now leaves the rows before it (no error raised here)."""
+        got = self.lock.acquire(timeout=PROCESS_TIMEOUT)
+        if not got and self._process is not None:   # a send stuck on a hung process
+            self._process.end()
+            got = self.lock.acquire(timeout=PROCESS_TIMEOUT)
+        try:
             self._sealed = True
+            self._end_process()
             if self._fd is not None:
                 os.close(self._fd)
                 self._fd = None
+        finally:
+            if got:
+                self.lock.release()
 
+    def _end_process(self):
+        process = self._process
+        if process is None:
+            return
+        if not process.sent:
+            self._process = None
+            process.end()
+            return
+        try:
+            process.finish(PROCESS_TIMEOUT)
+        except _Lost:
+            try:
+                self._take_back()
+            except ResultsError:
+                pass
+            return
+        self._process = None
+        self.rows = process.rows
+
+
+class _Lost(Exception):
+    """The writer process ended (or stopped answering) without reporting a
+    failed write: its unconfirmed blocks are to be written here."""
+
+
+class _WriterProcess:
+    """The child formatting blocks into the CSV (:mod:`cosim.csvformat` run
+    as a script; see there for the protocol).  :attr:`rows` and :attr:`size`
+    are what it confirmed on disk; :attr:`pending` the blocks sent and not yet
+    confirmed, ``(rows_before, rows, block)``; :attr:`error` the text of the
+    failed write it reported."""
+
+    _SYNC = pickle.dumps(("S",))
+    _END = pickle.dumps(("Q",))
+
+    def __init__(self, popen):
+        self.popen = popen
+        self.to_child = popen.stdin.fileno()
+        self.answers = popen.stdout.fileno()
+        os.set_blocking(self.answers, False)
+        self.records = bytearray()
+        self.is_ready = self.sent = self.eof = False
+        self.rows = self.size = self.synced = 0
+        self.pending = collections.deque()
+        self.error = None
+
+    @classmethod
+    def start(cls, fd):
+        """The writer process of the open CSV file `fd`, or None where none can run."""
+        if os.name != "posix" or not sys.executable or not _WRITER_SCRIPT.is_file():
+            return None
+        try:
+            popen = subprocess.Popen(
+                [sys.executable, "-I", "-S", str(_WRITER_SCRIPT), str(fd)],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                pass_fds=(fd,), start_new_session=True)
+        except (OSError, ValueError, subprocess.SubprocessError):
+            return None
+        try:
+            import fcntl
+            fcntl.fcntl(popen.stdin.fileno(), getattr(fcntl, "F_SETPIPE_SZ", 1031), _PIPE_BYTES)
+        except OSError:
+            pass  # a smaller pipe only makes the hand-over wait more often
+        return cls(popen)
+
+    def ready(self):
+        """True once the process said so (does not wait)."""
+        if not self.is_ready:
+            self.poll()
+        return self.is_ready
+
+    def wait_ready(self, timeout):
+        """:meth:`ready`, waiting up to `timeout` s."""
+        deadline = time.monotonic() + timeout
+        while not self.ready() and self._wait(deadline):
+            pass
+        return self.is_ready
+
+    def send(self, rows, size, n, block):
+        """Hand over `n` rows that follow the file's `rows` rows and `size` bytes."""
+        if not self.sent:
+            self.rows, self.size, self.sent = rows, size, True
+        self.pending.append((rows, n, block))
+        self._send(pickle.dumps(("B", rows, block), protocol=pickle.HIGHEST_PROTOCOL))
+
+    def sync(self, timeout):
+        """Wait until the process has written every block sent (or failed)."""
+        target = self.synced + 1
+        self._send(self._SYNC)
+        deadline = time.monotonic() + timeout
+        while self.synced < target and self.error is None:
+            if not self._wait(deadline):
+                raise _Lost()
+
+    def finish(self, timeout):
+        """End the process once it has written every block sent."""
+        try:
+            self._send(self._END)
+        except _Lost:
+            if self.error is None:
+                raise
+        deadline = time.monotonic() + timeout
+        while not self.eof:
+            if not self._wait(deadline):
+                raise _Lost()
+        if self.pending and self.error is None:
+            raise _Lost()
+        self.end()
+
+    def _send(self, body):
+        try:
+            _write_all(self.to_child, HEADER.pack(len(body)))
+            _write_all(self.to_child, body)
+        except OSError:
+            self._drain()
+            if self.error is None:
+                raise _Lost() from None
+
+    def _drain(self):
+        """Read the records up to the process's end (it is ending or gone)."""
+        deadline = time.monotonic() + PROCESS_TIMEOUT
+        while not self.eof and self._wait(deadline, lost_at_eof=False):
+            pass
+
+    def _wait(self, deadline, lost_at_eof=True):
+        """Read what comes before `deadline`; False if nothing came in time."""
+        left = deadline - time.monotonic()
+        if left <= 0 or not select.select([self.answers], [], [], left)[0]:
+            return False
+        self.poll(lost_at_eof)
+        return True
+
+    def poll(self, lost_at_eof=True):
+        """Take the records that have come (does not wait); _Lost at the
+        process's end unless it reported a failed write."""
+        while not self.eof:
+            try:
+                chunk = os.read(self.answers, 1 << 16)
+            except BlockingIOError:
+                break
+            except OSError:
+                chunk = b""
+            if not chunk:
+                self.eof = True
+            self.records += chunk
+        self._parse()
+        if self.eof and self.error is None and lost_at_eof and self.pending:
+            raise _Lost()
+        if self.eof and not self.is_ready:
+            raise _Lost()
+
+    def _parse(self):
+        buf, size = self.records, RECORD.size
+        while len(buf) >= size:
+            kind, a, b = RECORD.unpack_from(buf)
+            if kind == b"E":
+                if len(buf) < size + b:
+                    return
+                self.error = bytes(buf[size:size + b]).decode("utf-8", "replace")
+                self.rows = a
+                self.pending.clear()
+                del buf[:size + b]
+                continue
+            del buf[:size]
+            if kind == b"R":
+                self.is_ready = True
+            elif kind in (b"W", b"S"):
+                self.rows, self.size = a, b
+                while self.pending and sum(self.pending[0][:2]) <= a:
+                    self.pending.popleft()
+                self.synced += kind == b"S"
+
+    def end(self):
+        """End the process at once (if it still runs) and close the pipes."""
+        if self.popen.poll() is None:
+            try:
+                self.popen.wait(timeout=0 if not self.eof else PROCESS_TIMEOUT)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait()
+        for stream in (self.popen.stdin, self.popen.stdout):
+            try:
+                stream.close()
+            except OSError:
+                pass
+
+
+def _write_all(fd, data):
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
 
 class MemoryStore:
     """Keep the rows in memory instead of writing them (same interface as
@@ -213,24 +542,6 @@ class MemoryStore:
 
 def _concatenate(type_, parts):
     return np.concatenate(parts) if parts else typed_array(type_, [])
-
-
-def _floats(values):
-    return values.tolist() if isinstance(values, np.ndarray) else [
-        float(v) for v in values]
-
-
-def _format_column(type_, values):
-    """The CSV text of one column's values (see :func:`format_value`)."""
-    if isinstance(values, np.ndarray):
-        values = values.tolist()
-    if type_ == "Real":
-        return list(map(repr, map(float, values)))
-    if type_ == "Boolean":
-        return ["1" if v else "0" for v in values]
-    if type_ in ("Integer", "Enumeration"):
-        return list(map(str, map(int, values)))
-    return [format_value(v) for v in values]
 
 
 def read_csv(path, types=None):
