@@ -182,6 +182,12 @@ class CsvWriter:
         self._write(",".join(head) + "\n", 0)
         self._process = _WriterProcess.start(self._fd) if background else None
 
+    @property
+    def process_id(self):
+        """The writer process's pid, None while this process formats the rows."""
+        process = self._process
+        return process.popen.pid if process is not None else None
+
     def ready(self, timeout=0.0):
         """True once a writer process takes the blocks (waits up to `timeout` s)."""
         with self.lock:

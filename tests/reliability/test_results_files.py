@@ -1,7 +1,8 @@
 """Results that survive and never lie, through ``cosim run`` in a subprocess.
 
 Issue 15 items 3 and 4, issue 20's ``--name``: rows reach the disk each
-second; a full disk (a small tmpfs where root may mount one, and a file size
+second; a master killed with SIGKILL leaves whole rows (its CSV writer
+process writes the blocks it was handed, then ends); a full disk (a small tmpfs where root may mount one, and a file size
 limit everywhere) ends with whole rows and a valid summary; a second run into
 a busy folder is refused, a dead run's lock taken over; a failed run never
 replaces the last good results; NaN and infinity from an FMU without checks
@@ -73,6 +74,41 @@ def test_rows_reach_the_disk_each_second(tmp_path, fmus, cli, wait):
     time_, _ = _whole_rows(out / "slow.failed.csv", summary)
     assert time_[:3].tolist() == [0.0, 0.1, 0.2]
     assert cli.leftovers() == []
+
+
+def _writer_processes(csv):
+    """Pids of the processes that have `csv` open (the master's CSV writer process)."""
+    pids = []
+    for proc in os.scandir("/proc"):
+        if proc.name.isdigit():
+            try:
+                fds = os.listdir(f"/proc/{proc.name}/fd")
+                if any(os.readlink(f"/proc/{proc.name}/fd/{fd}") == str(csv) for fd in fds):
+                    pids.append(int(proc.name))
+            except OSError:
+                continue
+    return pids
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc")
+def test_master_killed_with_sigkill_leaves_whole_rows(tmp_path, fmus, cli, wait):
+    # 1 ms per step, a row every step: about a thousand rows handed over each second
+    path = _system(tmp_path, fmus, "killed", [("step_sleep", "Real", 0.001)], stop=1e4, step=1e-3)
+    out = tmp_path / "out"
+    proc = cli.popen("run", path, "--output-dir", out, "--quiet")
+    partial = out / ".killed.csv.partial"
+    wait(lambda: _rows(partial) >= 500, timeout=60)
+    assert [p for p in _writer_processes(partial) if p != proc.pid], "a writer process formats"
+    proc.kill()
+    proc.communicate(timeout=60)
+    wait(lambda: not _writer_processes(partial), timeout=30)   # it wrote what it held and ended
+    text = partial.read_text()
+    assert text.endswith("\n")
+    width = len(text.splitlines()[0].split(","))
+    assert {len(line.split(",")) for line in text.splitlines()} == {width}
+    time_, cols = read_csv(partial)
+    assert len(time_) >= 500
+    assert cols["f.y"].tolist() == list(range(len(time_))), "every row whole and right"
 
 
 # -- full disk -------------------------------------------------------------------
