@@ -362,8 +362,8 @@ class _WriterProcess:
         self.answers = popen.stdout.fileno()
         os.set_blocking(self.answers, False)
         self.records = bytearray()
-        self.is_ready = self.sent = self.eof = False
-        self.rows = self.size = self.synced = 0
+        self.is_ready = self.sent = self.eof = self.broken = False
+        self.rows = self.size = self.synced = self.syncs = 0
         self.pending = collections.deque()
         self.error = None
 
@@ -388,6 +388,8 @@ class _WriterProcess:
 
     def ready(self):
         """True once the process said so (does not wait)."""
+        if self.broken:
+            raise _Lost()
         if not self.is_ready:
             self.poll()
         return self.is_ready
@@ -408,10 +410,10 @@ class _WriterProcess:
 
     def sync(self, timeout):
         """Wait until the process has written every block sent (or failed)."""
-        target = self.synced + 1
         self._send(self._SYNC)
+        self.syncs += 1
         deadline = time.monotonic() + timeout
-        while self.synced < target and self.error is None:
+        while self.synced < self.syncs and self.error is None:
             if not self._wait(deadline):
                 raise _Lost()
 
@@ -431,6 +433,8 @@ class _WriterProcess:
         self.end()
 
     def _send(self, body):
+        if self.broken:
+            raise _Lost()
         try:
             _write_all(self.to_child, HEADER.pack(len(body)))
             _write_all(self.to_child, body)
@@ -438,6 +442,9 @@ class _WriterProcess:
             self._drain()
             if self.error is None:
                 raise _Lost() from None
+        except BaseException:   # interrupted part way: the stream is cut
+            self.broken = True
+            raise
 
     def _drain(self):
         """Read the records up to the process's end (it is ending or gone)."""

@@ -217,3 +217,30 @@ def test_full_disk_in_the_writer_process_cuts_back_to_a_whole_row(tmp_path):
     time_, cols = read_csv(tmp_path / "out" / "big.csv")
     assert len(time_) == int(rows) > 1000
     assert cols["a.n"].tolist() == list(range(len(time_))), "every row whole and right"
+
+
+def test_hand_over_interrupted_part_way_writes_each_row_once(tmp_path, monkeypatch):
+    """A KeyboardInterrupt inside the hand-over cuts the pipe's stream: the
+    process is ended and the block it got in part is written here."""
+    blocks = _blocks()
+    real_write_all, calls = results._write_all, []
+
+    def interrupted_once(fd, data):
+        calls.append(len(data))
+        if len(calls) == 6:   # the body of the third block (after its length)
+            real_write_all(fd, bytes(data)[:len(data) // 2])
+            raise KeyboardInterrupt
+        real_write_all(fd, data)
+
+    writer = CsvWriter(tmp_path / "out.csv", COLUMNS)
+    assert writer.ready(timeout=60)
+    monkeypatch.setattr(results, "_write_all", interrupted_once)
+    for k, (times, columns) in enumerate(blocks):
+        if k == 2:
+            with pytest.raises(KeyboardInterrupt):
+                writer.write_block(times, columns)
+        else:
+            writer.write_block(times, columns)
+    assert writer.process_id is None
+    writer.close()
+    assert (tmp_path / "out.csv").read_bytes() == _reference(tmp_path / "ref.csv", blocks)
