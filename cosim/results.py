@@ -228,11 +228,15 @@ class CsvWriter:
         try:
             if process is None or not process.ready():
                 return False
-            process.send(self.rows, self._size, n, block)
-            process.poll()
         except _Lost:
             self._take_back()
             return False
+        try:
+            process.send(self.rows, self._size, n, block)
+            process.poll()
+        except _Lost:   # the block is among the pending ones written here
+            self._take_back()
+            return True
         self.rows += n
         self._raise_if_failed(process)
         return True

@@ -145,6 +145,20 @@ def test_writer_formats_here_where_no_process_can_run(tmp_path, monkeypatch, cas
     assert writer.rows == sum(len(t) for t, _ in blocks)
 
 
+def _until_dead(pid):
+    """Wait until `pid` has exited (a zombie until its parent reaps it)."""
+    for _ in range(6000):
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] == "Z":
+                    return
+        except FileNotFoundError:
+            return
+        time.sleep(0.01)
+    raise AssertionError(f"process {pid} still runs")
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs /proc")
 @pytest.mark.parametrize("when", ["confirmed", "unconfirmed", "mid-write"])
 def test_writer_process_killed_midway_loses_and_repeats_no_row(tmp_path, when):
     blocks = _blocks()
@@ -154,6 +168,7 @@ def test_writer_process_killed_midway_loses_and_repeats_no_row(tmp_path, when):
             if when != "unconfirmed":
                 writer.flush()
             os.kill(writer.process_id, signal.SIGKILL)
+            _until_dead(writer.process_id)
             if when == "mid-write":   # what a kill in the middle of a block leaves
                 with open(writer.path, "a") as f:
                     f.write("0.0123,4.5")
