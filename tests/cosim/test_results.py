@@ -202,9 +202,8 @@ def test_hung_writer_process_is_ended_and_its_rows_written_here(tmp_path, monkey
 def test_full_disk_in_the_writer_process_cuts_back_to_a_whole_row(tmp_path):
     """A file size limit (the disk full for this file): ResultsError naming the folder."""
     script = textwrap.dedent(f"""
-        import resource, signal, sys
+        import resource, signal
         import numpy as np
-        sys.path.insert(0, {str(tmp_path.parent)!r})
         from cosim.plan import Column
         from cosim.results import CsvWriter, ResultsError
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
