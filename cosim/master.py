@@ -707,6 +707,7 @@ class _Run:
                             self._between_steps(progress), pace,
                             progress_every=PROGRESS_EVERY, alarm=PENDING,
                             watch_finite=not self.allow_non_finite)
+            writer.flush()   # the writer process has put every row on disk
         except CosimError as e:
             success, message = False, str(e)
         except KeyboardInterrupt as e:
@@ -813,6 +814,8 @@ class _Run:
         steps = self.runner.steps if self.runner else 0
         reached = self._time_reached()
         sim = (reached - self.start) if reached is not None else 0.0
+        if self.files is not None:
+            self.writer.close()   # the rows are in the file: its count is final
         rows = self.writer.rows
 
         def summary_of(csv_name, problem=None):
@@ -842,7 +845,6 @@ class _Run:
         if self.files is None:
             return Result(summary_of(None), self.columns, None, None,
                           self.plan, self.writer.data())
-        self.writer.close()
         done = self.files.commit(success, summary_of)
         if done is None:   # the watchdog (or this thread) committed first
             return None
