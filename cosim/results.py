@@ -27,6 +27,7 @@ run's analysers (:mod:`cosim.analysers`).
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import math
 import os
@@ -316,7 +317,12 @@ def _column(path, name, cells, type_):
 
 
 def package_versions():
-    """Versions of the packages a run depends on."""
+    """Versions of the packages a run depends on (looked up once per process)."""
+    return dict(_package_versions())
+
+
+@functools.lru_cache(maxsize=None)
+def _package_versions():
     import platform
     from importlib import metadata
     out = {"python": platform.python_version()}

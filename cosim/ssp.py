@@ -1233,6 +1233,11 @@ def _check_order(ssd, problems):
 
 def _check_members(archive, infos, dest, max_size):
     problems, total = [], 0
+    # A normalised relative name stays inside `dest` by itself; resolving it on
+    # disk matters only where a link inside `dest` could redirect it, so only
+    # a folder that already holds something pays for that (zipfile makes no links).
+    with os.scandir(dest) as entries:
+        follow_links = next(entries, None) is not None
     for info in infos:
         name = info.filename
         total += info.file_size
@@ -1244,6 +1249,8 @@ def _check_members(archive, infos, dest, max_size):
                 or (len(name) > 1 and name[1] == ":")):
             problems.append(f"{archive}: member {name!r} would be extracted "
                             "outside the target folder (zip slip)")
+            continue
+        if not follow_links:
             continue
         target = (dest / norm).resolve()
         if target != dest and dest not in target.parents:

@@ -98,11 +98,20 @@ class Watchdog:
             self._thread.start()
 
     def stop(self):
-        """Stop watching; the previous signal handlers are back."""
+        """Stop watching at once; the previous signal handlers are back."""
         self._stop.set()
+        if self._pipe is not None:
+            self._wake()
         if self._thread is not None:
             self._thread.join()
         self._restore_signals()
+
+    def _wake(self):
+        """End the watch thread's wait on the signal pipe now: a byte that names no signal."""
+        try:
+            os.write(self._pipe[1], b"\0")
+        except BlockingIOError:
+            pass  # the pipe is full, so the thread's select returns anyway
 
     # -- signals -----------------------------------------------------------
     def _install_signals(self):

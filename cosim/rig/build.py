@@ -29,6 +29,7 @@ importing the script to read its class attributes.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.machinery
 import importlib.util
@@ -43,6 +44,7 @@ import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from . import stamps, zipfiles
 from .locations import locations
 from .zipfiles import write_deterministic_zip
 
@@ -224,6 +226,7 @@ def _kernel_cache_dir() -> Path:
     return default_fmu_dir().parent / "kernels"
 
 
+@functools.lru_cache(maxsize=None)
 def _compiler_tag() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
@@ -231,6 +234,29 @@ def _compiler_tag() -> str:
         return f"mypyc {version('mypy')}"
     except PackageNotFoundError:
         return ""
+
+
+@functools.lru_cache(maxsize=None)
+def _pythonfmu_version() -> str:
+    from importlib.metadata import version
+
+    return version("pythonfmu")
+
+
+def _toolchain() -> str:
+    """What a compilation of the kernels depends on besides the source and the Python."""
+    return json.dumps([_compiler_tag(), os.environ.get("CC", ""), shutil.which("cc"),
+                       shutil.which("gcc")])
+
+
+def _kernel_folder(source_sha: str) -> Path:
+    """The cached compilation of the kernels with this source hash, for this Python."""
+    return _kernel_cache_dir() / f"{source_sha[:16]}-{sys.implementation.cache_tag}" / "components"
+
+
+def _failure_record(folder: Path, toolchain: str) -> Path:
+    """Where a failed compilation into ``folder`` with ``toolchain`` is remembered."""
+    return folder.parent / f"failed-{hashlib.sha256(toolchain.encode()).hexdigest()[:16]}.txt"
 
 
 def compile_kernels(components_dir: Path | str | None = None, *, report=None) -> CompiledKernels:
@@ -281,11 +307,10 @@ def _cached_or_compiled(data: bytes, source_sha: str, suffix: str) -> CompiledKe
     tag = _compiler_tag()
     if not tag:
         return _interpreted("mypy, which provides mypyc, is not installed")
-    folder = _kernel_cache_dir() / f"{source_sha[:16]}-{sys.implementation.cache_tag}" / "components"
+    folder = _kernel_folder(source_sha)
     manifest = folder / _KERNEL_MANIFEST
     # a failure is remembered for the compiler found, so that each run does not retry it
-    toolchain = json.dumps([tag, os.environ.get("CC", ""), shutil.which("cc"), shutil.which("gcc")])
-    failed = folder.parent / f"failed-{hashlib.sha256(toolchain.encode()).hexdigest()[:16]}.txt"
+    failed = _failure_record(folder, _toolchain())
     if not manifest.exists() and failed.exists():
         return _interpreted(failed.read_text().strip())
     if not manifest.exists():
@@ -358,15 +383,17 @@ def _hash_members(members: dict[str, bytes]) -> str:
     return digest.hexdigest()
 
 
-def _members_for(source: FmuSource, components_dir: Path) -> dict[str, bytes]:
-    from importlib.metadata import version
-
+def _members_for(source: FmuSource, components_dir: Path,
+                 scripts: set[Path] | None = None) -> dict[str, bytes]:
+    """Every member of the FMU of ``source``; ``scripts``: the FMU scripts of its folder
+    (found again when None), which are not bundled as helpers."""
     folder = source.script.parent
     _ensure_adapter_importable(_fmus_dir())
     adapter = sys.modules[_ADAPTER_MODULE]
     # the checkout's file: the module loaded may be an FMU's own copy (prosthesis_rig_bundle)
     adapter_file = (_fmus_dir() / f"{_ADAPTER_MODULE}.py").resolve()
-    scripts = {s.script for s in find_fmu_sources(folder)}
+    if scripts is None:
+        scripts = {s.script for s in find_fmu_sources(folder)}
     # the adapter base and the module it imports come from fmus/ whatever the script's folder
     native_exit = (_fmus_dir() / f"{_NATIVE_EXIT_MODULE}.py").resolve()
     helpers = [p for p in _helper_modules(folder, scripts)
@@ -385,7 +412,7 @@ def _members_for(source: FmuSource, components_dir: Path) -> dict[str, bytes]:
     members["resources/source_hash.txt"] = source_hash.encode()
     cls = getattr(_import_script(source.script), source.class_name)
     guid = "{" + str(uuid.UUID(hex=source_hash[:32])) + "}"
-    tool = f"prosthesis-rig-cosim build (pythonfmu {version('pythonfmu')})"
+    tool = f"prosthesis-rig-cosim build (pythonfmu {_pythonfmu_version()})"
     members["modelDescription.xml"] = adapter.model_description_xml(cls, guid, tool)
     return members
 
@@ -442,21 +469,67 @@ def build_fmu(script: Path | str, dest_dir: Path | str | None = None,
     return path
 
 
+def _build_inputs(dest: Path) -> str:
+    """The digest of everything :func:`build_all` into ``dest`` reads (:mod:`cosim.rig.stamps`).
+
+    The content of the FMU scripts and helpers of ``fmus/``, of the whole
+    ``components`` package, of pythonfmu's Python files and native binaries and
+    of this build's own modules; and the environment: the Python, the toolchain
+    the kernels are compiled with, whether their compilation is cached (or its
+    failure remembered), and the folders involved.
+    """
+    kernels = _components_dir() / "kernels.py"
+    kernel_folder = _kernel_folder(hashlib.sha256(kernels.read_bytes()).hexdigest()) \
+        if kernels.is_file() else None
+    toolchain = _toolchain()
+    binaries = _pythonfmu_dir() / "resources" / "binaries"
+    files = (sorted(_fmus_dir().glob("*.py")) + _python_files(_components_dir())
+             + sorted(_pythonfmu_dir().glob("*.py"))
+             + sorted(p for p in binaries.rglob("*") if p.is_file())
+             + [Path(__file__), Path(zipfiles.__file__)])
+    environment = {
+        "python": [sys.version, sys.implementation.cache_tag,
+                   importlib.machinery.EXTENSION_SUFFIXES[0]],
+        "toolchain": toolchain,
+        "kernels": None if kernel_folder is None else [
+            str(kernel_folder), (kernel_folder / _KERNEL_MANIFEST).is_file(),
+            _failure_record(kernel_folder, toolchain).is_file()],
+        "folders": [str(_fmus_dir().resolve()), str(_components_dir().resolve()),
+                    str(dest.resolve())],
+    }
+    return stamps.inputs_digest(files, environment)
+
+
 def build_all(dest_dir: Path | str | None = None, *, force: bool = False,
               report=print) -> list[Path]:
     """Build every FMU of ``fmus/`` that is missing or stale (all if ``force``).
+
+    The up-to-date check is a stamp (:mod:`cosim.rig.stamps`): when the
+    build's inputs are byte for byte those of the last build or check into
+    ``dest_dir`` and its FMUs are the files that build left, nothing is read
+    from them; otherwise each FMU's members are made in memory and compared
+    with the FMU's source hash, and the stale ones rewritten.
 
     Returns the paths of all FMUs (built or already up to date).
     """
     dest = Path(dest_dir or default_fmu_dir())
     dest.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for source in find_fmu_sources():
+    stamp = stamps.stamp_path("fmus", dest)
+    inputs = _build_inputs(dest)  # before anything is read: an edit during the build is seen
+    if not force:
+        current = stamps.stamped_outputs(stamp, inputs)
+        if current is not None:
+            return current
+    sources = find_fmu_sources()
+    scripts = {s.script for s in sources}
+    built = []
+    for source in sources:
         path = dest / f"{source.model_name}.fmu"
-        members = _members_for(source, _components_dir())  # once: for the check and the write
+        members = _members_for(source, _components_dir(), scripts)  # once: check and write
         if force or not _is_current(path, members):
             write_deterministic_zip(path, members)
             if report:
                 report(f"built {path}")
-        paths.append(path)
-    return paths
+        built.append((path, stamps.file_state(path)))
+    stamps.write_stamp(stamp, inputs, built)
+    return [path for path, _ in built]

@@ -21,7 +21,9 @@ hold only under one stepping algorithm says so in a root-level annotation of
 type :data:`FINDINGS_ANNOTATION` (``cosim info`` prints it).
 
 Archives are deterministic and carry the hash of everything they were made
-from, so :func:`package` rebuilds only what is stale.
+from, so :func:`package` rebuilds only what is stale; a stamp
+(:mod:`cosim.rig.stamps`) of the sources and the FMUs' files spares that
+comparison while neither changed.
 
 Where: the sources are read from :func:`source_dir` and the archives written to
 :func:`ssp_dir` (both ``<checkout>/ssp`` in a checkout; the installed package
@@ -35,10 +37,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+import cosim.ssp
+from cosim.rig import stamps, zipfiles
 from cosim.rig.locations import locations
 from cosim.rig.zipfiles import write_deterministic_zip
 from cosim.ssp import FINDINGS_ANNOTATION, read_ssv
@@ -286,6 +291,17 @@ def _stored_hash(path: Path) -> bytes | None:
         return None
 
 
+def _package_inputs(ssp_path: Path, fmu_paths: list[Path], sources: Path) -> str:
+    """The digest of what packaging ``ssp_path`` reads: the system sources of ``sources``,
+    the modules that make and parse archives, and the FMUs' file states."""
+    files = ([sources / _SCENARIO_TABLE] + sorted(sources.glob("*.ssd"))
+             + sorted((sources / "parameters").glob("*.ssv"))
+             + [Path(__file__), Path(zipfiles.__file__), Path(cosim.ssp.__file__)])
+    environment = {"python": sys.version, "archive": str(ssp_path.resolve()),
+                   "fmus": [[str(fmu), stamps.file_state(fmu)] for fmu in fmu_paths]}
+    return stamps.inputs_digest(files, environment)
+
+
 def package(ssp_path: Path | str, fmu_paths: list[Path], *, force: bool = False,
             report=print) -> Path:
     """Write the scenario archive ``ssp_path`` if it is missing or stale.
@@ -304,10 +320,14 @@ def package(ssp_path: Path | str, fmu_paths: list[Path], *, force: bool = False,
     """
     ssp_path = Path(ssp_path)
     sources = _sources_of(ssp_path) or source_dir()
+    inputs = _package_inputs(ssp_path, fmu_paths, sources)  # before anything is read
     scenarios = load_scenarios(sources)
     if ssp_path.stem not in scenarios:
         raise ValueError(f"{ssp_path}: no scenario {ssp_path.stem!r} in "
                          f"{sources / _SCENARIO_TABLE}; known: {', '.join(sorted(scenarios))}")
+    stamp = stamps.stamp_path("archive", ssp_path)
+    if not force and stamps.stamped_outputs(stamp, inputs) is not None:
+        return ssp_path
     members = _members(ssp_path.stem, scenarios[ssp_path.stem], fmu_paths, sources)
     digest = _hash(members)
     if force or _stored_hash(ssp_path) != digest:
@@ -316,6 +336,7 @@ def package(ssp_path: Path | str, fmu_paths: list[Path], *, force: bool = False,
         write_deterministic_zip(ssp_path, members)
         if report:
             report(f"packaged {ssp_path}")
+    stamps.write_stamp(stamp, inputs, [(ssp_path, stamps.file_state(ssp_path))])
     return ssp_path
 
 
