@@ -18,7 +18,7 @@ equals the stamp's and every artefact's file state is still the recorded one
 else means the full check.  Input files are compared by content, never by
 time stamps, so an edit within a file system's time resolution is still seen.
 
-Stamps are JSON files in ``<build>/stamps/`` (:func:`stamp_path`): a cache,
+Stamps are JSON files in ``<build>/stamps/`` (:func:`stamp_dir`): a cache,
 written atomically, that may be deleted at any time.
 """
 
@@ -33,7 +33,7 @@ from typing import Iterable
 
 from .locations import locations
 
-__all__ = ["inputs_digest", "file_state", "stamp_path", "stamped_outputs", "write_stamp"]
+__all__ = ["inputs_digest", "file_state", "stamp_dir", "stamp_path", "stamped_outputs", "write_stamp"]
 
 
 def inputs_digest(files: Iterable[Path], environment: object) -> str:
@@ -62,10 +62,15 @@ def file_state(path: Path) -> list[int] | None:
     return [status.st_size, status.st_mtime_ns, status.st_ino]
 
 
+def stamp_dir() -> Path:
+    """The folder of the stamps: ``stamps/`` beside the default FMU folder (``build/``)."""
+    return locations().fmu_dir.parent / "stamps"
+
+
 def stamp_path(kind: str, artefact: Path) -> Path:
     """The stamp of ``artefact`` (a folder of FMUs or an archive): one file per kind and path."""
     key = hashlib.sha256(str(Path(artefact).resolve()).encode()).hexdigest()[:24]
-    return locations().fmu_dir.parent / "stamps" / f"{kind}-{key}.json"
+    return stamp_dir() / f"{kind}-{key}.json"
 
 
 def stamped_outputs(stamp: Path, inputs: str) -> list[Path] | None:

@@ -92,6 +92,37 @@ def test_zip_bomb_cap(tmp_path):
         extract_ssp(p, tmp_path / "out", max_size=100)
 
 
+@pytest.mark.parametrize("name", ["../escape.txt", "a/../../escape.txt", "/abs.txt",
+                                  "C:/escape.txt", "a\\..\\..\\escape.txt"])
+def test_member_leaving_an_empty_folder_is_refused_by_its_name(tmp_path, name):
+    p = w.write_ssp(tmp_path / "evil.ssp", "x", {name: "boom"})
+    (tmp_path / "out").mkdir()
+    with pytest.raises(SspError, match="zip slip"):
+        extract_ssp(p, tmp_path / "out")
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["evil.ssp", "out"]
+
+
+def test_member_through_a_link_of_a_non_empty_folder_is_refused(tmp_path):
+    """Names alone decide only in an empty folder: one that holds a link to
+    elsewhere resolves each member through it."""
+    elsewhere, out = tmp_path / "elsewhere", tmp_path / "out"
+    elsewhere.mkdir()
+    out.mkdir()
+    (out / "link").symlink_to(elsewhere)
+    p = w.write_ssp(tmp_path / "evil.ssp", "x", {"link/planted.txt": "boom"})
+    with pytest.raises(SspError, match="zip slip"):
+        extract_ssp(p, out)
+    assert not (elsewhere / "planted.txt").exists()
+
+
+def test_members_of_an_empty_folder_are_extracted_in_place(tmp_path):
+    p = w.write_ssp(tmp_path / "good.ssp", "x", {"resources/a/b.txt": "ok", "./c.txt": "c"})
+    (tmp_path / "out").mkdir()
+    extract_ssp(p, tmp_path / "out")
+    assert (tmp_path / "out" / "resources" / "a" / "b.txt").read_text() == "ok"
+    assert (tmp_path / "out" / "c.txt").read_text() == "c"
+
+
 def test_connector_geometry_is_warned_not_dropped(tmp_path):
     text = _simple().replace(
         '<ssc:Real/></ssd:Connector>',

@@ -1,5 +1,6 @@
 """Our six scenario archives: packaging, and one end-to-end run of each."""
 
+import io
 import json
 import math
 import os
@@ -146,6 +147,22 @@ def test_packaging_is_byte_reproducible(archives, tmp_path):
     before = path.read_bytes()
     again = systems.package(path, archives[1], force=True, report=None)
     assert again.read_bytes() == before
+
+
+def test_fmus_are_stored_and_text_deflated_in_the_archives(archives):
+    """Nested FMUs are stored (inflating them again gained 1 %); so are the native
+    libraries inside each FMU, while its Python sources stay deflated."""
+    with zipfile.ZipFile(archives[0]["rpbc_backlash"]) as archive:
+        methods = {i.filename: i.compress_type for i in archive.infolist()}
+        fmu = archive.read("resources/Plant.fmu")
+    assert {n: m for n, m in methods.items() if n.endswith(".fmu")} \
+        == dict.fromkeys((n for n in methods if n.endswith(".fmu")), zipfile.ZIP_STORED)
+    assert methods["SystemStructure.ssd"] == zipfile.ZIP_DEFLATED
+    inner = {i.filename: i.compress_type for i in zipfile.ZipFile(io.BytesIO(fmu)).infolist()}
+    libraries = [n for n in inner if n.endswith((".so", ".dll", ".dylib"))]
+    assert "binaries/linux64/Plant.so" in libraries
+    assert all(inner[n] == zipfile.ZIP_STORED for n in libraries)
+    assert all(m == zipfile.ZIP_DEFLATED for n, m in inner.items() if n.endswith((".py", ".xml")))
 
 
 def _run(name, out, duration, *options):

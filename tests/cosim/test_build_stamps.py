@@ -1,0 +1,118 @@
+"""The up-to-date check of ``cosim build``: a stamp of the inputs, never a stale artefact.
+
+A private tree (the adapter base, one FMU script and a copy of ``components``)
+is built into a temporary folder; every change of an input must rebuild, and
+an unchanged tree must be accepted from the stamp without making any FMU's
+members again.
+"""
+
+import json
+import os
+import shutil
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from cosim.rig import build, stamps, systems
+
+ROOT = Path(__file__).parents[2]
+SCRIPT = ROOT / "tests" / "fmus" / "scripts" / "prosthesis_rig_test_gain.py"
+
+
+@pytest.fixture
+def tree(tmp_path, monkeypatch):
+    """(fmus folder, components folder, FMU folder) of a private one-FMU project."""
+    fmus = tmp_path / "fmus"
+    fmus.mkdir()
+    for name in ("prosthesis_rig_fmi.py", "prosthesis_rig_native_exit.py"):
+        shutil.copy(ROOT / "fmus" / name, fmus)
+    shutil.copy(SCRIPT, fmus)
+    components = tmp_path / "components"
+    shutil.copytree(ROOT / "components", components,
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(build, "_fmus_dir", lambda: fmus)
+    monkeypatch.setattr(build, "_components_dir", lambda: components)
+    monkeypatch.setattr(stamps, "stamp_dir", lambda: tmp_path / "stamps")
+    return fmus, components, tmp_path / "out"
+
+
+def _build(dest):
+    lines = []
+    paths = build.build_all(dest, report=lines.append)
+    return paths, lines
+
+
+def _forbid_full_check(monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError("the full check ran although nothing changed")
+    monkeypatch.setattr(build, "_members_for", refuse)
+
+
+def test_unchanged_sources_are_accepted_from_the_stamp(tree, monkeypatch):
+    _, _, dest = tree
+    (fmu,), lines = _build(dest)
+    assert lines == [f"built {fmu}"] and fmu.name == "AdapterTestGain.fmu"
+    _forbid_full_check(monkeypatch)
+    assert _build(dest) == ([fmu], [])
+
+
+@pytest.mark.parametrize("change", ["component", "script", "adapter", "new helper"])
+def test_any_source_change_rebuilds(tree, change):
+    fmus, components, dest = tree
+    (fmu,), _ = _build(dest)
+    before = zipfile.ZipFile(fmu).read("resources/source_hash.txt")
+    edited = {"component": components / "plant.py", "script": fmus / SCRIPT.name,
+              "adapter": fmus / "prosthesis_rig_fmi.py",
+              "new helper": fmus / "prosthesis_rig_helper.py"}[change]
+    # same size and the same time stamp as before: only the content tells
+    if edited.exists():
+        data, stat = edited.read_bytes(), edited.stat()
+        edited.write_bytes(data[:-1] + (b"#" if data[-1:] != b"#" else b" "))
+        os.utime(edited, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    else:
+        edited.write_text("HELPER = 1\n")
+    (again,), lines = _build(dest)
+    assert lines == [f"built {fmu}"], f"a change of the {change} must rebuild"
+    after = zipfile.ZipFile(again).read("resources/source_hash.txt")
+    assert after != before
+    if change == "new helper":
+        assert "resources/prosthesis_rig_helper.py" in zipfile.ZipFile(again).namelist()
+
+
+def test_a_replaced_or_deleted_fmu_is_checked_in_full(tree):
+    _, _, dest = tree
+    (fmu,), _ = _build(dest)
+    good = fmu.read_bytes()
+    fmu.write_bytes(b"not an FMU")
+    assert _build(dest)[1] == [f"built {fmu}"] and fmu.read_bytes() == good
+    fmu.unlink()
+    assert _build(dest)[1] == [f"built {fmu}"] and fmu.read_bytes() == good
+
+
+def test_a_damaged_stamp_means_a_full_check_not_a_failure(tree):
+    _, _, dest = tree
+    (fmu,), _ = _build(dest)
+    (stamp,) = (tree[0].parent / "stamps").glob("fmus-*.json")
+    stamp.write_text("{not json")
+    assert _build(dest) == ([fmu], []), "the FMU is current: the full check finds it so"
+    assert json.loads(stamp.read_text())["outputs"][0][0] == str(fmu), "and stamps it again"
+
+
+def test_archive_is_repackaged_when_a_parameter_set_changes(tmp_path, monkeypatch):
+    monkeypatch.setattr(stamps, "stamp_dir", lambda: tmp_path / "stamps")
+    sources = tmp_path / "ssp"
+    shutil.copytree(ROOT / "ssp", sources, ignore=shutil.ignore_patterns("*.ssp"))
+    fmus = build.build_all(report=None)
+    archive = sources / "rpbc_nominal.ssp"
+    lines = []
+    systems.package(archive, fmus, report=lines.append)
+    with monkeypatch.context() as patch:
+        patch.setattr(systems, "_members", lambda *a: pytest.fail("full check of an "
+                                                                  "unchanged archive"))
+        systems.package(archive, fmus, report=lines.append)
+    assert lines == [f"packaged {archive}"]
+    ssv = sources / "parameters" / "paper_gait.ssv"
+    ssv.write_text(ssv.read_text().replace('value="', 'value="1', 1))
+    systems.package(archive, fmus, report=lines.append)
+    assert lines == [f"packaged {archive}"] * 2, "a changed parameter set repackages"
