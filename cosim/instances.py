@@ -71,20 +71,27 @@ _FAILURE_STATUSES = (2, 3, 4)
 _MAX_HELD = 32
 
 
-def load_model_description(fmu_path, where=""):
+def load_model_description(fmu_path, where="", unzip_dir=None):
     """Read an FMU's modelDescription.xml, requiring co-simulation.
+
+    `unzip_dir`, the FMU already extracted, is read instead of the archive
+    when it holds the file (the archive is not opened again); problems name
+    `fmu_path` either way.
 
     Raises
     ------
     SspError
         If the file is unreadable, not FMI 2.0 or has no CoSimulation.
     """
-    version = _fmi_version(fmu_path)
+    source = fmu_path
+    if unzip_dir is not None and (Path(unzip_dir) / "modelDescription.xml").is_file():
+        source = Path(unzip_dir) / "modelDescription.xml"
+    version = _fmi_version(source)
     if version is not None and version != "2.0":
         raise SspError([f"{where}{fmu_path}: is an FMI {version} FMU; only "
                         "FMI 2.0 co-simulation is supported"])
     try:
-        md = read_model_description(str(fmu_path), validate=False)
+        md = read_model_description(str(source), validate=False)
     except Exception as e:  # fmpy raises bare Exceptions
         detail = (number_problem(fmu_path) if isinstance(e, ValueError)
                   else None) or str(e)
@@ -155,14 +162,21 @@ def _element_number_problem(el):
     return None
 
 
-def _fmi_version(fmu_path):
-    """The fmiVersion attribute of the FMU's modelDescription.xml, or None."""
+def _fmi_version(path):
+    """The fmiVersion attribute of a modelDescription.xml (of an FMU, or the file itself), or None."""
     try:
-        with zipfile.ZipFile(fmu_path) as zf, zf.open("modelDescription.xml") as f:
-            for _, element in etree.iterparse(f, events=("start",)):
-                return element.get("fmiVersion")
+        if Path(path).suffix == ".xml":
+            return _root_attribute(path, "fmiVersion")
+        with zipfile.ZipFile(path) as zf, zf.open("modelDescription.xml") as f:
+            return _root_attribute(f, "fmiVersion")
     except (OSError, KeyError, zipfile.BadZipFile, etree.XMLSyntaxError):
         return None
+
+
+def _root_attribute(source, name):
+    """An attribute of the root element of an XML file, parsed no further than that."""
+    for _, element in etree.iterparse(source, events=("start",)):
+        return element.get(name)
     return None
 
 

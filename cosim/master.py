@@ -318,7 +318,7 @@ def _load_system(path, workdir, root):
                 d = Path(workdir) / f"fmu{i}"
                 d.mkdir()
                 extract_ssp(fmu, d, budget=budget)
-                md = load_model_description(fmu, f"component {comp.name!r}: ")
+                md = load_model_description(fmu, f"component {comp.name!r}: ", unzip_dir=d)
                 check_binary(comp.name, d, md)
                 seen[fmu] = (d, md, _interface(comp.name, fmu, md))
             dirs[comp.name], models[comp.name], interfaces[comp.name] = seen[fmu]
