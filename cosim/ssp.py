@@ -1236,8 +1236,13 @@ def _check_members(archive, infos, dest, max_size):
     # A normalised relative name stays inside `dest` by itself; resolving it on
     # disk matters only where a link inside `dest` could redirect it, so only
     # a folder that already holds something pays for that (zipfile makes no links).
-    with os.scandir(dest) as entries:
-        follow_links = next(entries, None) is not None
+    try:
+        with os.scandir(dest) as entries:
+            follow_links = next(entries, None) is not None
+    except FileNotFoundError:
+        follow_links = False    # the extraction makes it: nothing is in it
+    except OSError:
+        follow_links = True
     for info in infos:
         name = info.filename
         total += info.file_size

@@ -21,6 +21,11 @@ one, :func:`build_fmu` writes ``<MODEL_NAME>.fmu`` containing
   and a word naming the compiled kernels' manifest) and
   ``source_hash.txt`` (everything the FMU was built from, for staleness checks).
 
+:func:`build_all` first compares a stamp of its inputs' content
+(:mod:`cosim.rig.stamps`) and only when that differs makes each FMU's members
+in memory to compare their hash with the FMU's ``source_hash.txt``.  Native
+libraries are stored uncompressed (:mod:`cosim.rig.zipfiles`).
+
 The archive is deterministic: sorted members, fixed time stamps and a GUID
 derived from the source hash, so two builds of the same sources are
 byte-identical.  No pythonfmu build step runs user code at build time beyond

@@ -115,9 +115,11 @@ def test_member_through_a_link_of_a_non_empty_folder_is_refused(tmp_path):
     assert not (elsewhere / "planted.txt").exists()
 
 
-def test_members_of_an_empty_folder_are_extracted_in_place(tmp_path):
+@pytest.mark.parametrize("exists", [True, False], ids=["empty folder", "folder to make"])
+def test_members_of_an_empty_folder_are_extracted_in_place(tmp_path, exists):
     p = w.write_ssp(tmp_path / "good.ssp", "x", {"resources/a/b.txt": "ok", "./c.txt": "c"})
-    (tmp_path / "out").mkdir()
+    if exists:
+        (tmp_path / "out").mkdir()
     extract_ssp(p, tmp_path / "out")
     assert (tmp_path / "out" / "resources" / "a" / "b.txt").read_text() == "ok"
     assert (tmp_path / "out" / "c.txt").read_text() == "c"
