@@ -13,7 +13,8 @@ one, :func:`build_fmu` writes ``<MODEL_NAME>.fmu`` containing
   dependencies: see ``prosthesis_rig_fmi.model_description_xml``);
 * ``binaries/<platform>/<MODEL_NAME>.so|.dll``: pythonfmu's native wrapper;
 * ``resources/``: the script, the non-FMU modules of ``fmus/`` (the adapter
-  base), the whole ``components`` package (with ``components/kernels.py``
+  base), the whole ``components`` package, the bytecode of all of these for the
+  building Python (checked-hash pycs, see :func:`_bytecode_members`) (with ``components/kernels.py``
   compiled by mypyc for the building Python where a C compiler works, see
   :func:`compile_kernels`), pythonfmu's Python package,
   ``slavemodule.txt`` (the module pythonfmu imports), ``build_stamp.txt``
@@ -40,6 +41,7 @@ import importlib.machinery
 import importlib.util
 import json
 import os
+import pickle
 import shutil
 import subprocess
 import sys
@@ -369,6 +371,59 @@ def _run_mypyc(tmp: Path, data: bytes, suffix: str) -> tuple[list[Path], str]:
     return built, ""
 
 
+#: Compiles {member name: source} to {member name: checked-hash .pyc} (stdin to stdout, pickled).
+#: Marshal format 2 writes no object references, whose choice depends on the
+#: reference counts of the compiling process; PYTHONHASHSEED=0 fixes the order of
+#: set constants: so the same sources give the same bytes in any process.
+_PYC_COMPILER = """
+import importlib.util, marshal, pickle, sys
+sources, out = pickle.load(sys.stdin.buffer), {}
+for name in sorted(sources):
+    try:
+        code = compile(sources[name], name, "exec", dont_inherit=True)
+    except (SyntaxError, ValueError):
+        continue  # no bytecode: the import reports the error
+    out[name] = (importlib.util.MAGIC_NUMBER + (3).to_bytes(4, "little")
+                 + importlib.util.source_hash(sources[name]) + marshal.dumps(code, 2))
+pickle.dump(out, sys.stdout.buffer)
+"""
+_PYC_MEMO: dict[tuple[str, str], bytes | None] = {}
+
+
+def _bytecode_members(members: dict[str, bytes]) -> dict[str, bytes]:
+    """The bytecode of the Python members of ``resources/`` for the building Python.
+
+    ``<folder>/__pycache__/<module>.<cache tag>.pyc`` beside each ``.py``, as
+    Python itself writes it, so an FMU does not compile its modules at every
+    run (tens of ms).  The files are checked-hash pycs (PEP 552): Python uses
+    one only while the source beside it hashes to what it was compiled from,
+    and another Python looks for its own tag, so a stale or foreign copy is
+    never run: the source is compiled instead, as without them.  Compiled in a
+    fresh interpreter (:data:`_PYC_COMPILER`), deterministically, and
+    memoised per source in this process.
+    """
+    tag = sys.implementation.cache_tag
+    if tag is None:
+        return {}
+    sources = {name: data for name, data in members.items()
+               if name.startswith("resources/") and name.endswith(".py")}
+    keys = {name: (name, hashlib.sha256(data).hexdigest()) for name, data in sources.items()}
+    missing = {name: sources[name] for name, key in keys.items() if key not in _PYC_MEMO}
+    if missing:
+        env = dict(os.environ, PYTHONHASHSEED="0")
+        run = subprocess.run([sys.executable, "-S", "-c", _PYC_COMPILER],
+                             input=pickle.dumps(missing), capture_output=True, env=env)
+        compiled = pickle.loads(run.stdout) if run.returncode == 0 else {}
+        for name in missing:
+            _PYC_MEMO[keys[name]] = compiled.get(name)
+    out = {}
+    for name, key in keys.items():
+        if _PYC_MEMO[key] is not None:
+            folder, _, file = name.rpartition("/")
+            out[f"{folder}/__pycache__/{file[:-3]}.{tag}.pyc"] = _PYC_MEMO[key]
+    return out
+
+
 def _binary_members(model_name: str) -> dict[str, bytes]:
     binaries = _pythonfmu_dir() / "resources" / "binaries"
     members = {}
@@ -405,6 +460,7 @@ def _members_for(source: FmuSource, components_dir: Path,
                if p.stem not in (_ADAPTER_MODULE, _NATIVE_EXIT_MODULE)]
     members = _resource_members(source.script, helpers + [adapter_file, native_exit],
                                 components_dir)
+    members.update(_bytecode_members(members))
     kernels = compile_kernels(components_dir)
     for name, data in kernels.members.items():
         members[f"resources/components/{name}"] = data

@@ -116,3 +116,60 @@ def test_archive_is_repackaged_when_a_parameter_set_changes(tmp_path, monkeypatc
     ssv.write_text(ssv.read_text().replace('value="', 'value="1', 1))
     systems.package(archive, fmus, report=lines.append)
     assert lines == [f"packaged {archive}"] * 2, "a changed parameter set repackages"
+
+
+# -- the bytecode shipped in each FMU --------------------------------------------------
+
+def test_every_python_member_has_checked_hash_bytecode_of_its_source(tree):
+    """PEP 552 checked-hash pycs: Python runs one only while the source matches it."""
+    import importlib.util
+    import sys
+
+    (fmu,), _ = _build(tree[2])
+    archive = zipfile.ZipFile(fmu)
+    sources = [n for n in archive.namelist() if n.endswith(".py")]
+    assert "resources/components/plant.py" in sources
+    for name in sources:
+        folder, _, file = name.rpartition("/")
+        pyc = archive.read(f"{folder}/__pycache__/{file[:-3]}.{sys.implementation.cache_tag}.pyc")
+        assert pyc[:4] == importlib.util.MAGIC_NUMBER, name
+        assert int.from_bytes(pyc[4:8], "little") == 0b11, f"{name}: hash-based and checked"
+        assert pyc[8:16] == importlib.util.source_hash(archive.read(name)), name
+
+
+def test_a_build_in_another_process_gives_the_same_bytes(tmp_path):
+    """The bytecode must not depend on the building process (reference counts, hash seed)."""
+    import subprocess
+    import sys
+
+    here = build.build_fmu(SCRIPT, tmp_path / "here")
+    code = ("import sys; from cosim.rig.build import build_fmu; "
+            "import numpy, fmpy, lxml.etree  # another process state\n"
+            f"build_fmu({str(SCRIPT)!r}, {str(tmp_path / 'there')!r})")
+    env = dict(os.environ, PYTHONHASHSEED="12345")
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, cwd=tmp_path)
+    assert (tmp_path / "there" / here.name).read_bytes() == here.read_bytes()
+
+
+def test_an_fmu_imports_its_modules_without_compiling_them(tmp_path):
+    """Instantiating the system's FMUs compiles none of their modules from source."""
+    import subprocess
+    import sys
+
+    code = """
+import importlib._bootstrap_external as be, json, sys
+import cosim
+compiled = []
+original = be.SourceLoader.source_to_code
+def source_to_code(self, data, path, *, _optimize=-1):
+    compiled.append(path)
+    return original(self, data, path, _optimize=_optimize)
+be.SourceLoader.source_to_code = source_to_code
+r = cosim.simulate(sys.argv[1], stop_time=0.001, output_dir=sys.argv[2])
+print(json.dumps([r.success, [p for p in compiled if "/resources/" in p]]))
+"""
+    from cosim.rig.artefacts import ensure_built
+    archive = ensure_built(ROOT / "ssp" / "rpbc_backlash.ssp", report=None)
+    run = subprocess.run([sys.executable, "-c", code, str(archive), str(tmp_path)],
+                         capture_output=True, text=True, check=True)
+    assert json.loads(run.stdout.splitlines()[-1]) == [True, []]
