@@ -13,10 +13,11 @@ one, :func:`build_fmu` writes ``<MODEL_NAME>.fmu`` containing
   dependencies: see ``prosthesis_rig_fmi.model_description_xml``);
 * ``binaries/<platform>/<MODEL_NAME>.so|.dll``: pythonfmu's native wrapper;
 * ``resources/``: the script, the non-FMU modules of ``fmus/`` (the adapter
-  base), the whole ``components`` package, the bytecode of all of these for the
-  building Python (checked-hash pycs, see :func:`_bytecode_members`) (with ``components/kernels.py``
+  base), the whole ``components`` package (with ``components/kernels.py``
   compiled by mypyc for the building Python where a C compiler works, see
-  :func:`compile_kernels`), pythonfmu's Python package,
+  :func:`compile_kernels`), pythonfmu's Python package, the bytecode of all
+  these modules for the building Python (checked-hash pycs, see
+  :func:`_bytecode_members`),
   ``slavemodule.txt`` (the module pythonfmu imports), ``build_stamp.txt``
   (the runtime compatibility stamp of ``components`` and the adapter base,
   and a word naming the compiled kernels' manifest) and
@@ -413,12 +414,13 @@ def _bytecode_members(members: dict[str, bytes]) -> dict[str, bytes]:
         env = dict(os.environ, PYTHONHASHSEED="0")
         run = subprocess.run([sys.executable, "-S", "-c", _PYC_COMPILER],
                              input=pickle.dumps(missing), capture_output=True, env=env)
-        compiled = pickle.loads(run.stdout) if run.returncode == 0 else {}
-        for name in missing:
-            _PYC_MEMO[keys[name]] = compiled.get(name)
+        if run.returncode == 0:  # else none this time (the FMU compiles them), and retried
+            compiled = pickle.loads(run.stdout)
+            for name in missing:
+                _PYC_MEMO[keys[name]] = compiled.get(name)
     out = {}
     for name, key in keys.items():
-        if _PYC_MEMO[key] is not None:
+        if _PYC_MEMO.get(key) is not None:
             folder, _, file = name.rpartition("/")
             out[f"{folder}/__pycache__/{file[:-3]}.{tag}.pyc"] = _PYC_MEMO[key]
     return out
