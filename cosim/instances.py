@@ -166,16 +166,17 @@ def _fmi_version(path):
     """The fmiVersion attribute of a modelDescription.xml (of an FMU, or the file itself), or None."""
     try:
         if Path(path).suffix == ".xml":
-            return _root_attribute(path, "fmiVersion")
+            with open(path, "rb") as f:
+                return _root_attribute(f, "fmiVersion")
         with zipfile.ZipFile(path) as zf, zf.open("modelDescription.xml") as f:
             return _root_attribute(f, "fmiVersion")
     except (OSError, KeyError, zipfile.BadZipFile, etree.XMLSyntaxError):
         return None
 
 
-def _root_attribute(source, name):
-    """An attribute of the root element of an XML file, parsed no further than that."""
-    for _, element in etree.iterparse(source, events=("start",)):
+def _root_attribute(stream, name):
+    """An attribute of the root element of an open XML file, parsed no further than that."""
+    for _, element in etree.iterparse(stream, events=("start",)):
         return element.get(name)
     return None
 
