@@ -441,7 +441,8 @@ def _hash_members(members: dict[str, bytes]) -> str:
     digest = hashlib.sha256()
     for name in sorted(members):
         digest.update(name.encode() + b"\0" + members[name] + b"\0")
-    digest.update(Path(__file__).read_bytes())
+    # the code that makes the members and the one that packs them (compression)
+    digest.update(Path(__file__).read_bytes() + Path(zipfiles.__file__).read_bytes())
     return digest.hexdigest()
 
 

@@ -277,7 +277,8 @@ def _members(name: str, entry: dict, fmu_paths: list[Path], root: Path) -> dict[
 
 
 def _hash(members: dict[str, bytes]) -> bytes:
-    digest = hashlib.sha256(Path(__file__).read_bytes())
+    # the code that makes the members and the one that packs them (compression)
+    digest = hashlib.sha256(Path(__file__).read_bytes() + Path(zipfiles.__file__).read_bytes())
     for key in sorted(members):
         digest.update(key.encode() + b"\0" + members[key] + b"\0")
     return digest.hexdigest().encode()

@@ -4,10 +4,10 @@ Sorted members, a fixed time stamp and fixed permissions, so the same members
 always give the same bytes; the archive is written beside its destination and
 renamed into place, so a reader never sees half a file.
 
-Text members are deflated.  Native libraries and nested archives are stored
-as they are: deflate gains little on them (about a third of a shared library,
-nothing on an FMU, which is itself deflated) and every run that extracts them
-would pay for inflating them again.
+Text members are deflated.  Binaries (native libraries, Python bytecode) and
+nested archives are stored as they are: deflate gains little on them (about a
+third of a shared library or a pyc, nothing on an FMU, which is itself
+deflated) and every run that extracts them would pay for inflating them again.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ __all__ = ["write_deterministic_zip", "compression_for"]
 #: The time stamp of every member (the zip format's earliest date).
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
-#: Members stored uncompressed: native libraries and archives.
-_STORED_SUFFIXES = (".so", ".dll", ".dylib", ".pyd", ".fmu", ".ssp", ".zip")
+#: Members stored uncompressed: native libraries, bytecode and archives.
+_STORED_SUFFIXES = (".so", ".dll", ".dylib", ".pyd", ".pyc", ".fmu", ".ssp", ".zip")
 
 
 def compression_for(name: str) -> int:

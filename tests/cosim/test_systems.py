@@ -151,7 +151,7 @@ def test_packaging_is_byte_reproducible(archives, tmp_path):
 
 def test_fmus_are_stored_and_text_deflated_in_the_archives(archives):
     """Nested FMUs are stored (inflating them again gained 1 %); so are the native
-    libraries inside each FMU, while its Python sources stay deflated."""
+    libraries and the bytecode inside each FMU, while its Python sources stay deflated."""
     with zipfile.ZipFile(archives[0]["rpbc_backlash"]) as archive:
         methods = {i.filename: i.compress_type for i in archive.infolist()}
         fmu = archive.read("resources/Plant.fmu")
@@ -159,8 +159,9 @@ def test_fmus_are_stored_and_text_deflated_in_the_archives(archives):
         == dict.fromkeys((n for n in methods if n.endswith(".fmu")), zipfile.ZIP_STORED)
     assert methods["SystemStructure.ssd"] == zipfile.ZIP_DEFLATED
     inner = {i.filename: i.compress_type for i in zipfile.ZipFile(io.BytesIO(fmu)).infolist()}
-    libraries = [n for n in inner if n.endswith((".so", ".dll", ".dylib"))]
+    libraries = [n for n in inner if n.endswith((".so", ".dll", ".dylib", ".pyc"))]
     assert "binaries/linux64/Plant.so" in libraries
+    assert any(n.endswith(".pyc") for n in libraries)
     assert all(inner[n] == zipfile.ZIP_STORED for n in libraries)
     assert all(m == zipfile.ZIP_DEFLATED for n, m in inner.items() if n.endswith((".py", ".xml")))
 
