@@ -37,6 +37,7 @@ import io
 import itertools
 import logging
 import math
+import multiprocessing
 import os
 import pickle
 import shutil
@@ -771,12 +772,19 @@ def _leave_sigint_to_the_parent() -> bool:
 #: a forked child, so the worker's statistical profiler (a 10 ms stack sampler)
 #: and its 20 ms event-loop tick only take CPU from the runs on a machine with as
 #: many workers as cores: measured on 2 cores, 16 runs of 2 s, they cost about
-#: 10 % of the sweep's wall time.  The retry count is the issue's "retried once".
+#: 10 % of the sweep's wall time.  A task whose worker died is retried once
+#: (``allowed-failures``).  Where the platform can fork, the workers are forked
+#: from this process, which has dask and the master imported already: a spawned
+#: worker imports both again (0.55-0.7 s of start-up on 2 cores; forked: 0.1-0.16 s).
+#: The fork happens while this process runs only dask's own threads, and every
+#: run is again a forked child of its worker.
 _LOCAL_CLUSTER_CONFIG = {
     "distributed.scheduler.allowed-failures": 1,
     "distributed.worker.profile.enabled": False,
     "distributed.admin.tick.interval": "200ms",
     "distributed.admin.system-monitor.interval": "2s",
+    **({"distributed.worker.multiprocessing-method": "fork"}
+       if "fork" in multiprocessing.get_all_start_methods() else {}),
 }
 
 
