@@ -71,7 +71,7 @@ from __future__ import annotations
 import ctypes
 import logging
 import os
-from ctypes import POINTER, byref, c_double, c_int, c_uint
+from ctypes import POINTER, byref, c_double, c_int, c_size_t, c_uint, c_void_p
 
 import numpy as np
 from fmpy.fmi2 import fmi2FMUstate
@@ -88,7 +88,6 @@ __all__ = ["Runner", "MAX_HALVINGS", "CHUNK_ROWS", "FEED_ROWS", "COMPILED_LOOP",
 
 #: Retries of a discarded step by halving (2**MAX_HALVINGS sub-steps at most).
 MAX_HALVINGS = 4
-_memmove = ctypes.memmove
 #: Rows of the recording block handed to the writer at once.
 CHUNK_ROWS = 1024
 #: Rows of an analyser's block (:meth:`cosim.analysers.Analyser.update_block`).
@@ -107,7 +106,16 @@ _OP_REFRESH, _OP_SET, _OP_STEP, _OP_GET = range(4)
 
 def _address(function):
     """The C address of a ctypes function."""
-    return ctypes.cast(function, ctypes.c_void_p).value
+    return ctypes.cast(function, c_void_p).value
+
+
+def _unprototyped(inst, name):
+    """An own copy of the FMI function `name` of `inst` without argument types
+    (fmpy's copy keeps its own): ctypes converts nothing, so it is called with
+    ready-made ctypes objects only (c_void_p, c_size_t, arrays)."""
+    function = inst.fmu.dll[name]
+    function.restype = c_int
+    return function
 
 
 class _Port:
@@ -137,15 +145,19 @@ class _Port:
         # extra = (xbuf, start, vrs): recorded Real outputs that are not
         # exchanged, read in the same fmi2GetReal into xbuf[start:]
         self.copies = ()
+        # the same copies in the interpreted loop: xbuf.put(indices, out_local)
+        self._scatter = None
         if extra is not None and extra[2]:
             xbuf, x_start, x_vrs = extra
-            self.out_local = np.zeros(n_out + len(x_vrs))
-            local = self.out_local.ctypes.data
-            self.copies = ((buf.ctypes.data + 8 * ex.out_start, local,
-                            8 * n_out),
-                           (xbuf.ctypes.data + 8 * x_start, local + 8 * n_out,
-                            8 * len(x_vrs)))
-            self.copies = tuple(c for c in self.copies if c[2])
+            self.out_local = local = np.zeros(n_out + len(x_vrs))
+            pairs = ((buf, ex.out_start, 0, n_out), (xbuf, x_start, n_out, len(x_vrs)))
+            pairs = [pair for pair in pairs if pair[3]]
+            self.copies = tuple((dst.ctypes.data + 8 * at, local.ctypes.data + 8 * frm, 8 * n)
+                                for dst, at, frm, n in pairs)
+            # buf lies in xbuf (the Runner's head of it): both blocks as xbuf indices
+            at = (buf.ctypes.data - xbuf.ctypes.data) // 8 + ex.out_start
+            self._scatter = (xbuf.put, np.r_[at:at + n_out, x_start:x_start + len(x_vrs)],
+                             local)
             self.out_vr = (c_uint * (n_out + len(x_vrs)))(*ex.out_vrs, *x_vrs)
             self.out_ptr = self.out_local.ctypes.data_as(POINTER(c_double))
             n_out += len(x_vrs)
@@ -154,6 +166,14 @@ class _Port:
             self.out_vr = (c_uint * max(n_out, 1))(*ex.out_vrs)
             self.out_ptr = ctypes.cast(buf.ctypes.data + 8 * ex.out_start,
                                        POINTER(c_double))
+        # the interpreted loop's calls: unprototyped functions, ready-made arguments
+        self._c = c_void_p(self.c)
+        self._raw_set = _unprototyped(inst, "fmi2SetReal")
+        self._raw_get = _unprototyped(inst, "fmi2GetReal")
+        self._set_args = (self._c, self.in_vr, c_size_t(n_in),
+                          c_void_p(self.in_val.ctypes.data))
+        self._get_args = (self._c, self.out_vr, c_size_t(self.n_out),
+                          c_void_p(_address(self.out_ptr)))
         self.other_in = ex.other_in
         self.other_out = ex.other_out
         self.other_buf = other_buf
@@ -181,11 +201,12 @@ class _Port:
     def set_inputs(self, t):
         """Set the instance's inputs from the buffer."""
         if self.n_in:
-            self.buf.take(self.in_idx, out=self.in_val)
+            in_val = self.in_val
+            self.buf.take(self.in_idx, out=in_val)
             if self.affine:
-                self.in_val *= self.in_f
-                self.in_val += self.in_o
-            st = self._set_real(self.c, self.in_vr, self.n_in, self.in_ptr)
+                in_val *= self.in_f
+                in_val += self.in_o
+            st = self._raw_set(*self._set_args)
             if st > 1:
                 self._fail("fmi2SetReal", t, st)
         self.synced = False
@@ -210,11 +231,12 @@ class _Port:
     def get_outputs(self, t):
         """Get the instance's connected outputs into the buffer."""
         if self.n_out:
-            st = self._get_real(self.c, self.out_vr, self.n_out, self.out_ptr)
+            st = self._raw_get(*self._get_args)
             if st > 1:
                 self._fail("fmi2GetReal", t, st)
-            for dst, src, n in self.copies:
-                _memmove(dst, src, n)
+            if self._scatter is not None:
+                put, indices, local = self._scatter
+                put(indices, local)
         self.synced = True
         if self.other_out:
             for var, vr, typ in self.other_out:
@@ -226,13 +248,13 @@ class _Port:
         """fmi2DoStep, with rollback and halving on discard if possible."""
         self.synced = False
         if not self.save_state:
-            st = self._do_step(self.c, t, h, 1)
+            st = self._do_step(self._c, t, h, 1)
             if st > 1:
                 self._fail("fmi2DoStep", t, st)
             return
         self._get_state(t)
         errors = self.inst.errors_logged
-        st = self._do_step(self.c, t, h, 0)
+        st = self._do_step(self._c, t, h, 0)
         if st <= 1:
             return
         if st == 2 and self._may_retry(errors):
@@ -357,12 +379,17 @@ class _Recorder:
         n_real = self.n_buf + sum(map(len, real.values()))
         n_int = sum(map(len, ints.values()))
         self.rblock = np.zeros((rows, max(n_real, 1)))
+        # each row's head that the buffer's recorded Reals go to (made once for _fill)
+        self.buf_rows = [self.rblock[row, :self.n_buf] for row in range(rows)]
         self.iblock = np.zeros((rows, max(n_int, 1)), dtype=np.int32)
         self.times = np.zeros(rows)
         self.svals = [[None] * len(self.strings) for _ in range(rows)]
         for k, (i, _, _) in enumerate(self.strings):
             self.where[i] = ("s", k)
         self.groups = []   # (raw function, component, vr array, n, address, block, row bytes, instance)
+        # the groups' reads for the interpreted loop: (raw function, arguments but the
+        # row's address, the rows' addresses, failure); see _fill
+        self.reads = []
         j = self.n_buf
         for name, idx in real.items():
             j = self._group(instances[name], "Real", idx, columns, "r", j,
@@ -375,27 +402,26 @@ class _Recorder:
     def _group(self, inst, typ, idx, columns, kind, j, block):
         fn_name = "fmi2GetBoolean" if typ == "Boolean" else (
             "fmi2GetReal" if typ == "Real" else "fmi2GetInteger")
-        # an unprototyped copy of the function, called with plain addresses
-        raw = inst.fmu.dll[fn_name]
-        raw.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
-                        ctypes.c_void_p]
-        raw.restype = c_int
+        raw = _unprototyped(inst, fn_name)
         vrs = (c_uint * len(idx))(*[columns[i].valueReference for i in idx])
         for k, i in enumerate(idx):
             self.where[i] = (kind, j + k)
-        self.groups.append((raw, inst.fmu.component, vrs, len(idx),
-                            block.ctypes.data + block.itemsize * j,
-                            block.strides[0], inst, fn_name))
+        addr, stride = block.ctypes.data + block.itemsize * j, block.strides[0]
+        self.groups.append((raw, inst.fmu.component, vrs, len(idx), addr, stride, inst,
+                            fn_name))
+        self.reads.append((raw, (c_void_p(inst.fmu.component), vrs, c_size_t(len(idx))),
+                           [c_void_p(addr + row * stride) for row in range(self.rows)],
+                           _read_failure(inst, fn_name)))
         return j + len(idx)
 
     def _fill(self, row, t):
         self.times[row] = t
         if self.n_buf:
-            self.buf.take(self.buf_src, out=self.rblock[row, :self.n_buf])
-        for raw, c, vrs, n, addr, stride, inst, fn_name in self.groups:
-            st = raw(c, vrs, n, addr + row * stride)
+            self.buf.take(self.buf_src, out=self.buf_rows[row])
+        for raw, args, rows, fail in self.reads:
+            st = raw(*args, rows[row])
             if st > 1:
-                _read_failure(inst, fn_name)(t, st)
+                fail(t, st)
         if self.strings:
             vals = self.svals[row]
             for k, (_, inst, col) in enumerate(self.strings):
@@ -660,6 +686,10 @@ class Runner:
                          for n in plan.instances}
         self._gs = [(self._refresh[n], self.ports[n])
                     for n in self.plan.order]
+        # Gauss-Seidel's calls per instance, bound once for step
+        self._gs_calls = [(tuple(r.refresh for r in refresh), p.set_inputs, p.do_step,
+                           p.get_outputs) for refresh, p in self._gs]
+        self._gauss_seidel = self.plan.algorithm == "gauss-seidel"
         self._ft = ([] if self.plan.algorithm == "jacobi-no-feedthrough" else
                     self._updaters(self.plan.feedthrough_order))
 
@@ -712,7 +742,7 @@ class Runner:
 
     def step(self, t, h):
         """One macro step from `t` to `t + h`."""
-        if self.plan.algorithm != "gauss-seidel":
+        if not self._gauss_seidel:
             for p in self._ft:
                 p.refresh(t)
             for p in self._order:
@@ -723,12 +753,12 @@ class Runner:
                 p.get_outputs(t + h)
         else:
             th = t + h
-            for refresh, p in self._gs:
-                for r in refresh:
-                    r.refresh(t)
-                p.set_inputs(t)
-                p.do_step(t, h)
-                p.get_outputs(th)
+            for refreshes, set_inputs, do_step, get_outputs in self._gs_calls:
+                for refresh in refreshes:
+                    refresh(t)
+                set_inputs(t)
+                do_step(t, h)
+                get_outputs(th)
         if self._delay is not None:
             self._copy_delays()
 
