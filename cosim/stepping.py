@@ -102,6 +102,8 @@ FAST_BUILD_HINT = ("the compiled inner loop (cosim._loop) is not built, the mast
 _hinted = []
 #: Opcodes of the compiled loop's step program (see cosim/_loop.c).
 _OP_REFRESH, _OP_SET, _OP_STEP, _OP_GET = range(4)
+#: fmi2Boolean arguments of the unprototyped calls (noSetFMUStatePriorToCurrentPoint).
+_FMI_TRUE, _FMI_FALSE = c_int(1), c_int(0)
 
 
 def _address(function):
@@ -122,13 +124,9 @@ class _Port:
     """The exchange of one instance, precomputed."""
 
     def __init__(self, inst, ex, buf, other_buf, save_state, extra=None):
-        f = inst.fmu._functions
         self.name = inst.name
         self.inst = inst
         self.c = inst.fmu.component
-        self._set_real = f["fmi2SetReal"]
-        self._get_real = f["fmi2GetReal"]
-        self._do_step = f["fmi2DoStep"]
         self.buf = buf
         n_in, n_out = len(ex.in_vrs), len(ex.out_vrs)
         self.n_in, self.n_out = n_in, n_out
@@ -138,7 +136,6 @@ class _Port:
         self.in_o = np.array(ex.in_offset, dtype=float)
         self.affine = bool(np.any(self.in_f != 1.0) or np.any(self.in_o))
         self.in_val = np.zeros(max(n_in, 1))
-        self.in_ptr = self.in_val.ctypes.data_as(POINTER(c_double))
         self.scratch = np.zeros(max(n_in, 1))
         # True while the buffer holds outputs read after the last set or step
         self.synced = False
@@ -170,6 +167,7 @@ class _Port:
         self._c = c_void_p(self.c)
         self._raw_set = _unprototyped(inst, "fmi2SetReal")
         self._raw_get = _unprototyped(inst, "fmi2GetReal")
+        self._raw_step = _unprototyped(inst, "fmi2DoStep")
         self._set_args = (self._c, self.in_vr, c_size_t(n_in),
                           c_void_p(self.in_val.ctypes.data))
         self._get_args = (self._c, self.out_vr, c_size_t(self.n_out),
@@ -188,8 +186,8 @@ class _Port:
         f = self.inst.fmu._functions
         state = (_address(f["fmi2GetFMUstate"]), _address(f["fmi2SetFMUstate"]),
                  _address(f["fmi2FreeFMUstate"])) if self.save_state else (0, 0, 0)
-        return (self.c or 0, _address(self._set_real), _address(self._get_real),
-                _address(self._do_step), *state, self.n_in, self.n_out,
+        return (self.c or 0, _address(self._raw_set), _address(self._raw_get),
+                _address(self._raw_step), *state, self.n_in, self.n_out,
                 ctypes.addressof(self.in_vr), self.in_idx.ctypes.data, self.in_f.ctypes.data,
                 self.in_o.ctypes.data, int(self.affine), self.in_val.ctypes.data,
                 self.scratch.ctypes.data, ctypes.addressof(self.out_vr),
@@ -248,13 +246,13 @@ class _Port:
         """fmi2DoStep, with rollback and halving on discard if possible."""
         self.synced = False
         if not self.save_state:
-            st = self._do_step(self._c, t, h, 1)
+            st = self._raw_step(self._c, c_double(t), c_double(h), _FMI_TRUE)
             if st > 1:
                 self._fail("fmi2DoStep", t, st)
             return
         self._get_state(t)
         errors = self.inst.errors_logged
-        st = self._do_step(self._c, t, h, 0)
+        st = self._raw_step(self._c, c_double(t), c_double(h), _FMI_FALSE)
         if st <= 1:
             return
         if st == 2 and self._may_retry(errors):
@@ -276,7 +274,7 @@ class _Port:
             tk = t + k * half
             self._get_state(tk)
             errors = self.inst.errors_logged
-            st = self._do_step(self.c, tk, half, 0)
+            st = self._raw_step(self._c, c_double(tk), c_double(half), _FMI_FALSE)
             if st == 2 and depth < MAX_HALVINGS and self._may_retry(errors):
                 self._retry(tk, half, depth + 1)
             elif st > 1:
