@@ -9,8 +9,12 @@ value references and numpy index/factor/offset arrays.  Every connected Real
 output of an instance occupies a contiguous block of one flat numpy buffer,
 and ``fmi2GetReal`` writes straight into it; inputs are gathered with
 ``numpy.take``, scaled only if a connection has a transformation, and passed
-to ``fmi2SetReal``.  fmpy's raw ctypes functions are called directly, so a
-step makes no dict lookups and creates no objects beyond what ctypes does.
+to ``fmi2SetReal``.  The interpreted loop calls its own unprototyped ctypes
+copies of ``fmi2SetReal``, ``fmi2GetReal``, ``fmi2DoStep`` and the recorder's
+reads with arguments made once (``c_void_p``, ``c_size_t``, arrays; a
+``c_double`` per time argument), so ctypes converts nothing and a step makes
+no dict lookups; a port's recorded-but-not-exchanged outputs reach the buffer
+in one ``numpy.put``.
 
 Two implementations of :meth:`Runner.run`'s steps make the same calls with
 the same arithmetic: the compiled loop, ``cosim/_loop.c`` (a C extension
