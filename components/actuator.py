@@ -304,10 +304,12 @@ class Actuator:
         of the last step and ``x_drive``, ``v_drive`` are the drive state.
         """
         p = self._params
-        u_applied = saturate(float(u), p.u_max)
+        u_max = p.u_max
+        u_applied = min(max(float(u), -u_max), u_max)   # saturate(), inlined: every step
         if self._ideal:
-            effort = p.gain * u_applied - p.drive_damping * float(v_load)
-            return ActuatorOutput(effort, u_applied, float(x_load), float(v_load), True)
+            v_load = float(v_load)
+            return ActuatorOutput(p.gain * u_applied - p.drive_damping * v_load, u_applied,
+                                  float(x_load), v_load, True)
         return ActuatorOutput(self._effort, u_applied, self._x_drive, self._v_drive,
                               self._engaged(self._x_load))
 
@@ -335,15 +337,16 @@ class Actuator:
         if self._ideal:
             return self.outputs(u, x_load, v_load)
         p = self._params
-        self._u_applied = saturate(float(u), p.u_max)
-        effort_cmd = p.gain * self._u_applied
+        u_max = p.u_max
+        self._u_applied = u_applied = min(max(float(u), -u_max), u_max)   # saturate()
         x_load, v_load = float(x_load), float(v_load)
-        state = self._integrate(self._substeps(h), h, effort_cmd, x_load, v_load)
-        self._x_drive, self._v_drive = state[0], state[1]
-        self._x_load = x_load + v_load * h
-        self._effort = float(state[2]) / h
-        return ActuatorOutput(self._effort, self._u_applied, self._x_drive,
-                              self._v_drive, self._engaged(self._x_load))
+        x_drive, v_drive, impulse = self._integrate(self._substeps(h), h, p.gain * u_applied,
+                                                    x_load, v_load)
+        self._x_drive, self._v_drive = x_drive, v_drive
+        self._x_load = x_load_end = x_load + v_load * h
+        self._effort = effort = float(impulse) / h
+        engaged = K.flank_penetration(x_drive - x_load_end, 0.5 * p.backlash) != 0.0
+        return ActuatorOutput(effort, u_applied, x_drive, v_drive, engaged)
 
     def stored_energy(self, x_load: float) -> float:
         """Kinetic energy of the drive plus mesh spring energy, J.
@@ -363,7 +366,8 @@ class Actuator:
     def _substeps(self, h: float) -> int:
         p = self._params
         key = (p, h)
-        if self._substeps_for != key:
+        cached = self._substeps_for
+        if cached is None or cached[0] is not p or cached[1] != h:
             rate = max(math.sqrt(p.mesh_stiffness / p.drive_inertia),
                        (p.mesh_damping + p.drive_damping) / p.drive_inertia)
             max_dt = min(MAX_SUBSTEP, SUBSTEP_PER_TIME_SCALE / rate)

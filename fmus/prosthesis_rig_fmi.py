@@ -670,7 +670,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         if self._dirty_init or self._dirty_inputs:
             self._refresh(vrs)
         reader = self._readers.get(tuple(vrs)) or self._new_reader(vrs)
-        return [cast(value) for value in reader(self.__dict__)]
+        return list(map(cast, reader(self.__dict__)))
 
     def get_integer(self, vrs):
         return self._get_as(vrs, int)
@@ -811,7 +811,14 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
 
 
     def do_step(self, current_time, step_size):
-        """Advance one communication step; False (fmi2Discard, terminated) on failure."""
+        """Advance one communication step; False (fmi2Discard, terminated) on failure.
+
+        ``step()``, then one finiteness check of every Real input and output (one
+        sum).  The inputs are checked after the step, together with the outputs:
+        a non-finite input fails the step naming that input, whatever the model
+        made of it, and so does a model error the step raised when an input is
+        non-finite.
+        """
         if self._mode != "stepping":
             return self._refuse_step()
         try:
@@ -828,7 +835,29 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
                 self._dirty_tunables = False
                 self._guarded(self._configure_in_range,
                               f"t = {current_time!r} s (tunable parameter change)")
-            self._advance(current_time, step_size)
+            self.step(current_time, step_size)
+        except _FmuFailure:
+            return False
+        except Exception as exc:  # noqa: BLE001 - any model error, reported below
+            message = f"t = {current_time!r} s: {exc}"
+        else:
+            self._time = current_time + step_size
+            self._dirty_inputs = False
+            read_io = self._read_real_io
+            if read_io is _NO_VALUES or math.isfinite(sum(read_io(self.__dict__))):
+                return True
+            message = None
+        # Outside the handler on purpose: no chained exception (see _guarded).
+        return self._reject_step(current_time, current_time + step_size, message)
+
+    def _reject_step(self, current_time: float, end_time: float, message: str | None) -> bool:
+        """Fail the step naming a non-finite input, else the model error `message`,
+        else a non-finite output at `end_time`."""
+        try:
+            self._check_inputs_finite(current_time)
+            if message is not None:
+                self._fail(message)
+            self._check_outputs_finite(end_time)
         except _FmuFailure:
             return False
         return True
@@ -845,32 +874,6 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         except _FmuFailure:
             pass
         return False
-
-    def _advance(self, current_time: float, step_size: float) -> None:
-        """``step()``, then one finiteness check of every Real input and output.
-
-        The inputs are checked after the step, together with the outputs (one sum):
-        a non-finite input fails the step naming that input, whatever the model
-        made of it, and so does a model error the step raised when an input is
-        non-finite.
-        """
-        try:
-            self.step(current_time, step_size)
-        except _FmuFailure:
-            raise
-        except Exception as exc:  # noqa: BLE001 - any model error, reported below
-            message = f"t = {current_time!r} s: {exc}"
-        else:
-            message = None
-        if message is not None:
-            self._check_inputs_finite(current_time)
-            self._fail(message)  # outside the handler: no chained exception (see _guarded)
-        self._time = current_time + step_size
-        self._dirty_inputs = False
-        if self._read_real_io is not _NO_VALUES and not math.isfinite(
-                sum(self._read_real_io(self.__dict__))):
-            self._check_inputs_finite(current_time)
-            self._check_outputs_finite(current_time + step_size)
 
     def terminate(self):
         self._mode = "terminated"
