@@ -32,6 +32,7 @@ Constants (docs/parameters.md, "Sensors"):
 
 from __future__ import annotations
 
+import functools
 import math
 import random
 from dataclasses import dataclass
@@ -94,7 +95,7 @@ class SensorParameters:
         for name, predicate, expected in checks:
             require_parameter(getattr(self, name), name, predicate, expected)
 
-    @property
+    @functools.cached_property   # read at every sample; the dataclass is frozen
     def smoothing(self) -> float:
         """The filter's a = 1 - exp(-2 pi f_c T), in (0, 1)."""
         return 1.0 - math.exp(-2.0 * math.pi * self.velocity_cutoff * self.sample_period)
@@ -132,7 +133,9 @@ class Sensors:
         self._previous = (K.encoder_count(x1, p.hip_resolution),
                           K.encoder_count(x2, p.thigh_resolution))
         self._rates = (v1, v2)
-        return self._reading(x1, v1, x2, v2, fe, self._previous, self._rates)
+        if p.ideal:
+            return SensorReading(x1, v1, x2, v2, fe)
+        return self._measured(fe)
 
     def sample(self, x1: float, v1: float, x2: float, v2: float, fe: float) -> SensorReading:
         """One sample of the true values: the reading the controllers get."""
@@ -145,12 +148,12 @@ class Sensors:
         thigh = K.encoder_sample(x2, p.thigh_resolution, self._previous[1], self._rates[1],
                                  period, a)
         self._previous, self._rates = (hip[0], thigh[0]), (hip[1], thigh[1])
-        return self._reading(x1, v1, x2, v2, fe, self._previous, self._rates)
+        return self._measured(fe)
 
-    def _reading(self, x1, v1, x2, v2, fe, positions, rates) -> SensorReading:
+    def _measured(self, fe: float) -> SensorReading:
+        """The reading of the held counts and rates, and of the load cell (with its noise)."""
         p = self.params
-        if p.ideal:
-            return SensorReading(x1, v1, x2, v2, fe)
         if p.force_noise > 0.0:
             fe = max(0.0, fe + self._noise.gauss(0.0, p.force_noise))
-        return SensorReading(positions[0], rates[0], positions[1], rates[1], fe)
+        (x1, x2), (v1, v2) = self._previous, self._rates
+        return SensorReading(x1, v1, x2, v2, fe)

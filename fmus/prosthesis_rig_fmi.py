@@ -641,22 +641,37 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
             self._readers[key] = reader
         return reader
 
-    def _before_get(self, vrs) -> None:
-        if self._mode == "initialization" and self._dirty_init:
-            if not self._output_vrs.isdisjoint(vrs):
-                self._guarded(self._prepare, "initialization")
-        elif self._dirty_inputs and self._mode == "stepping":
-            if not self._feedthrough_vrs.isdisjoint(vrs):
-                self._dirty_inputs = False
-                self._guarded(self.feedthrough, "feedthrough")
-
     def _refresh(self, vrs) -> None:
-        """Run the lazy hooks the variables `vrs` need (see ``_before_get``)."""
-        if self._mode != "failed":
-            try:
-                self._before_get(vrs)
-            except _FmuFailure:
-                pass  # logged; the next doStep reports it (see module docstring)
+        """Run the lazy hooks the variables `vrs` need: ``start()`` in initialization
+        mode after a set, ``feedthrough()`` in stepping mode after an input was set.
+
+        A failure is logged; the next doStep reports it (see module docstring).
+        """
+        mode = self._mode
+        if mode == "stepping":
+            if self._dirty_inputs and not self._feedthrough_vrs.isdisjoint(vrs):
+                self._dirty_inputs = False
+                try:
+                    self.feedthrough()   # every step for an ideal drive: not via _guarded
+                    return
+                except _FmuFailure:
+                    return
+                except Exception as exc:  # noqa: BLE001 - reported below
+                    message = f"feedthrough: {exc}"
+                self._fail_quietly(message)  # outside the handler (see _guarded)
+        elif mode == "initialization" and self._dirty_init:
+            if not self._output_vrs.isdisjoint(vrs):
+                try:
+                    self._guarded(self._prepare, "initialization")
+                except _FmuFailure:
+                    pass
+
+    def _fail_quietly(self, message: str) -> None:
+        """``_fail`` for a call that cannot report failure itself (a get): logged only."""
+        try:
+            self._fail(message)
+        except _FmuFailure:
+            pass
 
     def get_real(self, vrs):
         if self._dirty_init or self._dirty_inputs:
