@@ -684,8 +684,10 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     def _get_as(self, vrs, cast: Callable[[Any], Any]) -> list:
         if self._dirty_init or self._dirty_inputs:
             self._refresh(vrs)
-        reader = self._readers.get(tuple(vrs)) or self._new_reader(vrs)
-        return list(map(cast, reader(self.__dict__)))
+        try:
+            return list(map(cast, self._readers[tuple(vrs)](self.__dict__)))
+        except KeyError:
+            return list(map(cast, self._new_reader(vrs)(self.__dict__)))
 
     def get_integer(self, vrs):
         return self._get_as(vrs, int)
@@ -717,6 +719,8 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self.__dict__.update(zip(names, values))
         if self._mode != "stepping":
             self._dirty_init = True
+        elif not flags:
+            return   # the inputs of an FMU without feedthrough, every step
         elif flags & _SETS_TUNABLE:
             self._dirty_tunables = True
         if flags & _SETS_INPUT:

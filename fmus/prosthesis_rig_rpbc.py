@@ -144,4 +144,5 @@ class RpbcFmu(SampledController):
             (self.q1_ref_ddot, self.q2_ref_ddot), (self.q1, self.q2, self.q3),
             (self.q1_dot, self.q2_dot, self.q3_dot), self.Fe)
         # RpbcOutput's fields in order (the unsaturated commands are not outputs)
-        self.u1, self.u2, self.s1, self.s2, self.lyapunov, self.error_norm = out[:6]
+        (self.u1, self.u2, self.s1, self.s2, self.lyapunov, self.error_norm,
+         _, _) = out   # the unsaturated voltages are not outputs
