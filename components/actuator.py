@@ -276,6 +276,10 @@ class Actuator:
     def params(self, params: ActuatorParameters) -> None:
         self._params = params
         self._ideal = params.ideal   # read on every call: kept, not recomputed
+        # the constant arguments of the step kernel (a drive with state has inertia > 0)
+        self._mesh = () if self._ideal else (
+            0.5 * params.backlash, params.mesh_stiffness, params.mesh_damping,
+            params.drive_damping, 1.0 / params.drive_inertia, params.backdrive_friction)
 
     @property
     def ideal(self) -> bool:
@@ -345,7 +349,7 @@ class Actuator:
         self._x_drive, self._v_drive = x_drive, v_drive
         self._x_load = x_load_end = x_load + v_load * h
         self._effort = effort = float(impulse) / h
-        engaged = K.flank_penetration(x_drive - x_load_end, 0.5 * p.backlash) != 0.0
+        engaged = K.flank_penetration(x_drive - x_load_end, self._mesh[0]) != 0.0
         return ActuatorOutput(effort, u_applied, x_drive, v_drive, engaged)
 
     def stored_energy(self, x_load: float) -> float:
@@ -392,7 +396,5 @@ class Actuator:
             x_drive and v_drive at the end of the step, and the impulse passed to
             the load over it (its mean force times h).
         """
-        p = self._params
         return K.drive_integrate(self._x_drive, self._v_drive, n_sub, h, effort_cmd, x_load,
-                                 v_load, 0.5 * p.backlash, p.mesh_stiffness, p.mesh_damping,
-                                 p.drive_damping, 1.0 / p.drive_inertia, p.backdrive_friction)
+                                 v_load, *self._mesh)
