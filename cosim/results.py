@@ -264,8 +264,7 @@ class CsvWriter:
         if not process.sent:
             return
         self.rows, self._size = process.rows, process.size
-        os.ftruncate(self._fd, self._size)
-        os.lseek(self._fd, self._size, os.SEEK_SET)
+        self._truncate()
         for _, n, block in process.pending:
             self._write(block_text(block), n)
 
@@ -285,10 +284,14 @@ class CsvWriter:
         """Cut the file back to its last whole row and stop writing."""
         self._sealed = True
         try:
-            os.ftruncate(self._fd, self._size)
-            os.lseek(self._fd, self._size, os.SEEK_SET)
+            self._truncate()
         except OSError:
             pass
+
+    def _truncate(self):
+        """Cut the file to :attr:`_size` bytes and write on from there."""
+        os.ftruncate(self._fd, self._size)
+        os.lseek(self._fd, self._size, os.SEEK_SET)
 
     def flush(self):
         """Every row handed over is on disk when this returns (it waits for the
