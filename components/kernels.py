@@ -30,6 +30,7 @@ __all__ = [
     "BACKDRIVE_SLIP_VELOCITY", "SATURATED_SLIP",
     "contact_offsets", "solve_symmetric",
     "plant_constants", "knee_resistance", "plant_accelerations", "exact_slip", "plant_advance", "plant_outputs",
+    "plant_step",
     "flank_penetration", "mesh_force", "drive_integrate",
     "gait_sample", "rpbc_law", "smc_sliding_variable", "smc_law",
     "encoder_count", "encoder_sample",
@@ -296,6 +297,25 @@ def plant_outputs(k: tuple[float, ...], q1: float, q2: float, q3: float, qd1: fl
     stop = 0.5 * k_stop * q3 * q3 if q3 < 0.0 else 0.0
     belt = 0.5 * k_belt * penetration * penetration if penetration > 0.0 else 0.0
     return fe, fx, penetration + belt_z, fe > 0.0, kinetic + gravity + stop + belt
+
+
+def plant_step(k: tuple[float, ...], q1: float, q2: float, q3: float, qd1: float, qd2: float,
+               qd3: float, f1: float, tau2: float, h: float,
+               n: int) -> tuple[float, float, float, float, float, float, float, float, float,
+                                bool, float]:
+    """:func:`plant_advance`, then :func:`plant_outputs` at the state reached.
+
+    Returns (q1, q2, q3, qd1, qd2, qd3, F_e, F_x, z_foot, in_contact, energy), the
+    Plant FMU's outputs in the order of its table. The outputs are defined only
+    at a finite state: at any other the five come back as NaN (in_contact False)
+    and the caller reports the state.
+    """
+    q1, q2, q3, qd1, qd2, qd3 = plant_advance(k, q1, q2, q3, qd1, qd2, qd3, f1, tau2, h, n)
+    if not (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(q3)
+            and math.isfinite(qd1) and math.isfinite(qd2) and math.isfinite(qd3)):
+        return q1, q2, q3, qd1, qd2, qd3, math.nan, math.nan, math.nan, False, math.nan
+    fe, fx, z_foot, in_contact, energy = plant_outputs(k, q1, q2, q3, qd1, qd2, qd3)
+    return q1, q2, q3, qd1, qd2, qd3, fe, fx, z_foot, in_contact, energy
 
 
 # ---------------------------------------------------------------------------

@@ -238,13 +238,39 @@ class PlantIntegrator:
             State at the end of the step.
         """
         q1, q2, q3, qd1, qd2, qd3 = x
+        return K.plant_advance(self.constants.kernel, float(q1), float(q2), float(q3),
+                               float(qd1), float(qd2), float(qd3), float(u[0]), float(u[1]),
+                               h, self._substeps_cached(h))
+
+    def advance(self, x: tuple[float, ...], f1: float, tau2: float,
+                h: float) -> tuple[float, ...]:
+        """:meth:`step` and :meth:`outputs` at once, for a caller that holds floats.
+
+        Parameters
+        ----------
+        x : tuple of 6 float
+            State at the start of the step (SI), Python floats.
+        f1, tau2 : float
+            F1 (N) and tau2 (N*m), held over the step.
+        h : float
+            Communication step, s, > 0.
+
+        Returns
+        -------
+        tuple of 11
+            The state at the end of the step followed by the fields of
+            :class:`PlantOutputs` there (``components.kernels.plant_step``; the
+            five are NaN and in_contact False when the state is not finite).
+        """
+        return K.plant_step(self.constants.kernel, *x, f1, tau2, h, self._substeps_cached(h))
+
+    def _substeps_cached(self, h: float) -> int:
+        """:meth:`substeps` of ``h``, computed again only when ``h`` or the substep changes."""
         last_h, last_substep, n = self._substeps_of
         if h != last_h or self.substep != last_substep:
             n = self.substeps(h)
             self._substeps_of = (h, self.substep, n)
-        return K.plant_advance(self.constants.kernel, float(q1), float(q2), float(q3),
-                               float(qd1), float(qd2), float(qd3), float(u[0]), float(u[1]),
-                               h, n)
+        return n
 
     def outputs(self, x) -> PlantOutputs:
         """:func:`plant_outputs` of state ``x`` with this integrator's parameters."""

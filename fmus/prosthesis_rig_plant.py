@@ -150,26 +150,26 @@ class PlantFmu(RigSlave):
         self._integrator = PlantIntegrator(self._parameters, self.substep)
 
     def start(self) -> None:
-        self._state = initial_state(self._parameters)
-        self._write(self._state)
+        self._state = state = initial_state(self._parameters)
+        (self.q1, self.q2, self.q3, self.q1_dot, self.q2_dot, self.q3_dot) = state
+        # PlantOutputs' fields in order
+        self.Fe, self.Fx, self.z_foot, self.in_contact, self.energy = \
+            self._integrator.outputs(state)
 
     def step(self, t: float, h: float) -> None:
         try:
-            state = self._integrator.step(self._state, (self.F1, self.tau2), h)
+            values = self._integrator.advance(self._state, self.F1, self.tau2, h)
         except (ArithmeticError, ValueError) as exc:  # math domain error, overflow
-            state = (math.nan,) * 6
+            values = (math.nan,) * 6
             reason = str(exc)
         else:
             reason = "non-finite result"
+        state = values[:6]
         # a sum is finite if every term is; the search runs only when it is not
         if not math.isfinite(sum(state)) and not all(math.isfinite(v) for v in state):
             raise ValueError(f"state became non-finite in the step from t = {t!r} s to "
                              f"{t + h!r} s ({reason}); state at t: " + _describe(self._state))
         self._state = state
-        self._write(state)
-
-    def _write(self, state) -> None:
-        (self.q1, self.q2, self.q3, self.q1_dot, self.q2_dot, self.q3_dot) = state
-        # PlantOutputs' fields in order
-        self.Fe, self.Fx, self.z_foot, self.in_contact, self.energy = \
-            self._integrator.outputs(state)
+        # the state, then PlantOutputs' fields: the table's outputs in order
+        (self.q1, self.q2, self.q3, self.q1_dot, self.q2_dot, self.q3_dot,
+         self.Fe, self.Fx, self.z_foot, self.in_contact, self.energy) = values

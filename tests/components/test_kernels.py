@@ -59,7 +59,8 @@ def test_plant_kernels_compiled_equal_interpreted_bit_for_bit(compiled):
     for x, (f1, tau2) in calls:
         for function, args in ((("plant_advance"), (*x, f1, tau2, 5e-4, 2)),
                                (("plant_accelerations"), (*x, f1, tau2, True)),
-                               (("plant_outputs"), x)):
+                               (("plant_outputs"), x),
+                               (("plant_step"), (*x, f1, tau2, 5e-4, 2))):
             expected = getattr(kernels, function)(constants, *args)
             assert getattr(compiled, function)(constants, *args) == expected, (function, x)
 

@@ -11,7 +11,7 @@ from components.dynamics import (coriolis_matrix, gravity_vector, gravity_potent
                                  knee_damper_torque, mass_matrix)
 from components.kinematics import contact_jacobian, contact_point
 from components.parameters import NOMINAL_PLANT
-from components.plant import PlantIntegrator, _exact_slip, plant_outputs, plant_rhs
+from components.plant import PlantIntegrator, _exact_slip, initial_state, plant_outputs, plant_rhs
 from components.sampling import SAMPLE_PERIOD
 
 H = SAMPLE_PERIOD
@@ -193,3 +193,17 @@ def test_one_substep_per_communication_step_meets_the_halving_tolerance():
     difference = np.abs(one - two).max(axis=0)
     assert difference[0] < 5e-5
     assert difference[1:3].max() < 2e-3
+
+
+def test_advance_is_step_then_outputs_and_gives_nan_outputs_for_a_non_finite_state():
+    integrator = PlantIntegrator(NOMINAL_PLANT)
+    x = initial_state(NOMINAL_PLANT)
+    for k in range(400):   # a drop onto the belt: out of contact, then in it
+        u = (900.0 + 300.0 * np.sin(0.02 * k), 20.0 * np.cos(0.03 * k))
+        values = integrator.advance(x, float(u[0]), float(u[1]), 5e-4)
+        x = integrator.step(x, u, 5e-4)
+        assert values == x + tuple(integrator.outputs(x))
+    assert integrator.outputs(x).in_contact
+    blown = integrator.advance((math.nan,) + x[1:], 0.0, 0.0, 5e-4)
+    assert not all(math.isfinite(v) for v in blown[:6])
+    assert all(math.isnan(v) for v in blown[6:9] + blown[10:]) and blown[9] is False
