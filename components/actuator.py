@@ -258,14 +258,11 @@ class Actuator:
     """
 
     def __init__(self, params: ActuatorParameters) -> None:
-        self.params = params
         self._x_drive = 0.0
         self._v_drive = 0.0
-        self._x_load = 0.0
         self._effort = 0.0
-        self._u_applied = 0.0
-        self._substeps_for = None
-        self._substeps_n = 1
+        self._engaged_now = False
+        self.params = params
 
     @property
     def params(self) -> ActuatorParameters:
@@ -276,10 +273,14 @@ class Actuator:
     def params(self, params: ActuatorParameters) -> None:
         self._params = params
         self._ideal = params.ideal   # read on every call: kept, not recomputed
-        # the constant arguments of the step kernel (a drive with state has inertia > 0)
-        self._mesh = () if self._ideal else (
-            0.5 * params.backlash, params.mesh_stiffness, params.mesh_damping,
-            params.drive_damping, 1.0 / params.drive_inertia, params.backdrive_friction)
+        # the constants of the ideal source and of the step kernel (a drive with
+        # state has inertia > 0), in the order the kernel unpacks them
+        self._source = (params.u_max, params.gain, params.drive_damping)
+        self._kernel = () if self._ideal else (
+            params.u_max, params.gain, 0.5 * params.backlash, params.mesh_stiffness,
+            params.mesh_damping, params.drive_damping, 1.0 / params.drive_inertia,
+            params.backdrive_friction)
+        self._substeps_of = (math.nan, 1)   # (h, substeps(h)) last used with these params
 
     @property
     def ideal(self) -> bool:
@@ -296,9 +297,8 @@ class Actuator:
         """
         self._x_drive = float(x_load)
         self._v_drive = float(v_load)
-        self._x_load = float(x_load)
         self._effort = 0.0
-        self._u_applied = 0.0
+        self._engaged_now = False   # centred in the gap: no flank penetration
 
     def outputs(self, u: float, x_load: float, v_load: float) -> ActuatorOutput:
         """Outputs for the current inputs without advancing time.
@@ -307,15 +307,15 @@ class Actuator:
         Otherwise only ``u_applied`` does; ``effort`` is the mean mesh force
         of the last step and ``x_drive``, ``v_drive`` are the drive state.
         """
-        p = self._params
-        u_max = p.u_max
-        u_applied = min(max(float(u), -u_max), u_max)   # saturate(), inlined: every step
+        return ActuatorOutput(*self.values(float(u), float(x_load), float(v_load)))
+
+    def values(self, u: float, x_load: float, v_load: float) -> tuple:
+        """:meth:`outputs` as a plain tuple of ``ActuatorOutput``'s fields, for floats."""
+        u_max, gain, damping = self._source
+        u_applied = min(max(u, -u_max), u_max)   # saturate(), inlined: every step
         if self._ideal:
-            v_load = float(v_load)
-            return ActuatorOutput(p.gain * u_applied - p.drive_damping * v_load, u_applied,
-                                  float(x_load), v_load, True)
-        return ActuatorOutput(self._effort, u_applied, self._x_drive, self._v_drive,
-                              self._engaged(self._x_load))
+            return gain * u_applied - damping * v_load, u_applied, x_load, v_load, True
+        return self._effort, u_applied, self._x_drive, self._v_drive, self._engaged_now
 
     def step(self, u: float, x_load: float, v_load: float, h: float) -> ActuatorOutput:
         """Advance the drive over one communication step of length ``h``.
@@ -336,21 +336,27 @@ class Actuator:
             ``effort`` is the mean mesh force over the step (impulse / h);
             the other fields belong to the end of the step.
         """
+        return ActuatorOutput(*self.advance(float(u), float(x_load), float(v_load), h))
+
+    def advance(self, u: float, x_load: float, v_load: float, h: float) -> tuple:
+        """:meth:`step` returning a plain tuple of ``ActuatorOutput``'s fields, for floats.
+
+        The drive state (x_drive, v_drive) obeys
+        ``drive_inertia v_dot = effort_cmd - drive_damping v - F_mesh - F_backdrive``
+        with the one-sided mesh force of :func:`mesh_force` against the load
+        extrapolated as x_load + v_load tau and the back-drive friction
+        ``backdrive_friction |F_mesh| tanh(v / BACKDRIVE_SLIP_VELOCITY)``, by
+        classical RK4 in :meth:`_substeps` equal substeps
+        (``components.kernels.drive_step``).
+        """
         if not h > 0.0:
             raise ValueError(f"step length h must be > 0; got {h!r}")
         if self._ideal:
-            return self.outputs(u, x_load, v_load)
-        p = self._params
-        u_max = p.u_max
-        self._u_applied = u_applied = min(max(float(u), -u_max), u_max)   # saturate()
-        x_load, v_load = float(x_load), float(v_load)
-        x_drive, v_drive, impulse = self._integrate(self._substeps(h), h, p.gain * u_applied,
-                                                    x_load, v_load)
-        self._x_drive, self._v_drive = x_drive, v_drive
-        self._x_load = x_load_end = x_load + v_load * h
-        self._effort = effort = float(impulse) / h
-        engaged = K.flank_penetration(x_drive - x_load_end, self._mesh[0]) != 0.0
-        return ActuatorOutput(effort, u_applied, x_drive, v_drive, engaged)
+            return self.values(u, x_load, v_load)
+        out = K.drive_step(self._kernel, self._x_drive, self._v_drive, self._substeps(h), h, u,
+                           x_load, v_load)
+        self._effort, _, self._x_drive, self._v_drive, self._engaged_now = out
+        return out
 
     def stored_energy(self, x_load: float) -> float:
         """Kinetic energy of the drive plus mesh spring energy, J.
@@ -364,37 +370,15 @@ class Actuator:
         return (0.5 * self.params.drive_inertia * self._v_drive ** 2
                 + 0.5 * self.params.mesh_stiffness * p ** 2)
 
-    def _engaged(self, x_load: float) -> bool:
-        return penetration(self._x_drive - x_load, self._params.backlash) != 0.0
-
     def _substeps(self, h: float) -> int:
-        p = self._params
-        key = (p, h)
-        cached = self._substeps_for
-        if cached is None or cached[0] is not p or cached[1] != h:
+        """Equal RK4 substeps of a step ``h``: each within :data:`MAX_SUBSTEP` and
+        :data:`SUBSTEP_PER_TIME_SCALE` of the fastest drive time scale."""
+        last_h, n = self._substeps_of
+        if h != last_h:
+            p = self._params
             rate = max(math.sqrt(p.mesh_stiffness / p.drive_inertia),
                        (p.mesh_damping + p.drive_damping) / p.drive_inertia)
             max_dt = min(MAX_SUBSTEP, SUBSTEP_PER_TIME_SCALE / rate)
-            self._substeps_n = max(1, math.ceil(h / max_dt - 1e-9))
-            self._substeps_for = key
-        return self._substeps_n
-
-    def _integrate(self, n_sub: int, h: float, effort_cmd: float, x_load: float,
-                   v_load: float) -> tuple[float, float, float]:
-        """Classical RK4 over ``n_sub`` substeps of the drive and the transmitted impulse.
-
-        State (x_drive, v_drive, impulse) with the load extrapolated as
-        x_load + v_load tau; the drive obeys
-        ``drive_inertia v_dot = effort_cmd - drive_damping v - F_mesh - F_backdrive``
-        with the one-sided mesh force of :func:`mesh_force` and the back-drive
-        friction ``backdrive_friction |F_mesh| tanh(v / BACKDRIVE_SLIP_VELOCITY)``
-        (``components.kernels.drive_integrate``).
-
-        Returns
-        -------
-        tuple of float
-            x_drive and v_drive at the end of the step, and the impulse passed to
-            the load over it (its mean force times h).
-        """
-        return K.drive_integrate(self._x_drive, self._v_drive, n_sub, h, effort_cmd, x_load,
-                                 v_load, *self._mesh)
+            n = max(1, math.ceil(h / max_dt - 1e-9))
+            self._substeps_of = (h, n)
+        return n

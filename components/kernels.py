@@ -31,7 +31,7 @@ __all__ = [
     "contact_offsets", "solve_symmetric",
     "plant_constants", "knee_resistance", "plant_accelerations", "exact_slip", "plant_advance", "plant_outputs",
     "plant_step",
-    "flank_penetration", "mesh_force", "drive_integrate",
+    "flank_penetration", "mesh_force", "drive_integrate", "drive_step",
     "gait_sample", "rpbc_law", "smc_sliding_variable", "smc_law",
     "encoder_count", "encoder_sample",
 ]
@@ -388,6 +388,25 @@ def drive_integrate(x: float, v: float, n_sub: int, h: float, effort_cmd: float,
         v += sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         impulse += sixth * (f1 + 2.0 * f2 + 2.0 * f3 + f4)
     return x, v, impulse
+
+
+def drive_step(k: tuple[float, ...], x: float, v: float, n_sub: int, h: float, u: float,
+               x_load: float, v_load: float) -> tuple[float, float, float, float, bool]:
+    """One communication step of a drive with state: (effort, u_applied, x_drive, v_drive, engaged).
+
+    ``k`` = (u_max, gain, half_gap, k_mesh, c_mesh, c_drive, inverse_inertia,
+    backdrive), as packed by ``components.actuator.Actuator``. The command
+    u is clipped to +-u_max, the drive integrated by :func:`drive_integrate`;
+    effort is the impulse over the step divided by h, and engaged tells whether
+    the flanks touch at the end of the step, against the load extrapolated to
+    x_load + v_load h.
+    """
+    u_max, gain, half_gap, k_mesh, c_mesh, c_drive, inverse_inertia, backdrive = k
+    u_applied = min(max(u, -u_max), u_max)
+    x, v, impulse = drive_integrate(x, v, n_sub, h, gain * u_applied, x_load, v_load, half_gap,
+                                    k_mesh, c_mesh, c_drive, inverse_inertia, backdrive)
+    engaged = flank_penetration(x - (x_load + v_load * h), half_gap) != 0.0
+    return impulse / h, u_applied, x, v, engaged
 
 
 # ---------------------------------------------------------------------------

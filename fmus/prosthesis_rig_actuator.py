@@ -54,7 +54,7 @@ from typing import ClassVar
 
 from prosthesis_rig_fmi import RigSlave, Var
 
-from components.actuator import Actuator, ActuatorOutput, ActuatorParameters
+from components.actuator import Actuator, ActuatorParameters
 
 __all__ = ["DriveUnits", "LINEAR_UNITS", "ROTARY_UNITS", "actuator_variables", "ActuatorSlave",
            "IDEAL_CAPABLE_FEEDTHROUGH", "WITH_STATE_FEEDTHROUGH"]
@@ -203,13 +203,13 @@ class ActuatorSlave(RigSlave):
 
     def start(self) -> None:
         self._drive.reset(self.x_load, self.v_load)
-        self._write(self._drive.outputs(self.u, self.x_load, self.v_load))
+        self.feedthrough()
 
     def step(self, t: float, h: float) -> None:
-        self._write(self._drive.step(self.u, self.x_load, self.v_load, h))
+        # ActuatorOutput's fields in order
+        self.effort, self.u_applied, self.x_drive, self.v_drive, self.engaged = \
+            self._drive.advance(self.u, self.x_load, self.v_load, h)
 
     def feedthrough(self) -> None:
-        self._write(self._drive.outputs(self.u, self.x_load, self.v_load))
-
-    def _write(self, out: ActuatorOutput) -> None:
-        self.effort, self.u_applied, self.x_drive, self.v_drive, self.engaged = out
+        self.effort, self.u_applied, self.x_drive, self.v_drive, self.engaged = \
+            self._drive.values(self.u, self.x_load, self.v_load)

@@ -75,6 +75,9 @@ def test_drive_kernel_compiled_equals_interpreted_in_and_out_of_the_gap(compiled
                 x_load, v_load, 0.5 * p.backlash, p.mesh_stiffness, p.mesh_damping, 0.1,
                 1.0 / p.drive_inertia, 0.05 * (k % 2))
         assert compiled.drive_integrate(*args) == kernels.drive_integrate(*args)
+        step = ((p.u_max, p.gain, *args[7:]), *args[:4], 3.0 * math.sin(0.07 * k) * (1 + k % 5),
+                x_load, v_load)
+        assert compiled.drive_step(*step) == kernels.drive_step(*step)
         drive.step(3.0 * math.sin(0.07 * k), x_load, v_load, 5e-4)
 
 
