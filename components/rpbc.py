@@ -429,6 +429,8 @@ class RpbcController:
                 f"{KNEE_ACCEL_DIFFERENCE} (numerical differentiation); got {knee_accel_estimate!r}")
         self.params = params
         self.knee_accel_estimate = knee_accel_estimate
+        self._zero_knee_accel = knee_accel_estimate == KNEE_ACCEL_ZERO
+        self._kernel = params.kernel
         self.uub_radius = uub_radius(params.gains, params.b)
         self._estimator = KneeAccelerationEstimator(sample_period, knee_accel_time_constant)
 
@@ -438,7 +440,19 @@ class RpbcController:
 
     def sample(self, q_ref, q_ref_dot, q_ref_ddot, q, q_dot, fe: float) -> RpbcOutput:
         """Compute one sample; arguments as for :func:`rpbc_control`."""
-        knee_accel = self._estimator.update(q_dot[2])
-        if self.knee_accel_estimate == KNEE_ACCEL_ZERO:
-            knee_accel = 0.0
-        return rpbc_control(self.params, q_ref, q_ref_dot, q_ref_ddot, q, q_dot, fe, knee_accel)
+        return RpbcOutput(*self.law(q_ref[0], q_ref[1], q_ref_dot[0], q_ref_dot[1],
+                                    q_ref_ddot[0], q_ref_ddot[1], q[0], q[1], q[2], q_dot[0],
+                                    q_dot[1], q_dot[2], fe))
+
+    def law(self, q1_ref: float, q2_ref: float, q1_ref_dot: float, q2_ref_dot: float,
+            q1_ref_ddot: float, q2_ref_ddot: float, q1: float, q2: float, q3: float,
+            q1_dot: float, q2_dot: float, q3_dot: float, fe: float) -> tuple:
+        """:meth:`sample` on the scalars in the order of ``components.kernels.rpbc_law``,
+        returning a plain tuple of ``RpbcOutput``'s fields.
+
+        With the zero knee acceleration estimate (Remark 2) the estimator's state
+        never reaches an output, so it is not updated.
+        """
+        knee_accel = 0.0 if self._zero_knee_accel else self._estimator.update(q3_dot)
+        return K.rpbc_law(self._kernel, q1_ref, q2_ref, q1_ref_dot, q2_ref_dot, q1_ref_ddot,
+                          q2_ref_ddot, q1, q2, q3, q1_dot, q2_dot, q3_dot, fe, knee_accel)

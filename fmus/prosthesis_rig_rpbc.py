@@ -13,7 +13,7 @@ from prosthesis_rig_controller import (SampledController, held_output, measured_
 from prosthesis_rig_fmi import Var, with_ranges
 
 from components.rpbc import (DEFAULT_KNEE_ACCEL_TIME_CONSTANT, RpbcController, RpbcGains,
-                             RpbcOutput, RpbcParameters)
+                             RpbcParameters)
 
 __all__ = ["RpbcFmu"]
 
@@ -139,10 +139,8 @@ class RpbcFmu(SampledController):
         self.uub_radius = self._controller.uub_radius
 
     def sample(self) -> None:
-        out: RpbcOutput = self._controller.sample(
-            (self.q1_ref, self.q2_ref), (self.q1_ref_dot, self.q2_ref_dot),
-            (self.q1_ref_ddot, self.q2_ref_ddot), (self.q1, self.q2, self.q3),
-            (self.q1_dot, self.q2_dot, self.q3_dot), self.Fe)
         # RpbcOutput's fields in order (the unsaturated commands are not outputs)
-        (self.u1, self.u2, self.s1, self.s2, self.lyapunov, self.error_norm,
-         _, _) = out   # the unsaturated voltages are not outputs
+        (self.u1, self.u2, self.s1, self.s2, self.lyapunov, self.error_norm, _, _) = \
+            self._controller.law(self.q1_ref, self.q2_ref, self.q1_ref_dot, self.q2_ref_dot,
+                                 self.q1_ref_ddot, self.q2_ref_ddot, self.q1, self.q2, self.q3,
+                                 self.q1_dot, self.q2_dot, self.q3_dot, self.Fe)
