@@ -121,39 +121,46 @@ class Sensors:
     """
 
     def __init__(self, params: SensorParameters | None = None) -> None:
-        self.params = params if params is not None else SensorParameters()
-        self._previous = (0.0, 0.0)
-        self._rates = (0.0, 0.0)
-        self._noise = random.Random(self.params.force_noise_seed)
+        self._params = p = params if params is not None else SensorParameters()
+        # per-sample constants: (hip count, thigh count, period, filter smoothing)
+        self._constants = (p.hip_resolution, p.thigh_resolution, p.sample_period, p.smoothing)
+        self._ideal, self._sigma = p.ideal, p.force_noise
+        # the held counts and filtered rates of the two channels: (x1, v1, x2, v2)
+        self._held = (0.0, 0.0, 0.0, 0.0)
+        self._noise = random.Random(p.force_noise_seed)
+
+    @property
+    def params(self) -> SensorParameters:
+        """The parameters (fixed for the life of the sensors)."""
+        return self._params
 
     def reset(self, x1: float, v1: float, x2: float, v2: float, fe: float) -> SensorReading:
         """Start at a state (the filter settled at the velocities given); the first reading."""
-        p = self.params
+        p = self._params
         self._noise = random.Random(p.force_noise_seed)
-        self._previous = (K.encoder_count(x1, p.hip_resolution),
-                          K.encoder_count(x2, p.thigh_resolution))
-        self._rates = (v1, v2)
-        if p.ideal:
+        self._held = (K.encoder_count(x1, p.hip_resolution), v1,
+                      K.encoder_count(x2, p.thigh_resolution), v2)
+        if self._ideal:
             return SensorReading(x1, v1, x2, v2, fe)
-        return self._measured(fe)
+        return SensorReading(*self._held, self._load_cell(fe) if self._sigma > 0.0 else fe)
 
     def sample(self, x1: float, v1: float, x2: float, v2: float, fe: float) -> SensorReading:
         """One sample of the true values: the reading the controllers get."""
-        p = self.params
-        if p.ideal:
-            return SensorReading(x1, v1, x2, v2, fe)
-        a, period = p.smoothing, p.sample_period
-        hip = K.encoder_sample(x1, p.hip_resolution, self._previous[0], self._rates[0],
-                               period, a)
-        thigh = K.encoder_sample(x2, p.thigh_resolution, self._previous[1], self._rates[1],
-                                 period, a)
-        self._previous, self._rates = (hip[0], thigh[0]), (hip[1], thigh[1])
-        return self._measured(fe)
+        return SensorReading(*self.values(x1, v1, x2, v2, fe))
 
-    def _measured(self, fe: float) -> SensorReading:
-        """The reading of the held counts and rates, and of the load cell (with its noise)."""
-        p = self.params
-        if p.force_noise > 0.0:
-            fe = max(0.0, fe + self._noise.gauss(0.0, p.force_noise))
-        (x1, x2), (v1, v2) = self._previous, self._rates
-        return SensorReading(x1, v1, x2, v2, fe)
+    def values(self, x1: float, v1: float, x2: float, v2: float, fe: float) -> tuple:
+        """:meth:`sample` returning a plain tuple of ``SensorReading``'s fields."""
+        if self._ideal:
+            return x1, v1, x2, v2, fe
+        hip_resolution, thigh_resolution, period, a = self._constants
+        held1, rate1, held2, rate2 = self._held
+        x1, v1 = K.encoder_sample(x1, hip_resolution, held1, rate1, period, a)
+        x2, v2 = K.encoder_sample(x2, thigh_resolution, held2, rate2, period, a)
+        self._held = (x1, v1, x2, v2)
+        if self._sigma > 0.0:
+            fe = self._load_cell(fe)
+        return x1, v1, x2, v2, fe
+
+    def _load_cell(self, fe: float) -> float:
+        """The load cell's reading of ``fe`` with its noise (``force_noise`` > 0)."""
+        return max(0.0, fe + self._noise.gauss(0.0, self._sigma))

@@ -78,14 +78,11 @@ class SensorsFmu(RigSlave):
 
     def start(self) -> None:
         self._clock.reset()
-        self._write(self._sensors.reset(*self._inputs()))
+        self.q1, self.q1_dot, self.q2, self.q2_dot, self.Fe = self._sensors.reset(
+            self.x1, self.v1, self.x2, self.v2, self.Fe_true)
 
     def step(self, t: float, h: float) -> None:
         if self._clock.tick(h):
-            self._write(self._sensors.sample(*self._inputs()))
-
-    def _inputs(self) -> tuple:
-        return (self.x1, self.v1, self.x2, self.v2, self.Fe_true)
-
-    def _write(self, reading) -> None:
-        self.q1, self.q1_dot, self.q2, self.q2_dot, self.Fe = reading
+            # SensorReading's fields in order
+            self.q1, self.q1_dot, self.q2, self.q2_dot, self.Fe = self._sensors.values(
+                self.x1, self.v1, self.x2, self.v2, self.Fe_true)
