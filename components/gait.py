@@ -306,12 +306,16 @@ class GaitReference:
         angle-addition recurrence (error growing like k * 1e-16), so the two
         paths agree to round-off (tests/components/test_gait.py).
         """
+        return GaitSample(*self.values(t))
+
+    def values(self, t: float) -> tuple:
+        """:meth:`evaluate` of one float time as a plain tuple of ``GaitSample``'s fields."""
         p, profile = self.params, self.profile
         cached_params, cached_profile = self._scalar_for
         if cached_params is not p or cached_profile is not profile:
             self._scalar_constants = _scalar_constants(p, profile)
             self._scalar_for = (p, profile)
-        return GaitSample(*K.gait_sample(t, *self._scalar_constants))
+        return K.gait_sample(t, *self._scalar_constants)
 
 
 def fourier_fit(phase, values, n_harmonics: int = N_HARMONICS):

@@ -20,8 +20,8 @@ use_bundled_modules(__file__)  # before any other import of this project (see th
 
 from prosthesis_rig_fmi import RigSlave, Var
 
-from components.gait import (NORMAL_WALK, GaitParameters, GaitReference, GaitSample,
-                             applied_scales, load_gait_profile)
+from components.gait import (NORMAL_WALK, GaitParameters, GaitReference, applied_scales,
+                             load_gait_profile)
 
 __all__ = ["GaitReferenceFmu"]
 
@@ -82,9 +82,9 @@ class GaitReferenceFmu(RigSlave):
         self._write(self._reference.evaluate(self._start_time))
 
     def step(self, t: float, h: float) -> None:
-        self._write(self._reference.evaluate(t + h))
+        self._write(self._reference.values(t + h))
 
-    def _write(self, sample: GaitSample) -> None:
+    def _write(self, sample) -> None:
         # GaitSample's fields in order
         (self.q1_ref, self.q1_ref_dot, self.q1_ref_ddot, self.q2_ref, self.q2_ref_dot,
          self.q2_ref_ddot, self.phase) = sample
