@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import atexit
 import ctypes
+import hashlib
 import os
 import struct
 import sys
@@ -118,8 +119,22 @@ def _symbols(library: Path, names: set[str]) -> dict[str, int]:
 
     A few lines of ``struct`` rather than an ELF library: this runs inside the
     FMU, in whatever Python the host provides (numpy is its only requirement).
+    The answer is remembered per content (every FMU of a build carries the same
+    library under its own name), so the table is searched once per process.
     """
     data = library.read_bytes()
+    key = (hashlib.sha256(data).digest(), frozenset(names))
+    if key not in _SYMBOLS_SEEN:
+        _SYMBOLS_SEEN[key] = _search_symbols(library, data, names)
+    return dict(_SYMBOLS_SEEN[key])
+
+
+#: (SHA-256 of a library, names) -> what _search_symbols found.
+_SYMBOLS_SEEN: dict[tuple, dict[str, int]] = {}
+
+
+def _search_symbols(library: Path, data: bytes, names: set[str]) -> dict[str, int]:
+    """The search of :func:`_symbols` in the bytes `data` of `library`."""
     if data[:6] != b"\x7fELF\x02\x01":
         raise ValueError(f"{library} is not an ELF64 little-endian file")
     shoff, = struct.unpack_from("<Q", data, 0x28)
