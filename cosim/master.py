@@ -3,7 +3,8 @@
 ``simulate`` lets the plugins prepare the system (e.g. build a missing
 archive), loads an ``.ssp`` archive, an ``.ssd`` file or an unpacked folder,
 extracts archives into a plain temporary folder (always removed, on error and
-Ctrl-C too), validates the system, plans the exchange (:mod:`cosim.plan`),
+Ctrl-C too; an FMU's folder there links to its extraction in the cache of
+:mod:`cosim.fmucache`), validates the system, plans the exchange (:mod:`cosim.plan`),
 runs the FMI 2.0 initialization sequence and the loop (:mod:`cosim.stepping`),
 streams the results to a CSV (or keeps them in memory,
 :mod:`cosim.results`), feeds the streaming analysers at every communication
@@ -21,7 +22,6 @@ import logging
 import math
 import os
 import shutil
-import string
 import tempfile
 import time as _time
 import warnings
@@ -40,6 +40,7 @@ from .plan import (LOOP_TOLERANCE, MAX_LOOP_ITERATIONS, make_plan,
                    select_columns)
 from .results import (CsvWriter, MemoryStore, ResultFiles, ResultsError,
                       package_versions, read_csv, summary_json)
+from .fmucache import URI_SAFE, place_fmu
 from .ssp import ExtractionBudget, extract_ssp, read_ssd, resolve_source
 from .stepping import Runner
 from .watchdog import GRACE, PENDING, Watchdog, pending
@@ -59,7 +60,7 @@ _log = logging.getLogger("cosim")
 
 
 #: Characters a work folder's path may hold (see :func:`make_workdir`).
-_URI_SAFE = frozenset(string.ascii_letters + string.digits + "/_.-~ ")
+_URI_SAFE = URI_SAFE
 #: Where a work folder goes when the temporary folder's path is not URI-safe.
 _FALLBACK_BASES = ("/tmp", "/var/tmp", "/dev/shm")
 
@@ -319,8 +320,7 @@ def _load_system(path, workdir, root):
                                    else " not found")])
             if fmu not in seen:
                 d = Path(workdir) / f"fmu{i}"
-                d.mkdir()
-                extract_ssp(fmu, d, budget=budget)
+                place_fmu(fmu, d, budget=budget)
                 md = load_model_description(fmu, f"component {comp.name!r}: ", unzip_dir=d)
                 check_binary(comp.name, d, md)
                 seen[fmu] = (d, md, _interface(comp.name, fmu, md))

@@ -1,0 +1,214 @@
+"""A content-addressed cache of extracted FMUs, shared by the runs of one user.
+
+Extracting the FMUs of a system is most of a run's set-up (tens of ms for a
+few MB, and as much again to remove them afterwards), and the same FMUs run
+again and again.  :func:`place_fmu` therefore extracts an FMU once into the
+cache, under the SHA-256 of its bytes, and makes the run's folder for it a
+symbolic link to that extraction.  The link lives in the run's temporary
+folder and goes with it, so a run still sees its FMUs under a path of its own
+that is gone after the run, as with a plain extraction; only the files are
+shared.
+
+Correctness:
+
+* the key is the hash of the FMU's bytes, so a changed archive (another
+  build, an edited FMU) gets its own entry and never an old extraction;
+* an entry is extracted into a private folder and renamed into place in one
+  step, so concurrent runs either find a complete entry or make their own
+  (the loser of a race removes its copy);
+* each entry records the size and modification time of every file it
+  extracted; an entry whose files no longer match (edited in place, partly
+  deleted by a cleaner of old files) is moved aside and extracted again;
+* the cache folder must belong to this user and be writable by nobody else
+  (an entry is code that runs), and its path must be URI-safe (see
+  ``cosim.master.make_workdir``); otherwise, or when it cannot be created, the
+  FMU is extracted into the run's folder as before.
+
+Where: ``COSIM_FMU_CACHE`` names the folder (``off`` extracts every run, as
+without a cache), else ``$XDG_CACHE_HOME/cosim/fmus``, else
+``~/.cache/cosim/fmus``.  Entries unused for :data:`MAX_IDLE_SECONDS` are
+removed when a new one is added, and the least recently used beyond
+:data:`MAX_ENTRIES` once they have been idle for :data:`MIN_IDLE_SECONDS`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import stat
+import string
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+
+from .ssp import extract_ssp
+
+__all__ = ["place_fmu", "cache_root", "URI_SAFE", "MAX_ENTRIES"]
+
+#: Characters a folder handed to an FMU may hold in its path (see
+#: ``cosim.master.make_workdir``: pythonfmu decodes only ``%20`` of a URI).
+URI_SAFE = frozenset(string.ascii_letters + string.digits + "/_.-~ ")
+#: Environment variable naming the cache folder, or ``off``.
+ENV = "COSIM_FMU_CACHE"
+#: Entries kept at most (the least recently used beyond go first).
+MAX_ENTRIES = 32
+#: An entry unused this long is removed when another is added, s (7 days).
+MAX_IDLE_SECONDS = 7 * 24 * 3600.0
+#: No entry is removed for the count before it has been unused this long, s.
+MIN_IDLE_SECONDS = 3600.0
+#: Version of the entry layout, part of the key.
+_LAYOUT = b"cosim fmu cache 1\n"
+_MANIFEST = "manifest.json"
+_CONTENT = "fmu"
+
+
+def cache_root() -> Path | None:
+    """The cache folder to use (created if missing), or None for no cache."""
+    setting = os.environ.get(ENV, "")
+    if setting.lower() in ("off", "0", "no", "false"):
+        return None
+    if setting:
+        root = Path(setting)
+    else:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        root = Path(base) / "cosim" / "fmus"
+    root = Path(os.path.abspath(root))
+    if not set(str(root)) <= URI_SAFE:
+        return None
+    try:
+        root.mkdir(mode=0o700, parents=True, exist_ok=True)
+        info = os.lstat(root)
+    except OSError:
+        return None
+    if (not stat.S_ISDIR(info.st_mode) or info.st_uid != os.getuid()
+            or info.st_mode & (stat.S_IWGRP | stat.S_IWOTH) or not os.access(root, os.W_OK)):
+        return None
+    return root
+
+
+def _digest(fmu: Path) -> str:
+    digest = hashlib.sha256(_LAYOUT)
+    with open(fmu, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _file_list(content: Path) -> list:
+    """[relative path, size, mtime_ns] of every regular file under `content`."""
+    files = []
+    for folder, _, names in os.walk(content):
+        for name in names:
+            path = os.path.join(folder, name)
+            info = os.lstat(path)
+            if stat.S_ISREG(info.st_mode):
+                files.append([os.path.relpath(path, content), info.st_size, info.st_mtime_ns])
+    return sorted(files)
+
+
+def _intact(entry: Path) -> int | None:
+    """The uncompressed size its archive declares, for a complete, unchanged entry; else None."""
+    try:
+        manifest = json.loads((entry / _MANIFEST).read_text(encoding="utf-8"))
+        content = entry / _CONTENT
+        for relative, size, mtime_ns in manifest["files"]:
+            info = os.lstat(content / relative)
+            if info.st_size != size or info.st_mtime_ns != mtime_ns:
+                return None
+        return int(manifest["size"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _discard(path: Path) -> None:
+    """Remove `path` after moving it aside (a half-removed entry is never found)."""
+    aside = path.with_name(f".trash-{os.getpid()}-{time.monotonic_ns()}")
+    try:
+        os.rename(path, aside)
+    except OSError:
+        return
+    shutil.rmtree(aside, ignore_errors=True)
+
+
+def _prune(root: Path, keep: Path) -> None:
+    """Remove idle entries (see the module docstring) and stale private folders."""
+    now = time.time()
+    entries = []
+    try:
+        names = os.listdir(root)
+    except OSError:
+        return
+    for name in names:
+        path = root / name
+        try:
+            idle = now - os.lstat(path).st_mtime
+        except OSError:
+            continue
+        if name.startswith("."):
+            if idle > MIN_IDLE_SECONDS:
+                shutil.rmtree(path, ignore_errors=True)
+        elif path != keep:
+            entries.append((idle, path))
+    entries.sort()
+    for rank, (idle, path) in enumerate(entries, start=2):   # rank 1 is `keep`
+        if idle > MAX_IDLE_SECONDS or (rank > MAX_ENTRIES and idle > MIN_IDLE_SECONDS):
+            _discard(path)
+
+
+def _extract_entry(fmu: Path, root: Path, entry: Path, budget) -> bool:
+    """Extract `fmu` into a private folder and rename it to `entry`; False if not cached."""
+    private = Path(tempfile.mkdtemp(prefix=".new-", dir=root))
+    try:
+        content = private / _CONTENT
+        content.mkdir()
+        extract_ssp(fmu, content, budget=budget)
+        with zipfile.ZipFile(fmu) as archive:   # the size extract_ssp charged
+            declared = sum(info.file_size for info in archive.infolist())
+        (private / _MANIFEST).write_text(json.dumps(
+            {"fmu": str(fmu), "size": declared, "files": _file_list(content)}),
+            encoding="utf-8")
+        try:
+            os.rename(private, entry)
+        except OSError:   # another run put the entry in place first
+            pass
+    finally:
+        shutil.rmtree(private, ignore_errors=True)
+    _prune(root, entry)
+    return _intact(entry) is not None
+
+
+def place_fmu(fmu, dest, *, budget=None) -> None:
+    """Make the folder `dest` (not existing yet) hold the FMU archive `fmu` extracted.
+
+    From the cache when there is one (`dest` becomes a symbolic link to the
+    entry), else by extracting into `dest`.  Extraction errors are those of
+    :func:`cosim.ssp.extract_ssp`; `budget` is charged with the extracted
+    size in both cases.
+    """
+    fmu, dest = Path(fmu), Path(dest)
+    root = cache_root()
+    if root is not None:
+        try:
+            entry = root / _digest(fmu)
+        except OSError:
+            entry = None
+        if entry is not None:
+            size = _intact(entry)
+            if size is None and entry.exists():
+                _discard(entry)
+            if size is not None and budget is not None:
+                budget.take(fmu, size)
+            ready = size is not None or _extract_entry(fmu, root, entry, budget)
+            budget = None   # charged: the fallback below extracts the same bytes again
+            if ready:
+                try:
+                    os.utime(entry)   # last use, for the pruning
+                    os.symlink(entry / _CONTENT, dest, target_is_directory=True)
+                    return
+                except OSError:
+                    pass
+    dest.mkdir()
+    extract_ssp(fmu, dest, budget=budget)

@@ -1,0 +1,148 @@
+"""The content-addressed FMU extraction cache: reuse, a changed archive, damage, races, limits."""
+
+import os
+import threading
+import time
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from cosim import fmucache
+from cosim.errors import SspError
+from cosim.fmucache import place_fmu
+from cosim.ssp import ExtractionBudget
+
+
+def _archive(path, files):
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, data in files.items():
+            zf.writestr(name, data)
+    return path
+
+
+def _tree(folder):
+    folder = Path(folder)
+    return {p.relative_to(folder).as_posix(): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+FILES = {"modelDescription.xml": b"<fmiModelDescription/>", "resources/a.py": b"x = 1\n",
+         "binaries/linux64/m.so": bytes(range(256)) * 40}
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    root = tmp_path / "cache"
+    monkeypatch.setenv(fmucache.ENV, str(root))
+    return root
+
+
+def _entries(root):
+    return sorted(p.name for p in root.iterdir() if not p.name.startswith("."))
+
+
+def test_second_run_links_to_the_first_extraction_and_charges_the_same_budget(tmp_path, cache):
+    fmu = _archive(tmp_path / "m.fmu", FILES)
+    budgets = [ExtractionBudget(), ExtractionBudget()]
+    for k, budget in enumerate(budgets):
+        place_fmu(fmu, tmp_path / f"run{k}", budget=budget)
+    first, second = tmp_path / "run0", tmp_path / "run1"
+    assert first.is_symlink() and second.is_symlink()
+    assert os.readlink(first) == os.readlink(second)
+    assert _tree(first) == _tree(second) == FILES
+    assert budgets[0].used == budgets[1].used == sum(map(len, FILES.values()))
+    assert len(_entries(cache)) == 1
+    assert (cache / ".").stat().st_mode & 0o077 == 0
+
+
+def test_a_changed_archive_gets_its_own_extraction(tmp_path, cache):
+    fmu = tmp_path / "m.fmu"
+    place_fmu(_archive(fmu, FILES), tmp_path / "old")
+    changed = dict(FILES, **{"resources/a.py": b"x = 2\n"})
+    place_fmu(_archive(fmu, changed), tmp_path / "new")
+    assert _tree(tmp_path / "new") == changed and _tree(tmp_path / "old") == FILES
+    assert len(_entries(cache)) == 2
+
+
+@pytest.mark.parametrize("damage", [
+    lambda d: (d / "resources/a.py").write_bytes(b"import os\n"),       # edited in place
+    lambda d: (d / "binaries/linux64/m.so").unlink(),                  # removed by a cleaner
+    lambda d: os.utime(d / "modelDescription.xml", ns=(0, 0)),          # touched
+])
+def test_a_damaged_extraction_is_replaced(tmp_path, cache, damage):
+    fmu = _archive(tmp_path / "m.fmu", FILES)
+    place_fmu(fmu, tmp_path / "run0")
+    damage(tmp_path / "run0")
+    place_fmu(fmu, tmp_path / "run1")
+    assert _tree(tmp_path / "run1") == FILES
+    assert len(_entries(cache)) == 1
+
+
+def test_off_or_an_unsafe_folder_extracts_into_the_run(tmp_path, monkeypatch):
+    fmu = _archive(tmp_path / "m.fmu", FILES)
+    monkeypatch.setenv(fmucache.ENV, "off")
+    place_fmu(fmu, tmp_path / "off")
+    shared = tmp_path / "shared"
+    shared.mkdir(mode=0o777)
+    shared.chmod(0o777)   # writable by others: its entries could be anyone's code
+    monkeypatch.setenv(fmucache.ENV, str(shared))
+    place_fmu(fmu, tmp_path / "unsafe")
+    monkeypatch.setenv(fmucache.ENV, str(tmp_path / "a+b"))   # not URI-safe
+    place_fmu(fmu, tmp_path / "plus")
+    for name in ("off", "unsafe", "plus"):
+        folder = tmp_path / name
+        assert folder.is_dir() and not folder.is_symlink() and _tree(folder) == FILES
+    assert list(shared.iterdir()) == [] and not (tmp_path / "a+b").exists()
+
+
+def test_the_checks_and_the_budget_of_an_extraction_still_apply(tmp_path, cache):
+    slip = _archive(tmp_path / "slip.fmu", {"../evil.py": b"1"})
+    with pytest.raises(SspError, match="zip slip"):
+        place_fmu(slip, tmp_path / "slip")
+    fmu = _archive(tmp_path / "m.fmu", FILES)
+    place_fmu(fmu, tmp_path / "first")
+    budget = ExtractionBudget(limit=100)
+    with pytest.raises(SspError, match="over the limit of 100 bytes"):
+        place_fmu(fmu, tmp_path / "cached", budget=budget)   # a hit is charged as well
+    assert _entries(cache) and not any(p.name.startswith(".new-") for p in cache.iterdir())
+
+
+def test_concurrent_runs_share_one_complete_extraction(tmp_path, cache):
+    fmu = _archive(tmp_path / "m.fmu", FILES)
+    errors = []
+
+    def run(k):
+        try:
+            place_fmu(fmu, tmp_path / f"run{k}")
+        except Exception as e:  # noqa: BLE001 - reported below
+            errors.append(e)
+
+    threads = [threading.Thread(target=run, args=(k,)) for k in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    assert all(_tree(tmp_path / f"run{k}") == FILES for k in range(8))
+    assert len(_entries(cache)) == 1
+    assert not any(p.name.startswith(".new-") for p in cache.iterdir())
+
+
+def test_idle_entries_beyond_the_limit_are_pruned_when_one_is_added(tmp_path, cache, monkeypatch):
+    monkeypatch.setattr(fmucache, "MAX_ENTRIES", 2)
+    monkeypatch.setattr(fmucache, "MIN_IDLE_SECONDS", 10.0)
+    for k in range(4):
+        place_fmu(_archive(tmp_path / f"m{k}.fmu", dict(FILES, k=str(k).encode())),
+                  tmp_path / f"run{k}")
+    assert len(_entries(cache)) == 4          # none idle long enough yet
+    old = time.time() - 100.0
+    for name in _entries(cache):
+        os.utime(cache / name, (old, old))
+    place_fmu(tmp_path / "m3.fmu", tmp_path / "again")   # a hit: nothing added, nothing pruned
+    assert len(_entries(cache)) == 4
+    place_fmu(_archive(tmp_path / "m4.fmu", dict(FILES, k=b"4")), tmp_path / "run4")
+    kept = _entries(cache)
+    assert len(kept) == 2 and os.path.basename(os.path.dirname(os.readlink(tmp_path / "run4"))) in kept
+    assert os.path.basename(os.path.dirname(os.readlink(tmp_path / "again"))) in kept
+    assert _tree(tmp_path / "run4")["k"] == b"4"
