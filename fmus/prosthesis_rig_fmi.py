@@ -693,7 +693,9 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         return self._get_as(vrs, int)
 
     def get_boolean(self, vrs):
-        return self._get_as(vrs, bool)
+        # The hooks store Booleans as bool, and pythonfmu reads each value with
+        # PyObject_IsTrue: no cast, a Boolean is read like a Real.
+        return self.get_real(vrs)
 
     def get_string(self, vrs):
         return self._get_as(vrs, str)
