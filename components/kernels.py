@@ -14,7 +14,8 @@ or compiled, it computes the same numbers: the same operations in the same
 order and the same C library calls. The rules that keep it so:
 
 * no closures, classes, numpy or dataclasses; constants come as tuples of
-  floats, unpacked into locals at the top of a function;
+  floats, unpacked into locals at the top of a function (the plant's as the
+  fixed-length :data:`PlantK`);
 * only ``math`` functions (mypyc calls the C library's ``sin``, ``cos``,
   ``sqrt``, ``exp``, ``pow`` directly and the others through ``math``);
 * sums written out left to right, never ``sum()``;
@@ -27,7 +28,7 @@ import math
 from typing import Final
 
 __all__ = [
-    "BACKDRIVE_SLIP_VELOCITY", "SATURATED_SLIP",
+    "BACKDRIVE_SLIP_VELOCITY", "SATURATED_SLIP", "PlantK",
     "contact_offsets", "solve_symmetric",
     "plant_constants", "knee_resistance", "plant_accelerations", "exact_slip", "plant_advance", "plant_outputs",
     "plant_step",
@@ -44,6 +45,16 @@ BACKDRIVE_SLIP_VELOCITY: Final = 1.0e-2
 #: (tanh = 1), and sinh would overflow near 710: the friction flow is then a
 #: constant deceleration.
 SATURATED_SLIP: Final = 30.0
+
+
+#: The plant's lumped constants, as :func:`plant_constants` packs them. A tuple of a
+#: fixed length: mypyc passes it between the plant kernels as a C struct of
+#: doubles, unboxed once where Python hands it over, instead of unboxing an
+#: element at every use of a ``tuple[float, ...]``.
+PlantK = tuple[float, float, float, float, float, float, float, float, float, float,
+               float, float, float, float, float, float, float, float, float, float,
+               float, float, float, float, float, float, float, float, float, float,
+               float, float, float, float]
 
 
 # ---------------------------------------------------------------------------
@@ -90,7 +101,7 @@ def plant_constants(*, m11: float, a: float, bm: float, th3: float, th4: float, 
                     b_flex: float, b_ext: float, k_stop: float, c_stop: float,
                     belt_z: float, k_belt: float, c_belt: float, belt_speed: float,
                     mu: float, v_belt: float, cushion_angle: float, c_cushion: float,
-                    b_stance: float, stance_load: float) -> tuple[float, ...]:
+                    b_stance: float, stance_load: float) -> PlantK:
     """Pack the plant's lumped constants in the order the plant kernels unpack them."""
     return (m11, a, bm, th3, th4, th5, weight, g_a, g_b, l2, reach, l_cy, b_slide, b_thigh,
             f_slide, inv_v_slide, lever2, d_sq, d_2or, b_flex, b_ext, k_stop, c_stop,
@@ -98,7 +109,7 @@ def plant_constants(*, m11: float, a: float, bm: float, th3: float, th4: float, 
             1.0 / cushion_angle, c_cushion, b_stance - b_flex, 1.0 / stance_load)
 
 
-def knee_resistance(k: tuple[float, ...], q3: float, qd3: float, fe: float) -> float:
+def knee_resistance(k: PlantK, q3: float, qd3: float, fe: float) -> float:
     """The knee's dissipative torque opposing qd3 (N*m, along -q3 for qd3 > 0).
 
     The damper of Eq. (2)-(3), b_k lever^2 cos^2(q3) / (o^2 + r^2 + 2 o r sin q3) qd3,
@@ -123,13 +134,13 @@ def knee_resistance(k: tuple[float, ...], q3: float, qd3: float, fe: float) -> f
     return torque
 
 
-def plant_accelerations(k: tuple[float, ...], q1: float, q2: float, q3: float, qd1: float,
+def plant_accelerations(k: PlantK, q1: float, q2: float, q3: float, qd1: float,
                         qd2: float, qd3: float, f1: float, tau2: float,
                         with_belt_friction: bool) -> tuple[float, float, float]:
     """Joint accelerations M^-1 (inputs - C qd - g - dissipation - contact), Eq. (1)."""
     (m11, a, bm, th3, th4, th5, weight, g_a, g_b, l2, reach, l_cy, b_slide, b_thigh,
      f_slide, inv_v_slide, lever2, d_sq, d_2or, b_flex, b_ext, k_stop, c_stop,
-     belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt) = k[:30]
+     belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt, _, _, _, _) = k
     s2, c2 = math.sin(q2), math.cos(q2)
     sp, cp = math.sin(q2 + q3), math.cos(q2 + q3)
     s3, c3 = math.sin(q3), math.cos(q3)
@@ -174,7 +185,7 @@ def exact_slip(v0: float, decay: float, v_reg: float) -> float:
     return v_reg * math.asinh(math.sinh(ratio) * math.exp(-decay))
 
 
-def _flow_geometry(k: tuple[float, ...], q1: float, q2: float,
+def _flow_geometry(k: PlantK, q1: float, q2: float,
                    q3: float) -> tuple[float, float, float, float, float, float, float, float,
                                        float]:
     """What the friction flow needs of q alone.
@@ -200,7 +211,7 @@ def _flow_geometry(k: tuple[float, ...], q1: float, q2: float,
     return penetration, jz2, shank_x, jx2, jx3, y1, y2, y3, jx2 * y2 + jx3 * y3
 
 
-def _friction_flow(k: tuple[float, ...],
+def _friction_flow(k: PlantK,
                    g: tuple[float, float, float, float, float, float, float, float, float],
                    qd1: float, qd2: float, qd3: float,
                    duration: float) -> tuple[float, float, float]:
@@ -222,7 +233,7 @@ def _friction_flow(k: tuple[float, ...],
     return qd1 + y1 * impulse, qd2 + y2 * impulse, qd3 + y3 * impulse
 
 
-def _rk4_step(k: tuple[float, ...], q1: float, q2: float, q3: float, v1: float, v2: float,
+def _rk4_step(k: PlantK, q1: float, q2: float, q3: float, v1: float, v2: float,
               v3: float, f1: float, tau2: float,
               h: float) -> tuple[float, float, float, float, float, float]:
     """One classical RK4 step of the dynamics without belt friction (unrolled)."""
@@ -246,7 +257,7 @@ def _rk4_step(k: tuple[float, ...], q1: float, q2: float, q3: float, v1: float, 
             v3 + sixth * (a3 + 2.0 * (e3 + g3) + k3))
 
 
-def plant_advance(k: tuple[float, ...], q1: float, q2: float, q3: float, qd1: float,
+def plant_advance(k: PlantK, q1: float, q2: float, q3: float, qd1: float,
                   qd2: float, qd3: float, f1: float, tau2: float, h: float,
                   n: int) -> tuple[float, float, float, float, float, float]:
     """Advance the plant by ``h`` in ``n`` equal substeps, inputs held.
@@ -270,12 +281,12 @@ def plant_advance(k: tuple[float, ...], q1: float, q2: float, q3: float, qd1: fl
     return q1, q2, q3, qd1, qd2, qd3
 
 
-def plant_outputs(k: tuple[float, ...], q1: float, q2: float, q3: float, qd1: float,
+def plant_outputs(k: PlantK, q1: float, q2: float, q3: float, qd1: float,
                   qd2: float, qd3: float) -> tuple[float, float, float, bool, float]:
     """(F_e, F_x, z_foot, in_contact, energy) at a state (see ``PlantOutputs``)."""
     (m11, a, bm, th3, th4, th5, weight, g_a, g_b, l2, reach, l_cy, b_slide, b_thigh,
      f_slide, inv_v_slide, lever2, d_sq, d_2or, b_flex, b_ext, k_stop, c_stop,
-     belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt) = k[:30]
+     belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt, _, _, _, _) = k
     c2, s2 = math.cos(q2), math.sin(q2)
     sp, cp = math.sin(q2 + q3), math.cos(q2 + q3)
     knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, c2, s2, cp, sp)
@@ -299,7 +310,7 @@ def plant_outputs(k: tuple[float, ...], q1: float, q2: float, q3: float, qd1: fl
     return fe, fx, penetration + belt_z, fe > 0.0, kinetic + gravity + stop + belt
 
 
-def plant_step(k: tuple[float, ...], q1: float, q2: float, q3: float, qd1: float, qd2: float,
+def plant_step(k: PlantK, q1: float, q2: float, q3: float, qd1: float, qd2: float,
                qd3: float, f1: float, tau2: float, h: float,
                n: int) -> tuple[float, float, float, float, float, float, float, float, float,
                                 bool, float]:
