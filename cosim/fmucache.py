@@ -17,7 +17,7 @@ Correctness:
   step, so concurrent runs either find a complete entry or make their own
   (the loser of a race removes its copy);
 * each entry records the size and modification time of every file it
-  extracted; an entry whose files no longer match (edited in place, partly
+  extracted (bytecode caches aside); an entry whose files no longer match (edited in place, partly
   deleted by a cleaner of old files) is moved aside and extracted again;
 * the cache folder must belong to this user and be writable by nobody else
   (an entry is code that runs), and its path must be URI-safe (see
@@ -57,8 +57,11 @@ ENV = "COSIM_FMU_CACHE"
 MAX_ENTRIES = 32
 #: An entry unused this long is removed when another is added, s (7 days).
 MAX_IDLE_SECONDS = 7 * 24 * 3600.0
-#: No entry is removed for the count before it has been unused this long, s.
-MIN_IDLE_SECONDS = 3600.0
+#: No entry is removed for the count before it has been unused this long, s: a
+#: run needs its FMUs' files from linking them until its instances are made.
+MIN_IDLE_SECONDS = 60.0
+#: A private folder (an extraction in progress) this old was left by a killed run, s.
+STALE_PRIVATE_SECONDS = 3600.0
 #: Version of the entry layout, part of the key.
 _LAYOUT = b"cosim fmu cache 1\n"
 _MANIFEST = "manifest.json"
@@ -98,9 +101,15 @@ def _digest(fmu: Path) -> str:
 
 
 def _file_list(content: Path) -> list:
-    """[relative path, size, mtime_ns] of every regular file under `content`."""
+    """[relative path, size, mtime_ns] of every regular file under `content`.
+
+    Bytecode caches are left out: Python checks a ``.pyc`` against its source
+    itself and may rewrite one (an FMU that ships stale ones), which is no damage.
+    """
     files = []
     for folder, _, names in os.walk(content):
+        if "__pycache__" in Path(folder).relative_to(content).parts:
+            continue
         for name in names:
             path = os.path.join(folder, name)
             info = os.lstat(path)
@@ -147,8 +156,8 @@ def _prune(root: Path, keep: Path) -> None:
             idle = now - os.lstat(path).st_mtime
         except OSError:
             continue
-        if name.startswith("."):
-            if idle > MIN_IDLE_SECONDS:
+        if name.startswith("."):   # an extraction in progress, or left by a killed run
+            if idle > STALE_PRIVATE_SECONDS:
                 shutil.rmtree(path, ignore_errors=True)
         elif path != keep:
             entries.append((idle, path))

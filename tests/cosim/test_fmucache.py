@@ -146,3 +146,22 @@ def test_idle_entries_beyond_the_limit_are_pruned_when_one_is_added(tmp_path, ca
     assert len(kept) == 2 and os.path.basename(os.path.dirname(os.readlink(tmp_path / "run4"))) in kept
     assert os.path.basename(os.path.dirname(os.readlink(tmp_path / "again"))) in kept
     assert _tree(tmp_path / "run4")["k"] == b"4"
+
+
+def test_rewritten_bytecode_is_no_damage(tmp_path, cache):
+    fmu = _archive(tmp_path / "m.fmu", dict(FILES, **{"resources/__pycache__/a.pyc": b"old"}))
+    place_fmu(fmu, tmp_path / "run0")
+    (tmp_path / "run0" / "resources/__pycache__/a.pyc").write_bytes(b"rewritten by Python")
+    place_fmu(fmu, tmp_path / "run1")
+    assert (tmp_path / "run1" / "resources/__pycache__/a.pyc").read_bytes() == b"rewritten by Python"
+
+
+def test_a_killed_extraction_is_cleared_only_once_stale(tmp_path, cache, monkeypatch):
+    place_fmu(_archive(tmp_path / "m0.fmu", FILES), tmp_path / "run0")
+    fresh, stale = cache / ".new-fresh", cache / ".new-stale"
+    for folder in (fresh, stale):
+        (folder / "fmu").mkdir(parents=True)
+    old = time.time() - fmucache.STALE_PRIVATE_SECONDS - 10.0
+    os.utime(stale, (old, old))
+    place_fmu(_archive(tmp_path / "m1.fmu", dict(FILES, k=b"1")), tmp_path / "run1")
+    assert fresh.exists() and not stale.exists()
