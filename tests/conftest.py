@@ -24,6 +24,22 @@ def _instantiate_keeping_callbacks(self, *args, **kwargs):
 fmpy.fmi2.FMU2Slave.instantiate = _instantiate_keeping_callbacks
 
 
+def pytest_configure(config):
+    """A private FMU extraction cache for the session (and the CLI runs it starts),
+    so that tests neither fill nor depend on the user's (``cosim.fmucache``)."""
+    import os
+    import tempfile
+
+    from cosim import fmucache
+
+    if fmucache.ENV not in os.environ:
+        _PRIVATE_CACHE.append(tempfile.mkdtemp(prefix="cosim_test_fmu_cache_"))
+        os.environ[fmucache.ENV] = _PRIVATE_CACHE[0]
+
+
+_PRIVATE_CACHE = []
+
+
 _EXIT_STATUS = []
 
 
@@ -38,6 +54,10 @@ def pytest_unconfigure(config):
     down, so a passing session could otherwise end in SIGABRT (see
     ``cosim.cli.entry_point``).  Runs last: results and the summary are out.
     """
+    import shutil
+
+    for folder in _PRIVATE_CACHE:
+        shutil.rmtree(folder, ignore_errors=True)
     if _EXIT_STATUS:
         import logging
         import os
