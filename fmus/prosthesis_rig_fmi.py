@@ -843,7 +843,10 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         if self._mode != "stepping":
             return self._refuse_step()
         try:
-            if current_time != self._time and not math.isclose(
+            # within 1e-12 s (a master's t0 + k h against our sum of steps) passes
+            # without the call; any other difference is judged by isclose
+            if current_time != self._time and not (
+                    -1e-12 <= current_time - self._time <= 1e-12) and not math.isclose(
                     current_time, self._time, rel_tol=1e-12, abs_tol=1e-12):
                 self._fail(f"expected currentCommunicationPoint = {self._time!r} but was "
                            f"{current_time!r}")
