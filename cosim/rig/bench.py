@@ -61,6 +61,12 @@ what it means, the measured value and ``met`` (true, false, or null when not
 measured).  Figures are wall-clock times: on a shared machine they depend on
 its load, which ``load_average`` records (``os.getloadavg`` before and after).
 
+``machine`` records what the figures were measured on: the processor's
+name, the cores, the Python, and ``reference_s``, the median time of a fixed
+pure-Python workload (:func:`machine_reference`) that involves none of the
+project's code: figures from two machines compare through it (a machine that
+takes twice as long on it takes about twice as long on everything here).
+
 ``--soak`` adds a 600 s run checking flat memory (RSS sampled during the run)
 and no drift of the knee range and peak ground force over the strides.
 """
@@ -71,6 +77,7 @@ import argparse
 import json
 import math
 import os
+import platform
 import resource
 import statistics
 import subprocess
@@ -84,7 +91,8 @@ from cosim.rig.commands import HelpFormatter, interruptible
 from components.sampling import SAMPLE_PERIOD
 
 __all__ = ["register", "run_bench", "floor_run", "stride_stats", "rss_mb",
-           "peak_rss_mb", "build_interpreted", "CONFIGURATIONS", "DEFAULT_SSP"]
+           "peak_rss_mb", "build_interpreted", "machine_reference", "machine_record",
+           "CONFIGURATIONS", "DEFAULT_SSP"]
 
 #: The configurations measured: name -> environment of the master's process.
 CONFIGURATIONS = {"compiled": {}, "interpreted": {"COSIM_LOOP": "interpreted"}}
@@ -92,6 +100,42 @@ CONFIGURATIONS = {"compiled": {}, "interpreted": {"COSIM_LOOP": "interpreted"}}
 DEFAULT_SSP = Path(__file__).resolve().parents[2] / "ssp" / "rpbc_backlash.ssp"
 _MARK = "BENCH-JSON:"
 _RAMP_END = 2.0   # s; strides before this are skipped by stride_stats
+
+
+# -- the machine ---------------------------------------------------------------
+
+def machine_reference(repeats=5, n=1_000_000):
+    """Median wall time (s) of a fixed interpreted workload: ``n`` multiply-adds
+    of floats and ``n`` calls of a small function, like the adapters' per-step Python."""
+    def scale(x):
+        return x * 0.5
+
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        total = 0.0
+        for i in range(n):
+            total += scale(i * 1.5)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def processor_name():
+    """The processor's model name (``/proc/cpuinfo`` where there is one)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as handle:
+            for line in handle:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_record():
+    """What a bench ran on: processor, cores, Python, and :func:`machine_reference`."""
+    return {"processor": processor_name(), "cores": os.cpu_count(),
+            "python": platform.python_version(), "reference_s": machine_reference()}
 
 
 # -- memory ------------------------------------------------------------------
@@ -416,7 +460,10 @@ def run_bench(ssp=DEFAULT_SSP, *, duration=10.0, step=SAMPLE_PERIOD, repeats=3, 
     say = report or (lambda s: None)
     bench = {"ssp": str(ssp), "duration_s": duration, "step_size_s": step,
              "repeats": repeats, "steps": int(round(duration / step)),
-             "load_average": {"before": list(os.getloadavg())}}
+             "load_average": {"before": list(os.getloadavg())},
+             "machine": machine_record()}
+    say(f"machine: {bench['machine']['processor']}, reference workload "
+        f"{bench['machine']['reference_s']:.3f} s")
     mono = _spawn("monolithic", ssp, duration, step, repeats, out)
     say("monolithic done")
     archives = {"compiled": {"ssp": str(ssp)},

@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +31,9 @@ def test_bench_smoke(tmp_path):
                   report=None)
     assert json.loads((tmp_path / "bench.json").read_text()) == json.loads(json.dumps(b))
     assert b["steps"] == 400
+    machine = b["machine"]
+    assert machine["cores"] == os.cpu_count() and machine["processor"]
+    assert 0.0 < machine["reference_s"] < 60.0
     assert {g["goal"].split()[0] for g in b["goals"]} >= {
         "compiled.real_time_factor", "interpreted.real_time_factor", "compiled.vs_fmpy",
         "compiled.vs_floor"}
