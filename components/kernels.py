@@ -28,7 +28,7 @@ from typing import Final
 
 __all__ = [
     "BACKDRIVE_SLIP_VELOCITY", "SATURATED_SLIP",
-    "contact_offsets", "solve_symmetric",
+    "contact_offsets", "point_contact_offsets", "solve_symmetric",
     "plant_constants", "knee_resistance", "plant_accelerations", "exact_slip", "plant_advance", "plant_outputs",
     "flank_penetration", "mesh_force", "drive_integrate",
     "gait_sample", "rpbc_law", "smc_sliding_variable", "smc_law",
@@ -49,18 +49,50 @@ SATURATED_SLIP: Final = 30.0
 # Geometry and linear algebra
 # ---------------------------------------------------------------------------
 
-def contact_offsets(l2: float, reach: float, l_cy: float, cos_q2: float, sin_q2: float,
-                    cos_phi: float, sin_phi: float) -> tuple[float, float, float, float]:
-    """The contact geometry of Eq. (A1): (knee_x, knee_z, shank_x, shank_z), m.
+def contact_offsets(l2: float, reach: float, l_cy: float, radius: float, sin_heel: float,
+                    cos_heel: float, sin_toe: float, cos_toe: float, cos_q2: float,
+                    sin_q2: float, cos_phi: float,
+                    sin_phi: float) -> tuple[float, float, float, float]:
+    """The contact geometry: (knee_x, knee_z, shank_x, shank_z), m.
 
-    knee = l2 (cos q2, sin q2) from the hip axis; shank part of the contact
-    point = reach (cos phi, sin phi) + l_cy (sin phi, -cos phi), reach = c3 + l_cx,
-    phi = q2 + q3. Hence x_LC = knee_x + shank_x, z_LC = q1 + knee_z + shank_z,
-    and the rows of J_e are x: (0, -knee_z - shank_z, -shank_z) and
-    z: (1, knee_x + shank_x, shank_x) (``components.kinematics``).
+    knee = l2 (cos q2, sin q2) from the hip axis, phi = q2 + q3, e = (cos phi,
+    sin phi) along the shank and f = (sin phi, -cos phi) forward of it. The
+    foot is a circular arc of ``radius`` R fixed to the shank (a roll-over
+    shape) with its centre C = knee + (reach - R) e + l_cy f, reach = c3 + l_cx:
+    at R = 0 the contact is the point [l_cx, -l_cy, 0] of Eq. (A1). The arc
+    point at angle beta from e (toward the heel: cos beta e - sin beta f) is
+    the lowest one when beta = pi/2 - phi, i.e. sin beta = cos phi; while beta
+    lies within [-toe angle, heel angle] the contact is that lowest point,
+    C + (0, R), else the arc's heel or toe end (a point fixed to the shank).
+
+    In every case shank_x and shank_z are the contact point's offsets from the
+    knee, x_LC = knee_x + shank_x, z_LC = q1 + knee_z + shank_z, and the rows
+    of J_e are x: (0, -knee_z - shank_z, -shank_z) and z: (1, knee_x + shank_x,
+    shank_x) (``components.kinematics``). On the arc, z is that of C plus R and
+    the material point in contact moves horizontally at C's speed less
+    R phi_dot: that is the x row with shank_z including R. The offsets are
+    continuous with their derivatives at the span's ends.
     """
+    if cos_phi > sin_heel:      # beyond the heel end: the heel edge touches
+        along = reach - radius + radius * cos_heel
+        across = l_cy - radius * sin_heel
+        return (l2 * cos_q2, l2 * sin_q2,
+                along * cos_phi + across * sin_phi, along * sin_phi - across * cos_phi)
+    if -cos_phi > sin_toe:      # beyond the toe end: the toe edge touches
+        along = reach - radius + radius * cos_toe
+        across = l_cy + radius * sin_toe
+        return (l2 * cos_q2, l2 * sin_q2,
+                along * cos_phi + across * sin_phi, along * sin_phi - across * cos_phi)
+    centre = reach - radius
     return (l2 * cos_q2, l2 * sin_q2,
-            reach * cos_phi + l_cy * sin_phi, reach * sin_phi - l_cy * cos_phi)
+            centre * cos_phi + l_cy * sin_phi, centre * sin_phi - l_cy * cos_phi + radius)
+
+
+def point_contact_offsets(l2: float, reach: float, l_cy: float, cos_q2: float, sin_q2: float,
+                          cos_phi: float, sin_phi: float) -> tuple[float, float, float, float]:
+    """:func:`contact_offsets` of the point foot of Eq. (A1) (R = 0)."""
+    return contact_offsets(l2, reach, l_cy, 0.0, 0.0, 1.0, 0.0, 1.0, cos_q2, sin_q2, cos_phi,
+                           sin_phi)
 
 
 def solve_symmetric(m11: float, m12: float, m13: float, m22: float, m23: float, m33: float,
@@ -89,12 +121,19 @@ def plant_constants(*, m11: float, a: float, bm: float, th3: float, th4: float, 
                     b_flex: float, b_ext: float, k_stop: float, c_stop: float,
                     belt_z: float, k_belt: float, c_belt: float, belt_speed: float,
                     mu: float, v_belt: float, cushion_angle: float, c_cushion: float,
-                    b_stance: float, stance_load: float) -> tuple[float, ...]:
-    """Pack the plant's lumped constants in the order the plant kernels unpack them."""
+                    b_stance: float, stance_load: float, foot_radius: float,
+                    heel_angle: float, toe_angle: float) -> tuple[float, ...]:
+    """Pack the plant's lumped constants in the order the plant kernels unpack them.
+
+    The foot (``contact_offsets``) enters as (R, sin, cos of the heel angle,
+    sin, cos of the toe angle), the last five entries.
+    """
     return (m11, a, bm, th3, th4, th5, weight, g_a, g_b, l2, reach, l_cy, b_slide, b_thigh,
             f_slide, inv_v_slide, lever2, d_sq, d_2or, b_flex, b_ext, k_stop, c_stop,
             belt_z, k_belt, c_belt, belt_speed, mu, 1.0 / v_belt, v_belt,
-            1.0 / cushion_angle, c_cushion, b_stance - b_flex, 1.0 / stance_load)
+            1.0 / cushion_angle, c_cushion, b_stance - b_flex, 1.0 / stance_load,
+            foot_radius, math.sin(heel_angle), math.cos(heel_angle), math.sin(toe_angle),
+            math.cos(toe_angle))
 
 
 def knee_resistance(k: tuple[float, ...], q3: float, qd3: float, fe: float) -> float:
@@ -135,7 +174,8 @@ def plant_accelerations(k: tuple[float, ...], q1: float, q2: float, q3: float, q
     qd23 = qd2 + qd3
     b_cp = bm * cp
     m12, m22, m23 = a * c2 + b_cp, th3 + 2.0 * th4 * c3, th5 + th4 * c3
-    knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, c2, s2, cp, sp)
+    knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, k[34], k[35], k[36],
+                                                       k[37], k[38], c2, s2, cp, sp)
     penetration = q1 + knee_z + shank_z - belt_z
     jz2 = knee_x + shank_x
     fe = 0.0
@@ -186,7 +226,8 @@ def _flow_geometry(k: tuple[float, ...], q1: float, q2: float,
     l2, reach, l_cy, belt_z = k[9], k[10], k[11], k[23]
     c2, s2 = math.cos(q2), math.sin(q2)
     sp, cp = math.sin(q2 + q3), math.cos(q2 + q3)
-    knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, c2, s2, cp, sp)
+    knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, k[34], k[35], k[36],
+                                                       k[37], k[38], c2, s2, cp, sp)
     penetration = q1 + knee_z + shank_z - belt_z
     if penetration <= 0.0:
         return penetration, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
@@ -277,7 +318,8 @@ def plant_outputs(k: tuple[float, ...], q1: float, q2: float, q3: float, qd1: fl
      belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt) = k[:30]
     c2, s2 = math.cos(q2), math.sin(q2)
     sp, cp = math.sin(q2 + q3), math.cos(q2 + q3)
-    knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, c2, s2, cp, sp)
+    knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, k[34], k[35], k[36],
+                                                       k[37], k[38], c2, s2, cp, sp)
     penetration = q1 + knee_z + shank_z - belt_z
     jx2, jx3 = -knee_z - shank_z, -shank_z
     fe = 0.0
@@ -487,8 +529,8 @@ def rpbc_law(k: tuple[float, ...], q1_ref: float, q2_ref: float, q1_ref_dot: flo
     w2_scale = -rho2 / max(math.hypot(s1, s2), eps2)
     w1 = y1_theta + _robust_term(s1, y1_norm2, rho11, eps11) - pi1 * s1 + w2_scale * s1
     w2 = y2_theta + _robust_term(s2, y2_norm2, rho12, eps12) - pi2 * s2 + w2_scale * s2
-    knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, cos_q2, sin_q2,
-                                                       cos_phi, sin_phi)
+    knee_x, knee_z, shank_x, shank_z = point_contact_offsets(l2, reach, l_cy, cos_q2, sin_q2,
+                                                             cos_phi, sin_phi)
     u1_command = (w1 + fe) / ka1  # J_e(3, 1) = 1
     u2_command = (w2 + fe * (knee_x + shank_x)) / ka2  # J_e(3, 2)
     m11 = t11 + t12

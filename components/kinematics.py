@@ -24,6 +24,15 @@ toes). Its world coordinates are
 
 and J_e = d(x_LC, y_LC, z_LC)/dq is the Appendix Jacobian exactly (row y is 0;
 J_e(3,2) is the horizontal lever of the vertical ground reaction about the hip).
+
+A rolling foot (``foot_radius`` R > 0): an arc fixed to the shank, centred R
+above that point along the shank; the contact is the arc's lowest point while
+the shank's tilt is within the arc's span, else its heel or toe end
+(``components.kernels.contact_offsets``). On the arc z_LC is the centre's z
+plus R, so the z row is the centre's Jacobian, and the x row is that of the
+material point in contact, whose horizontal velocity is the centre's less
+R (q2_dot + q3_dot): the same formulas in the contact point's offsets.
+Geometries without the foot's attributes (the RPBC's model) are point feet.
 """
 
 from __future__ import annotations
@@ -41,11 +50,16 @@ def _contact_offsets(q, geometry) -> tuple[float, float, float, float]:
     """Return (l2 cos q2, l2 sin q2, shank-part x, shank-part z) of the contact point.
 
     The one contact geometry, ``components.kernels.contact_offsets``, which the
-    plant and the RPBC evaluate too.
+    plant and the RPBC evaluate too; ``geometry`` without ``foot_radius`` is a
+    point foot.
     """
     q2 = float(q[1])
     phi = q2 + float(q[2])
-    return K.contact_offsets(geometry.l2, geometry.c3 + geometry.l_cx, geometry.l_cy,
+    radius = float(getattr(geometry, "foot_radius", 0.0))
+    heel = float(getattr(geometry, "foot_heel_angle", 0.0))
+    toe = float(getattr(geometry, "foot_toe_angle", 0.0))
+    return K.contact_offsets(geometry.l2, geometry.c3 + geometry.l_cx, geometry.l_cy, radius,
+                             math.sin(heel), math.cos(heel), math.sin(toe), math.cos(toe),
                              math.cos(q2), math.sin(q2), math.cos(phi), math.sin(phi))
 
 
@@ -57,7 +71,8 @@ def contact_point(q, geometry) -> tuple[float, float]:
     q : array_like, shape (3,)
         Joint positions (q1 m, q2 rad, q3 rad).
     geometry : object
-        Any object with attributes ``l2``, ``c3``, ``l_cx``, ``l_cy`` (m).
+        Any object with attributes ``l2``, ``c3``, ``l_cx``, ``l_cy`` (m), and
+        optionally ``foot_radius`` (m), ``foot_heel_angle``, ``foot_toe_angle`` (rad).
 
     Returns
     -------
@@ -77,7 +92,7 @@ def contact_jacobian(q, geometry) -> np.ndarray:
     q : array_like, shape (3,)
         Joint positions (m, rad, rad).
     geometry : object
-        Any object with attributes ``l2``, ``c3``, ``l_cx``, ``l_cy`` (m).
+        As for :func:`contact_point`.
 
     Returns
     -------

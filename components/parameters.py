@@ -33,7 +33,7 @@ _POSITIVE = ("m1", "m2", "m3", "I2z", "I3z", "gear_ratio", "l2", "o_d",
 #: Parameters that may be zero (the effect is then switched off) but not negative.
 _NON_NEGATIVE = ("m0", "Jm", "g", "f", "b", "b_slide", "b_flex", "b_ext", "r_d",
                  "knee_stop_stiffness", "knee_stop_damping", "knee_cushion_damping",
-                 "b_stance", "belt_stiffness",
+                 "b_stance", "foot_radius", "belt_stiffness",
                  "belt_damping", "belt_friction")
 
 
@@ -88,7 +88,16 @@ class PlantParameters:
         ``b_stance`` (N*s/m) as the ground reaction grows to
         ``knee_stance_load`` (N), reached from there on.
     l_cx, l_cy : float
-        Contact point [l_cx, -l_cy, 0] in frame 3 (Eq. (A1)), m.
+        Contact point [l_cx, -l_cy, 0] in frame 3 (Eq. (A1)), m: the point foot's
+        contact, and the rolling foot's lowest point with the shank vertical.
+    foot_radius : float
+        Radius R of the rolling foot, a circular arc fixed to the shank with its
+        centre R above [l_cx, -l_cy, 0] along the shank, m; 0 is the point foot
+        of Eq. (A1) (``components.kernels.contact_offsets``).
+    foot_heel_angle, foot_toe_angle : float
+        Span of the arc from its centre, toward the heel and toward the toe,
+        from the shank axis direction, rad; beyond it the heel or toe end
+        touches. The ends lie R sin(angle) behind and ahead of the lowest point.
     belt_z : float
         Belt surface position along +z from the slide's zero, m.
     belt_stiffness, belt_damping : float
@@ -134,6 +143,9 @@ class PlantParameters:
     knee_stance_load: float = 300.0
     l_cx: float = 0.27
     l_cy: float = 0.05
+    foot_radius: float = 0.0
+    foot_heel_angle: float = math.radians(25.0)
+    foot_toe_angle: float = math.radians(25.0)
     belt_z: float = 0.95
     belt_stiffness: float = 5.0e4
     belt_damping: float = 500.0
@@ -162,7 +174,8 @@ class PlantParameters:
             Naming the parameter and its value, if a value is NaN or infinite, a
             mass, inertia, length or regularisation velocity that must be positive
             is not, a dissipation, stiffness, friction, m0 or Jm is negative, or
-            o_d equals r_d (the damper length of Eq. (3) could reach zero).
+            o_d equals r_d (the damper length of Eq. (3) could reach zero), or a foot
+            angle lies outside [0, pi/2].
         """
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
@@ -176,6 +189,10 @@ class PlantParameters:
             value = getattr(self, name)
             if value < 0.0:
                 raise ValueError(f"parameter {name} must be >= 0; got {value!r}")
+        for name in ("foot_heel_angle", "foot_toe_angle"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= math.pi / 2:
+                raise ValueError(f"parameter {name} must be in [0, pi/2]; got {value!r}")
         if self.o_d == self.r_d:
             raise ValueError(f"parameter r_d must differ from o_d = {self.o_d!r} "
                              f"(damper length would reach 0); got {self.r_d!r}")
@@ -222,6 +239,10 @@ PARAMETER_SOURCES: dict[str, str] = {
     "knee_stance_load": "proposed: full stance resistance from 300 N, 30 % of the 1000 N peak",
     "l_cx": _PROPOSED + "; knee to sole 0.47 m",
     "l_cy": _PROPOSED + "; contact point forward of the shank axis",
+    "foot_radius": "paper: Eq. (A1), a point foot (0); the scenarios' rolling foot is in "
+                   "ssp/parameters/paper_gait.ssv (docs/parameters.md, foot)",
+    "foot_heel_angle": "proposed: the arc's heel end (docs/parameters.md, foot)",
+    "foot_toe_angle": "proposed: the arc's toe end (docs/parameters.md, foot)",
     "belt_z": "proposed: hip zero 0.95 m above the belt, foot 50 mm clear with the leg hanging",
     "belt_stiffness": "proposed: k_c, 1000 N at 20 mm (docs/parameters.md s. 2)",
     "belt_damping": "proposed: c_c (docs/parameters.md s. 2)",

@@ -20,7 +20,8 @@ Equations of motion, Eq. (1) with every term on the left::
 * tau_stop: one-sided compliant extension stop at q3 = 0,
   tau_stop = max(0, -k_s q3 - c_s q3d) for q3 < 0, else 0; it never pulls.
 * Treadmill: d = z_LC - belt_z is the penetration of the contact point below the
-  belt surface (Eq. (A1)); F_e = max(0, k_c d + c_c d_dot) for d > 0, else 0,
+  belt surface (Eq. (A1) for the point foot; for the rolling foot of radius
+  foot_radius, the arc's lowest point, ``kernels.contact_offsets``); F_e = max(0, k_c d + c_c d_dot) for d > 0, else 0,
   never negative. The ground pushes the foot up (-z). Belt friction
   F_x = -mu F_e tanh(v_rel / v_b) with v_rel = x_LC_dot + belt_speed, the foot's
   velocity relative to a belt moving toward -x. J_x, J_z are rows x and z of J_e.
@@ -113,7 +114,8 @@ class PlantConstants:
             belt_z=p.belt_z, k_belt=p.belt_stiffness, c_belt=p.belt_damping,
             belt_speed=p.belt_speed, mu=p.belt_friction, v_belt=p.belt_friction_velocity,
             cushion_angle=p.knee_cushion_angle, c_cushion=p.knee_cushion_damping,
-            b_stance=p.b_stance, stance_load=p.knee_stance_load)
+            b_stance=p.b_stance, stance_load=p.knee_stance_load, foot_radius=p.foot_radius,
+            heel_angle=p.foot_heel_angle, toe_angle=p.foot_toe_angle)
 
 
 def _exact_slip(v0: float, decay: float, v_reg: float) -> float:
