@@ -60,32 +60,36 @@ def contact_offsets(l2: float, reach: float, l_cy: float, radius: float, sin_hee
     foot is a circular arc of ``radius`` R fixed to the shank (a roll-over
     shape) with its centre C = knee + (reach - R) e + l_cy f, reach = c3 + l_cx:
     at R = 0 the contact is the point [l_cx, -l_cy, 0] of Eq. (A1). The arc
-    point at angle beta from e (toward the heel: cos beta e - sin beta f) is
-    the lowest one when beta = pi/2 - phi, i.e. sin beta = cos phi; while beta
-    lies within [-toe angle, heel angle] the contact is that lowest point,
-    C + (0, R), else the arc's heel or toe end (a point fixed to the shank).
+    point at angle beta from e (toward the heel: cos beta e - sin beta f, at
+    z_C + R sin(phi + beta)) is the lowest one when beta = pi/2 - phi, i.e.
+    sin beta = cos phi with sin phi > 0; while beta lies within [-toe angle,
+    heel angle] (each at most pi/2) the contact is that lowest point, C + (0, R),
+    else the lower of the arc's heel and toe ends (a point fixed to the shank).
 
     In every case shank_x and shank_z are the contact point's offsets from the
     knee, x_LC = knee_x + shank_x, z_LC = q1 + knee_z + shank_z, and the rows
     of J_e are x: (0, -knee_z - shank_z, -shank_z) and z: (1, knee_x + shank_x,
     shank_x) (``components.kinematics``). On the arc, z is that of C plus R and
     the material point in contact moves horizontally at C's speed less
-    R phi_dot: that is the x row with shank_z including R. The offsets are
-    continuous with their derivatives at the span's ends.
+    R phi_dot: that is the x row with shank_z including R. Where the arc meets
+    its ends the offsets are continuous with their derivatives; where the
+    lower end changes from heel to toe (shank above the horizontal, no belt
+    contact in gait) z_LC stays continuous.
     """
-    if cos_phi > sin_heel:      # beyond the heel end: the heel edge touches
+    if sin_phi > 0.0 and cos_phi <= sin_heel and -cos_phi <= sin_toe:
+        centre = reach - radius
+        return (l2 * cos_q2, l2 * sin_q2,
+                centre * cos_phi + l_cy * sin_phi, centre * sin_phi - l_cy * cos_phi + radius)
+    # an end touches, the lower one: z of the heel end less z of the toe end is
+    # R (sin(phi + heel) - sin(phi - toe))
+    if sin_phi * cos_heel + cos_phi * sin_heel >= sin_phi * cos_toe - cos_phi * sin_toe:
         along = reach - radius + radius * cos_heel
         across = l_cy - radius * sin_heel
-        return (l2 * cos_q2, l2 * sin_q2,
-                along * cos_phi + across * sin_phi, along * sin_phi - across * cos_phi)
-    if -cos_phi > sin_toe:      # beyond the toe end: the toe edge touches
+    else:
         along = reach - radius + radius * cos_toe
         across = l_cy + radius * sin_toe
-        return (l2 * cos_q2, l2 * sin_q2,
-                along * cos_phi + across * sin_phi, along * sin_phi - across * cos_phi)
-    centre = reach - radius
     return (l2 * cos_q2, l2 * sin_q2,
-            centre * cos_phi + l_cy * sin_phi, centre * sin_phi - l_cy * cos_phi + radius)
+            along * cos_phi + across * sin_phi, along * sin_phi - across * cos_phi)
 
 
 def point_contact_offsets(l2: float, reach: float, l_cy: float, cos_q2: float, sin_q2: float,

@@ -9,6 +9,7 @@ Then the loader's fallbacks: another Python, a missing or damaged file, a
 kernels.py changed after compiling.
 """
 
+import dataclasses
 import json
 import math
 import shutil
@@ -42,10 +43,14 @@ def compiled(compiled_folder):
     return module
 
 
-def _plant_calls():
+ROLLING_FOOT = dataclasses.replace(NOMINAL_PLANT, foot_radius=0.25, foot_toe_angle=0.3,
+                                   q2_start=NOMINAL_PLANT.q2_start - 0.3)
+
+
+def _plant_calls(p=NOMINAL_PLANT):
     """Plant states along a drop onto the belt with a pushing hip, and the step inputs."""
-    integrator = PlantIntegrator(NOMINAL_PLANT)
-    x, calls = initial_state(NOMINAL_PLANT), []
+    integrator = PlantIntegrator(p)
+    x, calls = initial_state(p), []
     for k in range(1200):
         u = (800.0 + 400.0 * math.sin(0.01 * k), 30.0 * math.cos(0.013 * k))
         calls.append((x, u))
@@ -53,8 +58,9 @@ def _plant_calls():
     return integrator.constants.kernel, calls
 
 
-def test_plant_kernels_compiled_equal_interpreted_bit_for_bit(compiled):
-    constants, calls = _plant_calls()
+@pytest.mark.parametrize("p", [NOMINAL_PLANT, ROLLING_FOOT], ids=["point-foot", "rolling-foot"])
+def test_plant_kernels_compiled_equal_interpreted_bit_for_bit(compiled, p):
+    constants, calls = _plant_calls(p)
     assert any(kernels.plant_outputs(constants, *x)[3] for x, _ in calls), "never in contact"
     for x, (f1, tau2) in calls:
         for function, args in ((("plant_advance"), (*x, f1, tau2, 5e-4, 2)),
@@ -62,6 +68,20 @@ def test_plant_kernels_compiled_equal_interpreted_bit_for_bit(compiled):
                                (("plant_outputs"), x)):
             expected = getattr(kernels, function)(constants, *args)
             assert getattr(compiled, function)(constants, *args) == expected, (function, x)
+
+
+def test_contact_geometry_compiled_equals_interpreted_on_the_arc_and_at_both_ends(compiled):
+    foot = (0.43, 0.47, 0.05, 0.25, math.sin(0.35), math.cos(0.35), math.sin(0.5), math.cos(0.5))
+    branches = set()
+    for k in range(720):  # phi all round, q2 fixed: every branch of the geometry
+        phi = math.radians(0.5 * k)
+        args = (*foot, math.cos(1.3), math.sin(1.3), math.cos(phi), math.sin(phi))
+        expected = kernels.contact_offsets(*args)
+        assert compiled.contact_offsets(*args) == expected, phi
+        beta = math.pi / 2 - phi  # arc angle under the centre, + toward the heel
+        branches.add("arc" if -0.5 <= beta <= 0.35 else "heel" if 0.35 < beta < math.pi / 2 else
+                     "toe" if -math.pi / 2 < beta < -0.5 else "above")
+    assert branches == {"arc", "heel", "toe", "above"}
 
 
 def test_drive_kernel_compiled_equals_interpreted_in_and_out_of_the_gap(compiled):

@@ -193,3 +193,60 @@ def test_one_substep_per_communication_step_meets_the_halving_tolerance():
     difference = np.abs(one - two).max(axis=0)
     assert difference[0] < 5e-5
     assert difference[1:3].max() < 2e-3
+
+
+# --- contact passivity, point foot and rolling foot ---
+
+CONTACT_ONLY = dataclasses.replace(CONSERVATIVE, belt_stiffness=NOMINAL_PLANT.belt_stiffness,
+                                   belt_speed=0.0, foot_heel_angle=math.radians(20.0),
+                                   foot_toe_angle=math.radians(30.0))
+FALLING = (0.0, math.pi / 2 - 0.35, 0.15, 0.0, 0.0, 0.0)  # 90 mm above the belt, foot ahead
+
+
+def _contact_run(p):
+    """0.3 s from FALLING, no input: the foot lands on its heel side and the shank rolls back."""
+    states = PlantIntegrator(p).simulate(FALLING, (0.0, 0.0), 0.3, H)
+    outputs = [plant_outputs(x, p) for x in states]
+    tilt = states[:, 1] + states[:, 2] - math.pi / 2
+    return np.array([o.energy for o in outputs]), np.array([o.Fe for o in outputs]), tilt
+
+
+@pytest.mark.parametrize("radius", [0.0, 0.25])
+def test_energy_conserved_through_an_elastic_frictionless_contact(radius):
+    """Only the belt spring acts: energy is kept within RK4's error, 5e-4 J of the 45 J fall
+    (measured 9e-5 J for the point foot, 1.8e-4 J for the rolling one)."""
+    energy, fe, tilt = _contact_run(dataclasses.replace(CONTACT_ONLY, foot_radius=radius))
+    assert fe.max() > 500.0  # it lands
+    if radius > 0.0:  # it rolls on the arc and past the heel end
+        assert tilt.max() > -CONTACT_ONLY.foot_heel_angle > tilt.min()
+    assert np.abs(energy - energy[0]).max() < 5e-4
+
+
+@pytest.mark.parametrize("radius", [0.0, 0.25])
+def test_energy_never_increases_through_a_damped_frictionless_contact(radius):
+    p = dataclasses.replace(CONTACT_ONLY, foot_radius=radius, belt_damping=NOMINAL_PLANT.belt_damping)
+    energy, fe, _ = _contact_run(p)
+    assert fe.max() > 500.0
+    assert np.diff(energy).max() < 1e-9
+    assert energy[-1] < energy[0] - 1.0  # the contact's damper really dissipates
+
+
+def test_rolling_foot_with_zero_radius_runs_the_point_foot_bit_for_bit():
+    """R = 0 is the point foot whatever the arc's span: the same trajectory to the last bit."""
+    point = PlantIntegrator(NOMINAL_PLANT).simulate(FALLING, (300.0, 5.0), 0.5, H)
+    other_span = dataclasses.replace(NOMINAL_PLANT, foot_heel_angle=0.1, foot_toe_angle=1.2)
+    assert np.array_equal(PlantIntegrator(other_span).simulate(FALLING, (300.0, 5.0), 0.5, H), point)
+    rolling = dataclasses.replace(NOMINAL_PLANT, foot_radius=0.25)
+    assert not np.array_equal(PlantIntegrator(rolling).simulate(FALLING, (300.0, 5.0), 0.5, H), point)
+
+
+def test_rolling_rhs_equals_numpy_second_implementation_on_and_off_the_arc():
+    p = dataclasses.replace(NOMINAL_PLANT, foot_radius=0.25, foot_heel_angle=math.radians(20.0),
+                            foot_toe_angle=math.radians(30.0))
+    states = [(0.09, 1.45, 0.2, 0.02, -0.4, 0.8),    # on the arc
+              (0.12, 1.75, 0.35, 0.0, 0.3, -0.2),    # beyond the toe end
+              (0.13, 1.2, 0.0, -0.05, 0.5, 0.5)]     # beyond the heel end
+    for x in states:
+        assert plant_outputs(x, p).in_contact, x
+        np.testing.assert_allclose(plant_rhs(0.0, x, (120.0, -8.0), p), reference_rhs(x, (120.0, -8.0), p),
+                                   rtol=1e-9, atol=1e-9)
