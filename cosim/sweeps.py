@@ -773,19 +773,32 @@ def _leave_sigint_to_the_parent() -> bool:
 #: and its 20 ms event-loop tick only take CPU from the runs on a machine with as
 #: many workers as cores: measured on 2 cores, 16 runs of 2 s, they cost about
 #: 10 % of the sweep's wall time.  A task whose worker died is retried once
-#: (``allowed-failures``).  Where the platform can fork, the workers are forked
-#: from this process, which has dask and the master imported already: a spawned
-#: worker imports both again (0.55-0.7 s of start-up on 2 cores; forked: 0.1-0.16 s).
-#: The fork happens while this process runs only dask's own threads, and every
-#: run is again a forked child of its worker.
+#: (``allowed-failures``).  How the workers start: :func:`_worker_start_method`.
 _LOCAL_CLUSTER_CONFIG = {
     "distributed.scheduler.allowed-failures": 1,
     "distributed.worker.profile.enabled": False,
     "distributed.admin.tick.interval": "200ms",
     "distributed.admin.system-monitor.interval": "2s",
-    **({"distributed.worker.multiprocessing-method": "fork"}
-       if "fork" in multiprocessing.get_all_start_methods() else {}),
 }
+
+
+def _worker_start_method() -> str:
+    """How the LocalCluster's worker processes start: "fork" or "spawn".
+
+    A forked worker starts in 0.1-0.16 s on 2 cores, with dask and the master
+    imported already; a spawned one imports both again (0.55-0.7 s). Forking is
+    safe only while this process runs its main thread alone: a thread that runs
+    here does not run in the child, yet the child's copies of its objects say it
+    does. dask's offload thread is the case met: once an earlier cluster (or
+    client) of this process has started it, a forked worker hands every message
+    larger than ``distributed.comm.offload`` (10 MiB, about one scenario archive)
+    to a thread that is not there, and the sweep's scatter of the archive waits
+    for ever. So the workers are forked where the platform can fork and no other
+    thread runs, and spawned otherwise.
+    """
+    if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
+        return "fork"
+    return "spawn"
 
 
 def _local_cluster(workers: int):
@@ -800,7 +813,8 @@ def _local_cluster(workers: int):
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
-        with dask.config.set(_LOCAL_CLUSTER_CONFIG):
+        with dask.config.set({**_LOCAL_CLUSTER_CONFIG,
+                              "distributed.worker.multiprocessing-method": _worker_start_method()}):
             return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                 host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                 silence_logs=logging.ERROR)

@@ -91,6 +91,28 @@ def test_local_cluster_of_two_workers_equals_the_sequence(archive, in_sequence, 
     assert all(r["worker"].startswith("tcp://127.0.0.1:") for r in result.rows)
 
 
+_AFTER_AN_EARLIER_CLIENT = """
+import sys
+import dask
+from distributed.utils import _offload_executor
+from cosim import sweep
+_offload_executor.submit(lambda: None).result()  # dask's offload thread runs here
+with dask.config.set({"distributed.comm.offload": "1 KiB"}):  # the archive goes through it
+    result = sweep(sys.argv[1], output_dir=sys.argv[2], workers=2)
+print(sorted(r["status"] for r in result.rows))
+"""
+
+
+def test_local_cluster_after_dask_ran_in_the_process_finishes(archive, tmp_path):
+    """A process in which dask's offload thread runs starts its workers without
+    fork: a forked worker has no such thread and waits for ever on the archive."""
+    spec = _spec(tmp_path, archive, _MIXED)
+    done = subprocess.run([sys.executable, "-c", _AFTER_AN_EARLIER_CLIENT, str(spec),
+                           str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.splitlines()[-1] == "['failed', 'failed', 'ok', 'ok']", done.stdout
+
+
 def _start(args, **kw):
     return subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, **kw)
 
