@@ -14,7 +14,8 @@ or compiled, it computes the same numbers: the same operations in the same
 order and the same C library calls. The rules that keep it so:
 
 * no closures, classes, numpy or dataclasses; constants come as tuples of
-  floats, unpacked into locals at the top of a function;
+  floats, unpacked into locals at the top of a function (the plant's as the
+  fixed-length :data:`PlantK`);
 * only ``math`` functions (mypyc calls the C library's ``sin``, ``cos``,
   ``sqrt``, ``exp``, ``pow`` directly and the others through ``math``);
 * sums written out left to right, never ``sum()``;
@@ -27,10 +28,11 @@ import math
 from typing import Final
 
 __all__ = [
-    "BACKDRIVE_SLIP_VELOCITY", "SATURATED_SLIP",
+    "BACKDRIVE_SLIP_VELOCITY", "SATURATED_SLIP", "PlantK",
     "contact_offsets", "point_contact_offsets", "solve_symmetric",
     "plant_constants", "knee_resistance", "plant_accelerations", "exact_slip", "plant_advance", "plant_outputs",
-    "flank_penetration", "mesh_force", "drive_integrate",
+    "plant_step",
+    "flank_penetration", "mesh_force", "drive_integrate", "drive_step",
     "gait_sample", "rpbc_law", "smc_sliding_variable", "smc_law",
     "encoder_count", "encoder_sample",
 ]
@@ -43,6 +45,16 @@ BACKDRIVE_SLIP_VELOCITY: Final = 1.0e-2
 #: (tanh = 1), and sinh would overflow near 710: the friction flow is then a
 #: constant deceleration.
 SATURATED_SLIP: Final = 30.0
+
+
+#: The plant's lumped constants, as :func:`plant_constants` packs them. A tuple of a
+#: fixed length: mypyc passes it between the plant kernels as a C struct of
+#: doubles, unboxed once where Python hands it over, instead of unboxing an
+#: element at every use of a ``tuple[float, ...]``.
+PlantK = tuple[float, float, float, float, float, float, float, float, float, float,
+               float, float, float, float, float, float, float, float, float, float,
+               float, float, float, float, float, float, float, float, float, float,
+               float, float, float, float, float, float, float, float, float]
 
 
 # ---------------------------------------------------------------------------
@@ -126,7 +138,7 @@ def plant_constants(*, m11: float, a: float, bm: float, th3: float, th4: float, 
                     belt_z: float, k_belt: float, c_belt: float, belt_speed: float,
                     mu: float, v_belt: float, cushion_angle: float, c_cushion: float,
                     b_stance: float, stance_load: float, foot_radius: float,
-                    heel_angle: float, toe_angle: float) -> tuple[float, ...]:
+                    heel_angle: float, toe_angle: float) -> PlantK:
     """Pack the plant's lumped constants in the order the plant kernels unpack them.
 
     The foot (``contact_offsets``) enters as (R, sin, cos of the heel angle,
@@ -140,7 +152,7 @@ def plant_constants(*, m11: float, a: float, bm: float, th3: float, th4: float, 
             math.cos(toe_angle))
 
 
-def knee_resistance(k: tuple[float, ...], q3: float, qd3: float, fe: float) -> float:
+def knee_resistance(k: PlantK, q3: float, qd3: float, fe: float) -> float:
     """The knee's dissipative torque opposing qd3 (N*m, along -q3 for qd3 > 0).
 
     The damper of Eq. (2)-(3), b_k lever^2 cos^2(q3) / (o^2 + r^2 + 2 o r sin q3) qd3,
@@ -165,13 +177,14 @@ def knee_resistance(k: tuple[float, ...], q3: float, qd3: float, fe: float) -> f
     return torque
 
 
-def plant_accelerations(k: tuple[float, ...], q1: float, q2: float, q3: float, qd1: float,
+def plant_accelerations(k: PlantK, q1: float, q2: float, q3: float, qd1: float,
                         qd2: float, qd3: float, f1: float, tau2: float,
                         with_belt_friction: bool) -> tuple[float, float, float]:
     """Joint accelerations M^-1 (inputs - C qd - g - dissipation - contact), Eq. (1)."""
     (m11, a, bm, th3, th4, th5, weight, g_a, g_b, l2, reach, l_cy, b_slide, b_thigh,
      f_slide, inv_v_slide, lever2, d_sq, d_2or, b_flex, b_ext, k_stop, c_stop,
-     belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt) = k[:30]
+     belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt,
+     _, _, _, _, _, _, _, _, _) = k
     s2, c2 = math.sin(q2), math.cos(q2)
     sp, cp = math.sin(q2 + q3), math.cos(q2 + q3)
     s3, c3 = math.sin(q3), math.cos(q3)
@@ -217,7 +230,7 @@ def exact_slip(v0: float, decay: float, v_reg: float) -> float:
     return v_reg * math.asinh(math.sinh(ratio) * math.exp(-decay))
 
 
-def _flow_geometry(k: tuple[float, ...], q1: float, q2: float,
+def _flow_geometry(k: PlantK, q1: float, q2: float,
                    q3: float) -> tuple[float, float, float, float, float, float, float, float,
                                        float]:
     """What the friction flow needs of q alone.
@@ -244,7 +257,7 @@ def _flow_geometry(k: tuple[float, ...], q1: float, q2: float,
     return penetration, jz2, shank_x, jx2, jx3, y1, y2, y3, jx2 * y2 + jx3 * y3
 
 
-def _friction_flow(k: tuple[float, ...],
+def _friction_flow(k: PlantK,
                    g: tuple[float, float, float, float, float, float, float, float, float],
                    qd1: float, qd2: float, qd3: float,
                    duration: float) -> tuple[float, float, float]:
@@ -266,7 +279,7 @@ def _friction_flow(k: tuple[float, ...],
     return qd1 + y1 * impulse, qd2 + y2 * impulse, qd3 + y3 * impulse
 
 
-def _rk4_step(k: tuple[float, ...], q1: float, q2: float, q3: float, v1: float, v2: float,
+def _rk4_step(k: PlantK, q1: float, q2: float, q3: float, v1: float, v2: float,
               v3: float, f1: float, tau2: float,
               h: float) -> tuple[float, float, float, float, float, float]:
     """One classical RK4 step of the dynamics without belt friction (unrolled)."""
@@ -290,7 +303,7 @@ def _rk4_step(k: tuple[float, ...], q1: float, q2: float, q3: float, v1: float, 
             v3 + sixth * (a3 + 2.0 * (e3 + g3) + k3))
 
 
-def plant_advance(k: tuple[float, ...], q1: float, q2: float, q3: float, qd1: float,
+def plant_advance(k: PlantK, q1: float, q2: float, q3: float, qd1: float,
                   qd2: float, qd3: float, f1: float, tau2: float, h: float,
                   n: int) -> tuple[float, float, float, float, float, float]:
     """Advance the plant by ``h`` in ``n`` equal substeps, inputs held.
@@ -314,12 +327,13 @@ def plant_advance(k: tuple[float, ...], q1: float, q2: float, q3: float, qd1: fl
     return q1, q2, q3, qd1, qd2, qd3
 
 
-def plant_outputs(k: tuple[float, ...], q1: float, q2: float, q3: float, qd1: float,
+def plant_outputs(k: PlantK, q1: float, q2: float, q3: float, qd1: float,
                   qd2: float, qd3: float) -> tuple[float, float, float, bool, float]:
     """(F_e, F_x, z_foot, in_contact, energy) at a state (see ``PlantOutputs``)."""
     (m11, a, bm, th3, th4, th5, weight, g_a, g_b, l2, reach, l_cy, b_slide, b_thigh,
      f_slide, inv_v_slide, lever2, d_sq, d_2or, b_flex, b_ext, k_stop, c_stop,
-     belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt) = k[:30]
+     belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt,
+     _, _, _, _, _, _, _, _, _) = k
     c2, s2 = math.cos(q2), math.sin(q2)
     sp, cp = math.sin(q2 + q3), math.cos(q2 + q3)
     knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, k[34], k[35], k[36],
@@ -342,6 +356,25 @@ def plant_outputs(k: tuple[float, ...], q1: float, q2: float, q3: float, qd1: fl
     stop = 0.5 * k_stop * q3 * q3 if q3 < 0.0 else 0.0
     belt = 0.5 * k_belt * penetration * penetration if penetration > 0.0 else 0.0
     return fe, fx, penetration + belt_z, fe > 0.0, kinetic + gravity + stop + belt
+
+
+def plant_step(k: PlantK, q1: float, q2: float, q3: float, qd1: float, qd2: float,
+               qd3: float, f1: float, tau2: float, h: float,
+               n: int) -> tuple[float, float, float, float, float, float, float, float, float,
+                                bool, float]:
+    """:func:`plant_advance`, then :func:`plant_outputs` at the state reached.
+
+    Returns (q1, q2, q3, qd1, qd2, qd3, F_e, F_x, z_foot, in_contact, energy), the
+    Plant FMU's outputs in the order of its table. The outputs are defined only
+    at a finite state: at any other the five come back as NaN (in_contact False)
+    and the caller reports the state.
+    """
+    q1, q2, q3, qd1, qd2, qd3 = plant_advance(k, q1, q2, q3, qd1, qd2, qd3, f1, tau2, h, n)
+    if not (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(q3)
+            and math.isfinite(qd1) and math.isfinite(qd2) and math.isfinite(qd3)):
+        return q1, q2, q3, qd1, qd2, qd3, math.nan, math.nan, math.nan, False, math.nan
+    fe, fx, z_foot, in_contact, energy = plant_outputs(k, q1, q2, q3, qd1, qd2, qd3)
+    return q1, q2, q3, qd1, qd2, qd3, fe, fx, z_foot, in_contact, energy
 
 
 # ---------------------------------------------------------------------------
@@ -414,6 +447,25 @@ def drive_integrate(x: float, v: float, n_sub: int, h: float, effort_cmd: float,
         v += sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         impulse += sixth * (f1 + 2.0 * f2 + 2.0 * f3 + f4)
     return x, v, impulse
+
+
+def drive_step(k: tuple[float, ...], x: float, v: float, n_sub: int, h: float, u: float,
+               x_load: float, v_load: float) -> tuple[float, float, float, float, bool]:
+    """One communication step of a drive with state: (effort, u_applied, x_drive, v_drive, engaged).
+
+    ``k`` = (u_max, gain, half_gap, k_mesh, c_mesh, c_drive, inverse_inertia,
+    backdrive), as packed by ``components.actuator.Actuator``. The command
+    u is clipped to +-u_max, the drive integrated by :func:`drive_integrate`;
+    effort is the impulse over the step divided by h, and engaged tells whether
+    the flanks touch at the end of the step, against the load extrapolated to
+    x_load + v_load h.
+    """
+    u_max, gain, half_gap, k_mesh, c_mesh, c_drive, inverse_inertia, backdrive = k
+    u_applied = min(max(u, -u_max), u_max)
+    x, v, impulse = drive_integrate(x, v, n_sub, h, gain * u_applied, x_load, v_load, half_gap,
+                                    k_mesh, c_mesh, c_drive, inverse_inertia, backdrive)
+    engaged = flank_penetration(x - (x_load + v_load * h), half_gap) != 0.0
+    return impulse / h, u_applied, x, v, engaged
 
 
 # ---------------------------------------------------------------------------
