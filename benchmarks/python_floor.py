@@ -1,0 +1,153 @@
+"""The least an interpreted master can cost: the floor's FMI calls made from Python.
+
+Not a test (speed goals are benchmarks).  ``cosim bench``'s floor is a C loop
+making the master's FMI calls and nothing else; this script times, on the same
+FMUs and in this process, three loops over ``--steps`` communication steps:
+
+* ``C floor``: ``cosim.stepping.floor_loop`` (needs the compiled loop);
+* ``Python floor``: the same calls from Python as flat, pre-bound ctypes calls
+  with the inputs gathered from the exchange buffer and each status checked,
+  and nothing else (no recording, no feeds, no progress);
+* ``Runner.step``: the master's interpreted Gauss-Seidel step, with the same
+  calls and its own bookkeeping, still without recording.
+
+Each loop runs on fresh instances of the archive's FMUs, once with the FMUs as
+``cosim build`` makes them (compiled kernels where a C compiler works) and once
+with FMUs built as without a compiler (``cosim.rig.bench.build_interpreted``).
+The difference between the Python floor and the C floor is what any master
+written in Python adds per step, whatever else it does:
+
+    python benchmarks/python_floor.py [ssp] [--steps 10000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from ctypes import c_double
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from cosim import stepping  # noqa: E402
+from cosim.instances import Instance  # noqa: E402
+from cosim.master import load_system, make_workdir  # noqa: E402
+from cosim.plan import make_plan  # noqa: E402
+from cosim.rig.bench import build_interpreted, machine_reference  # noqa: E402
+
+H = 5e-4
+
+
+def _runner(ssp, duration):
+    """A Runner on freshly instantiated FMUs of `ssp`, initialized, and its instances."""
+    system = load_system(ssp, make_workdir())
+    plan = make_plan(system.ssd, system.interfaces)
+    instances = {}
+    for name in plan.instances:
+        instances[name] = Instance(name, system.fmu_dirs[name], system.models[name])
+        instances[name].instantiate()
+    runner = stepping.Runner(plan, instances, [], compiled=False)
+    runner.initialize(0.0, duration)
+    return runner, instances
+
+
+def _close(runner, instances):
+    runner.close()
+    for inst in instances.values():
+        inst.close()
+
+
+def _python_floor(runner, n_steps):
+    """The C floor's calls (``Runner.loop_program``'s ops) from Python; seconds."""
+    ports = [runner.ports[name] for name in runner.plan.instances]
+    ops = [(op, ports[k]) for op, k in runner.loop_program()[1]]
+    true = stepping._FMI_TRUE
+    start = time.perf_counter()
+    for n in range(n_steps):
+        t = n * H
+        ct, ch = c_double(t), c_double(H)
+        for op, p in ops:
+            if op == stepping._OP_SET:
+                if p.n_in:
+                    p.buf.take(p.in_idx, out=p.in_val)
+                    st = p._raw_set(*p._set_args)
+                else:
+                    st = 0
+            elif op == stepping._OP_STEP:
+                st = p._raw_step(p._c, ct, ch, true)
+            elif op == stepping._OP_GET:
+                st = p._raw_get(*p._get_args)
+                if p._scatter is not None:
+                    put, indices, local = p._scatter
+                    put(indices, local)
+            else:
+                p.refresh(t)
+                st = 0
+            if st > 1:
+                raise RuntimeError(f"{p.name}: status {st} at t = {t} s")
+    return time.perf_counter() - start
+
+
+def _runner_steps(runner, n_steps):
+    start = time.perf_counter()
+    for n in range(n_steps):
+        runner.step(n * H, H)
+    return time.perf_counter() - start
+
+
+def _c_floor(runner, n_steps):
+    start = time.perf_counter()
+    stepping.floor_loop(runner, 0.0, H, n_steps)
+    return time.perf_counter() - start
+
+
+LOOPS = (("C floor", _c_floor), ("Python floor", _python_floor),
+         ("Runner.step", _runner_steps))
+
+
+def measure(ssp, n_steps):
+    """Seconds of each loop of :data:`LOOPS` on `ssp` (fresh instances per loop)."""
+    times = {}
+    for label, loop in LOOPS:
+        if label == "C floor" and not stepping.COMPILED_LOOP:
+            continue
+        runner, instances = _runner(ssp, n_steps * H)
+        try:
+            times[label] = loop(runner, n_steps)
+        finally:
+            _close(runner, instances)
+    return times
+
+
+def _report(kind, ssp, n_steps):
+    times = measure(ssp, n_steps)
+    floor = times.get("C floor")
+    for label, seconds in times.items():
+        extra = f", {seconds / floor:.2f} x the C floor" if floor else ""
+        print(f"{kind:12s} {label:13s} {seconds:6.3f} s for {n_steps} steps "
+              f"({seconds / n_steps * 1e6:6.1f} us/step{extra})", flush=True)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("ssp", nargs="?", default=str(ROOT / "ssp" / "rpbc_backlash.ssp"))
+    parser.add_argument("--steps", type=int, default=10000, help="steps of 5e-4 s (default 10000)")
+    parser.add_argument("--only", metavar="KIND", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.only:   # one kind per process: all FMUs of a process share one `components`
+        _report(args.only, args.ssp, args.steps)
+        return 0
+    print(f"reference workload {machine_reference():.3f} s", flush=True)
+    interpreted = build_interpreted(args.ssp, tempfile.mkdtemp())
+    for kind, ssp in (("as built", args.ssp), ("interpreted", str(interpreted))):
+        subprocess.run([sys.executable, __file__, ssp, "--steps", str(args.steps),
+                        "--only", kind], check=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
