@@ -90,7 +90,7 @@ import numpy as np
 from cosim.rig.commands import HelpFormatter, interruptible
 from components.sampling import SAMPLE_PERIOD
 
-__all__ = ["register", "run_bench", "floor_run", "stride_stats", "rss_mb",
+__all__ = ["register", "run_bench", "summary_lines", "floor_run", "stride_stats", "rss_mb",
            "peak_rss_mb", "build_interpreted", "machine_reference", "machine_record",
            "CONFIGURATIONS", "DEFAULT_SSP"]
 
@@ -98,6 +98,8 @@ __all__ = ["register", "run_bench", "floor_run", "stride_stats", "rss_mb",
 CONFIGURATIONS = {"compiled": {}, "interpreted": {"COSIM_LOOP": "interpreted"}}
 #: The archive benchmarked by default.
 DEFAULT_SSP = Path(__file__).resolve().parents[2] / "ssp" / "rpbc_backlash.ssp"
+#: Where ``bench.json`` goes without ``--output-dir`` (relative to the working folder).
+DEFAULT_OUTPUT_DIR = Path("results") / "bench"
 _MARK = "BENCH-JSON:"
 _RAMP_END = 2.0   # s; strides before this are skipped by stride_stats
 
@@ -455,7 +457,7 @@ def run_bench(ssp=DEFAULT_SSP, *, duration=10.0, step=SAMPLE_PERIOD, repeats=3, 
     report : callable or None
         Called with one line per finished measurement.
     """
-    out = Path(output_dir or Path("results") / "bench")
+    out = Path(output_dir or DEFAULT_OUTPUT_DIR)
     out.mkdir(parents=True, exist_ok=True)
     say = report or (lambda s: None)
     bench = {"ssp": str(ssp), "duration_s": duration, "step_size_s": step,
@@ -480,8 +482,8 @@ def run_bench(ssp=DEFAULT_SSP, *, duration=10.0, step=SAMPLE_PERIOD, repeats=3, 
         f = _spawn("floor", path, duration, step, repeats, out / name, env=env)
         fp = _spawn("fmpy", path, duration, step, repeats, out / name, env=env) if fmpy else {}
         bench[name] = dict(_figures(m, f, mono, fp, duration), ssp=path)
-        say(f"{name}: master wall {bench[name]['master_wall_s']} s, real-time factor "
-            f"{bench[name]['real_time_factor']}")
+        say(f"{name}: master wall {_shown(bench[name]['master_wall_s'], '.3f')} s, "
+            f"real-time factor {_shown(bench[name]['real_time_factor'], '.2f')}")
     bench["monolithic_loop_s"] = _median(mono.get("loop_s", []))
     if memory:
         m10 = _spawn("memory", ssp, 10.0, step, 1, out)
@@ -617,6 +619,37 @@ def _goals(b):
     return rows
 
 
+def _shown(value, fmt):
+    """`value` formatted by `fmt`, or a dash as wide when it was not measured."""
+    if value is None:
+        width = fmt.split(".")[0]
+        return "-".rjust(int(width)) if width else "-"
+    return format(value, fmt)
+
+
+def summary_lines(bench) -> list[str]:
+    """What ``cosim bench`` prints at the end: the machine, both configurations, the goals."""
+    machine = bench["machine"]
+    lines = [f"machine: {machine['processor']}, {machine['cores']} cores, Python "
+             f"{machine['python']}, reference workload {machine['reference_s']:.3f} s; "
+             f"load {bench['load_average']['before'][0]:.2f} before, "
+             f"{bench['load_average'].get('after', [math.nan])[0]:.2f} after",
+             f"{'configuration':13s} {'wall s':>7s} {'RTF':>6s} {'floor s':>8s} "
+             f"{'vs_floor':>8s} {'vs_fmpy':>8s}  errors"]
+    for name in CONFIGURATIONS:
+        c = bench.get(name, {})
+        errors = "; ".join(f"{k}: {v}" for k, v in c.get("errors", {}).items()) or "none"
+        lines.append(f"{name:13s} {_shown(c.get('master_wall_s'), '7.3f')} "
+                     f"{_shown(c.get('real_time_factor'), '6.2f')} "
+                     f"{_shown(c.get('floor_loop_s'), '8.3f')} "
+                     f"{_shown(c.get('vs_floor'), '8.3f')} {_shown(c.get('vs_fmpy'), '8.3f')}"
+                     f"  {errors}")
+    for goal in bench["goals"]:
+        verdict = {True: "met", False: "not met", None: "not measured"}[goal["met"]]
+        lines.append(f"goal {goal['goal']}: {_shown(goal['value'], '.3g')}, {verdict}")
+    return lines
+
+
 # -- CLI -------------------------------------------------------------------------------
 
 def register(subparsers):
@@ -660,9 +693,8 @@ def _handler(args):
     bench = run_bench(args.ssp, duration=args.duration, step=args.step_size,
                       repeats=args.repeats, output_dir=args.output_dir,
                       memory=not args.no_memory, fmpy=not args.no_fmpy, soak=args.soak)
-    print(json.dumps({name: {k: bench[name].get(k) for k in (
-        "real_time_factor", "vs_fmpy", "vs_floor", "vs_monolithic", "errors")}
-        for name in CONFIGURATIONS}))
+    print("\n".join(summary_lines(bench)))
+    print(f"wrote {Path(args.output_dir or DEFAULT_OUTPUT_DIR) / 'bench.json'}")
     return 1 if any(bench[n].get("errors", {}).get("master") for n in CONFIGURATIONS) else 0
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import zipfile
 
-from cosim.rig.bench import run_bench, stride_stats
+from cosim.rig.bench import run_bench, stride_stats, summary_lines
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 
@@ -37,6 +37,14 @@ def test_bench_smoke(tmp_path):
     assert {g["goal"].split()[0] for g in b["goals"]} >= {
         "compiled.real_time_factor", "interpreted.real_time_factor", "compiled.vs_fmpy",
         "compiled.vs_floor"}
+    lines = summary_lines(b)
+    assert lines[0].startswith("machine: ") and f"{machine['cores']} cores" in lines[0]
+    for name in ("compiled", "interpreted"):
+        row = next(line for line in lines if line.startswith(name))
+        assert f"{b[name]['real_time_factor']:.2f}" in row and row.endswith("none"), row
+    verdicts = [line for line in lines if line.startswith("goal ")]
+    assert len(verdicts) == len(b["goals"])
+    assert all(line.endswith((", met", ", not met", ", not measured")) for line in verdicts)
     with zipfile.ZipFile(tmp_path / "interpreted" / "rpbc_backlash.ssp") as archive:
         plant = archive.read("resources/Plant.fmu")
     (tmp_path / "Plant.fmu").write_bytes(plant)
