@@ -34,41 +34,19 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from cosim import stepping  # noqa: E402
-from cosim.instances import Instance  # noqa: E402
-from cosim.master import load_system, make_workdir  # noqa: E402
-from cosim.plan import make_plan  # noqa: E402
-from cosim.rig.bench import build_interpreted, machine_reference  # noqa: E402
+from cosim.rig.bench import build_interpreted, initialized_runner, machine_reference  # noqa: E402
 
 H = 5e-4
 
 
-def _runner(ssp, duration):
-    """A Runner on freshly instantiated FMUs of `ssp`, initialized, and its instances."""
-    system = load_system(ssp, make_workdir())
-    plan = make_plan(system.ssd, system.interfaces)
-    instances = {}
-    for name in plan.instances:
-        instances[name] = Instance(name, system.fmu_dirs[name], system.models[name])
-        instances[name].instantiate()
-    runner = stepping.Runner(plan, instances, [], compiled=False)
-    runner.initialize(0.0, duration)
-    return runner, instances
-
-
-def _close(runner, instances):
-    runner.close()
-    for inst in instances.values():
-        inst.close()
-
-
-def _python_floor(runner, n_steps):
+def _python_floor(runner, start_time, n_steps):
     """The C floor's calls (``Runner.loop_program``'s ops) from Python; seconds."""
     ports = [runner.ports[name] for name in runner.plan.instances]
     ops = [(op, ports[k]) for op, k in runner.loop_program()[1]]
     true = stepping._FMI_TRUE
     start = time.perf_counter()
     for n in range(n_steps):
-        t = n * H
+        t = start_time + n * H
         ct, ch = c_double(t), c_double(H)
         for op, p in ops:
             if op == stepping._OP_SET:
@@ -92,16 +70,16 @@ def _python_floor(runner, n_steps):
     return time.perf_counter() - start
 
 
-def _runner_steps(runner, n_steps):
+def _runner_steps(runner, start_time, n_steps):
     start = time.perf_counter()
     for n in range(n_steps):
-        runner.step(n * H, H)
+        runner.step(start_time + n * H, H)
     return time.perf_counter() - start
 
 
-def _c_floor(runner, n_steps):
+def _c_floor(runner, start_time, n_steps):
     start = time.perf_counter()
-    stepping.floor_loop(runner, 0.0, H, n_steps)
+    stepping.floor_loop(runner, start_time, H, n_steps)
     return time.perf_counter() - start
 
 
@@ -115,11 +93,8 @@ def measure(ssp, n_steps):
     for label, loop in LOOPS:
         if label == "C floor" and not stepping.COMPILED_LOOP:
             continue
-        runner, instances = _runner(ssp, n_steps * H)
-        try:
-            times[label] = loop(runner, n_steps)
-        finally:
-            _close(runner, instances)
+        with initialized_runner(ssp, n_steps * H, compiled=False) as (runner, start):
+            times[label] = loop(runner, start, n_steps)
     return times
 
 

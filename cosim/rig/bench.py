@@ -74,6 +74,7 @@ and no drift of the knee range and peak ground force over the strides.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -91,7 +92,7 @@ from cosim.rig.commands import HelpFormatter, interruptible
 from components.sampling import SAMPLE_PERIOD
 
 __all__ = ["register", "run_bench", "summary_lines", "floor_run", "stride_stats", "rss_mb",
-           "peak_rss_mb", "build_interpreted", "machine_reference", "machine_record",
+           "peak_rss_mb", "build_interpreted", "initialized_runner", "machine_reference", "machine_record",
            "CONFIGURATIONS", "DEFAULT_SSP"]
 
 #: The configurations measured: name -> environment of the master's process.
@@ -187,6 +188,42 @@ def stride_stats(time_, phase, q3, fe, *, after=_RAMP_END):
 FLOOR_CALLS = ("refresh", "set", "do_step", "get")
 
 
+@contextlib.contextmanager
+def initialized_runner(ssp_path, duration, *, compiled=None):
+    """A :class:`cosim.stepping.Runner` over fresh instances of the archive's FMUs,
+    initialized for `duration` s from the SSD's start time, recording nothing.
+
+    Yields ``(runner, start)``; the instances and the work folder go on exit.
+    ``compiled`` as for the Runner.
+    """
+    import shutil
+
+    from cosim import stepping
+    from cosim.instances import Instance
+    from cosim.master import load_system, make_workdir
+    from cosim.plan import make_plan
+
+    work = make_workdir()
+    instances = {}
+    try:
+        system = load_system(ssp_path, work)
+        plan = make_plan(system.ssd, system.interfaces)
+        for name in plan.instances:
+            instances[name] = Instance(name, system.fmu_dirs[name], system.models[name])
+            instances[name].instantiate()
+        runner = stepping.Runner(plan, instances, [], compiled=compiled)
+        start = system.ssd.default_experiment.start_time or 0.0
+        runner.initialize(start, start + duration)
+        try:
+            yield runner, start
+        finally:
+            runner.close()
+    finally:
+        for inst in instances.values():
+            inst.close()
+        shutil.rmtree(work, ignore_errors=True)
+
+
 def floor_run(ssp_path, duration, step_size, *, timed=False):
     """Run the minimal C loop (``cosim._loop.floor``) over the archive's FMUs once.
 
@@ -211,36 +248,15 @@ def floor_run(ssp_path, duration, step_size, *, timed=False):
     RuntimeError
         If ``cosim._loop`` is not built.
     """
-    import shutil
-
     from cosim import stepping
-    from cosim.instances import Instance
-    from cosim.master import load_system, make_workdir
-    from cosim.plan import make_plan
 
-    work = make_workdir()
-    instances = {}
-    try:
-        system = load_system(ssp_path, work)
-        plan = make_plan(system.ssd, system.interfaces)
-        for name in plan.instances:
-            instances[name] = Instance(name, system.fmu_dirs[name], system.models[name])
-            instances[name].instantiate()
-        runner = stepping.Runner(plan, instances, [])
-        de = system.ssd.default_experiment
-        start = de.start_time or 0.0
-        runner.initialize(start, start + duration)
+    with initialized_runner(ssp_path, duration) as (runner, start):
         n = int(round(duration / step_size))
         t0, c0 = time.perf_counter(), time.process_time()
         spent = stepping.floor_loop(runner, start, step_size, n, timed)
         loop, loop_cpu = time.perf_counter() - t0, time.process_time() - c0
-        buf = runner.buf
-        final = {f"{i}.{v}": float(buf[k]) for k, (i, v) in enumerate(plan.slots)}
-        runner.close()
-    finally:
-        for inst in instances.values():
-            inst.close()
-        shutil.rmtree(work, ignore_errors=True)
+        plan = runner.plan
+        final = {f"{i}.{v}": float(runner.buf[k]) for k, (i, v) in enumerate(plan.slots)}
     out = {"loop_s": loop, "loop_cpu_s": loop_cpu, "steps": n, "final": final}
     if timed:
         out["calls_s"] = {name: dict(zip(FLOOR_CALLS, row))
