@@ -59,8 +59,6 @@ PROGRESS_EVERY = 64
 _log = logging.getLogger("cosim")
 
 
-#: Characters a work folder's path may hold (see :func:`make_workdir`).
-_URI_SAFE = URI_SAFE
 #: Where a work folder goes when the temporary folder's path is not URI-safe.
 _FALLBACK_BASES = ("/tmp", "/var/tmp", "/dev/shm")
 
@@ -97,7 +95,7 @@ def _work_bases():
     """Candidate parents of the work folder, URI-safe ones only, in order."""
     bases = [tempfile.gettempdir(), *_FALLBACK_BASES, os.getcwd()]
     for base in dict.fromkeys(os.path.abspath(b) for b in bases):
-        if set(base) <= _URI_SAFE and os.path.isdir(base):
+        if set(base) <= URI_SAFE and os.path.isdir(base):
             yield base
 
 
