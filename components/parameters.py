@@ -239,8 +239,8 @@ PARAMETER_SOURCES: dict[str, str] = {
     "knee_stance_load": "proposed: full stance resistance from 300 N, 30 % of the 1000 N peak",
     "l_cx": _PROPOSED + "; knee to sole 0.47 m",
     "l_cy": _PROPOSED + "; contact point forward of the shank axis",
-    "foot_radius": "paper: Eq. (A1), a point foot (0); the scenarios' rolling foot is in "
-                   "ssp/parameters/paper_gait.ssv (docs/parameters.md, foot)",
+    "foot_radius": "paper: Eq. (A1), a point foot (0); a rolling foot was measured and not "
+                   "adopted (docs/parameters.md, rolling foot; docs/model.md, section 6)",
     "foot_heel_angle": "proposed: the arc's heel end (docs/parameters.md, foot)",
     "foot_toe_angle": "proposed: the arc's toe end (docs/parameters.md, foot)",
     "belt_z": "proposed: hip zero 0.95 m above the belt, foot 50 mm clear with the leg hanging",
