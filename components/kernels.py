@@ -184,15 +184,15 @@ def plant_accelerations(k: PlantK, q1: float, q2: float, q3: float, qd1: float,
     (m11, a, bm, th3, th4, th5, weight, g_a, g_b, l2, reach, l_cy, b_slide, b_thigh,
      f_slide, inv_v_slide, lever2, d_sq, d_2or, b_flex, b_ext, k_stop, c_stop,
      belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt,
-     _, _, _, _, _, _, _, _, _) = k
+     _, _, _, _, radius, sin_heel, cos_heel, sin_toe, cos_toe) = k
     s2, c2 = math.sin(q2), math.cos(q2)
     sp, cp = math.sin(q2 + q3), math.cos(q2 + q3)
     s3, c3 = math.sin(q3), math.cos(q3)
     qd23 = qd2 + qd3
     b_cp = bm * cp
     m12, m22, m23 = a * c2 + b_cp, th3 + 2.0 * th4 * c3, th5 + th4 * c3
-    knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, k[34], k[35], k[36],
-                                                       k[37], k[38], c2, s2, cp, sp)
+    knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, radius, sin_heel,
+                                                       cos_heel, sin_toe, cos_toe, c2, s2, cp, sp)
     penetration = q1 + knee_z + shank_z - belt_z
     jz2 = knee_x + shank_x
     fe = 0.0
@@ -333,11 +333,11 @@ def plant_outputs(k: PlantK, q1: float, q2: float, q3: float, qd1: float,
     (m11, a, bm, th3, th4, th5, weight, g_a, g_b, l2, reach, l_cy, b_slide, b_thigh,
      f_slide, inv_v_slide, lever2, d_sq, d_2or, b_flex, b_ext, k_stop, c_stop,
      belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt,
-     _, _, _, _, _, _, _, _, _) = k
+     _, _, _, _, radius, sin_heel, cos_heel, sin_toe, cos_toe) = k
     c2, s2 = math.cos(q2), math.sin(q2)
     sp, cp = math.sin(q2 + q3), math.cos(q2 + q3)
-    knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, k[34], k[35], k[36],
-                                                       k[37], k[38], c2, s2, cp, sp)
+    knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, radius, sin_heel,
+                                                       cos_heel, sin_toe, cos_toe, c2, s2, cp, sp)
     penetration = q1 + knee_z + shank_z - belt_z
     jx2, jx3 = -knee_z - shank_z, -shank_z
     fe = 0.0
