@@ -142,14 +142,19 @@ def dask_cluster(tmp_path):
             client.wait_for_workers(2, timeout=60)
         yield address
     finally:
+        # Workers first: a worker whose scheduler went away first keeps its nanny
+        # waiting 8 s before it kills the worker process.
         for p in reversed(procs):
-            p.terminate()
-        for p in reversed(procs):
-            try:
-                p.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+            _stop(p)
+
+
+def _stop(process):
+    process.terminate()
+    try:
+        process.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
 
 
 def test_scheduler_and_two_worker_processes_equal_the_sequence(archive, in_sequence, tmp_path,
@@ -157,7 +162,13 @@ def test_scheduler_and_two_worker_processes_equal_the_sequence(archive, in_seque
     result = run_sweep(_spec(tmp_path, archive, _MIXED), output_dir=tmp_path / "out",
                        scheduler=dask_cluster)
     assert _outcome(result.rows) == _outcome(in_sequence.rows)
-    assert len({r["worker"] for r in result.rows}) == 2
+    # Which of the two workers takes which run is dask's choice (placement and
+    # work stealing); what the sweep guarantees is that the runs ran there.
+    from distributed import Client
+    with Client(dask_cluster, timeout=30) as client:
+        workers = set(client.scheduler_info()["workers"])
+    assert len(workers) == 2
+    assert {r["worker"] for r in result.rows} <= workers
 
 
 def test_a_worker_killed_mid_run_has_its_run_retried(archive, tmp_path, dask_cluster):
