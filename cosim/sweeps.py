@@ -15,6 +15,9 @@ How one run is executed (:func:`run_task`, on a worker):
 
 * the archive travels as bytes (scattered once to every worker), so workers
   need no shared file system and a rebuild during the sweep cannot mix in;
+* run i is offered first to worker i modulo the workers there when the sweep
+  starts (:func:`_round_robin`); an idle worker steals queued runs, so a
+  worker that joins later, or a faster one, still gets work;
 * the run happens in a child process forked from the worker for that run
   only, so the worker never loads an FMU: pythonfmu keeps every FMU it loaded
   alive for the life of a process (memory would grow with each run) and its
@@ -48,6 +51,7 @@ import threading
 import time as _time
 import uuid
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -700,8 +704,10 @@ class Engine:
         from distributed import as_completed
         blobs = {s: self.client.scatter(b, broadcast=True, hash=False) for s, b in archives.items()}
         token = uuid.uuid4().hex[:8]
+        placement = _round_robin(self.client)
         futures = {self.client.submit(run_task, run, blobs.get(run.system), pure=False,
-                                      key=f"cosim-run-{run.name}-{token}"): run for run in runs}
+                                      key=f"cosim-run-{run.name}-{token}", **placement(i)): run
+                   for i, run in enumerate(runs)}
         try:
             # Tracked on this client's loop: as_completed defaults to the *current* client's
             # loop, and a caller inside another client's ``with`` block would bind the
@@ -725,6 +731,20 @@ class Engine:
             return _failed_row(run, f"{type(e).__name__}: {e}")
         finally:
             future.release()
+
+
+def _round_robin(client) -> Callable[[int], dict]:
+    """``submit`` arguments that offer run i first to worker i modulo the workers.
+
+    Left to itself, dask placed all four runs of a sweep on one of two idle
+    workers in 3 of 23 tries on a loaded 2-core machine (every run's duration is
+    unknown to it, and each run is submitted alone). The preference is loose: a
+    busy or lost worker's runs go to, or are stolen by, the others.
+    """
+    workers = sorted(client.scheduler_info()["workers"])
+    if not workers:
+        return lambda i: {}
+    return lambda i: {"workers": [workers[i % len(workers)]], "allow_other_workers": True}
 
 
 def _connect(address: str, timeout: float):

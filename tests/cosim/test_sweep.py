@@ -157,18 +157,33 @@ def _stop(process):
         process.wait()
 
 
+def test_runs_are_offered_to_the_workers_in_turn_loosely():
+    from cosim.sweeps import _round_robin
+
+    class Scheduler:
+        def __init__(self, addresses):
+            self.addresses = addresses
+
+        def scheduler_info(self):
+            return {"workers": {a: {} for a in self.addresses}}
+
+    offer = _round_robin(Scheduler(["tcp://b:2", "tcp://a:1"]))
+    assert [offer(i)["workers"] for i in range(3)] == [["tcp://a:1"], ["tcp://b:2"], ["tcp://a:1"]]
+    assert all(offer(i)["allow_other_workers"] for i in range(3)), "a lost worker's runs move"
+    assert _round_robin(Scheduler([]))(0) == {}, "no workers yet: dask places the runs"
+
+
 def test_scheduler_and_two_worker_processes_equal_the_sequence(archive, in_sequence, tmp_path,
                                                                dask_cluster):
     result = run_sweep(_spec(tmp_path, archive, _MIXED), output_dir=tmp_path / "out",
                        scheduler=dask_cluster)
     assert _outcome(result.rows) == _outcome(in_sequence.rows)
-    # Which of the two workers takes which run is dask's choice (placement and
-    # work stealing); what the sweep guarantees is that the runs ran there.
+    # The runs ran on the cluster's workers, spread over both (cosim.sweeps._round_robin).
     from distributed import Client
     with Client(dask_cluster, timeout=30) as client:
         workers = set(client.scheduler_info()["workers"])
     assert len(workers) == 2
-    assert {r["worker"] for r in result.rows} <= workers
+    assert {r["worker"] for r in result.rows} == workers
 
 
 def test_a_worker_killed_mid_run_has_its_run_retried(archive, tmp_path, dask_cluster):
