@@ -160,17 +160,18 @@ def _stop(process):
 def test_runs_are_offered_to_the_workers_in_turn_loosely():
     from cosim.sweeps import _round_robin
 
-    class Scheduler:
+    class Client:
+        """What _round_robin asks of a dask client: the scheduler's workers."""
         def __init__(self, addresses):
             self.addresses = addresses
 
         def scheduler_info(self):
             return {"workers": {a: {} for a in self.addresses}}
 
-    offer = _round_robin(Scheduler(["tcp://b:2", "tcp://a:1"]))
+    offer = _round_robin(Client(["tcp://b:2", "tcp://a:1"]))
     assert [offer(i)["workers"] for i in range(3)] == [["tcp://a:1"], ["tcp://b:2"], ["tcp://a:1"]]
     assert all(offer(i)["allow_other_workers"] for i in range(3)), "a lost worker's runs move"
-    assert _round_robin(Scheduler([]))(0) == {}, "no workers yet: dask places the runs"
+    assert _round_robin(Client([]))(0) == {}, "no workers yet: dask places the runs"
 
 
 def test_scheduler_and_two_worker_processes_equal_the_sequence(archive, in_sequence, tmp_path,
