@@ -737,9 +737,9 @@ def _round_robin(client) -> Callable[[int], dict]:
     """``submit`` arguments that offer run i first to worker i modulo the workers.
 
     Left to itself, dask placed all four runs of a sweep on one of two idle
-    workers in 3 of 23 tries on a loaded 2-core machine (every run's duration is
-    unknown to it, and each run is submitted alone). The preference is loose: a
-    busy or lost worker's runs go to, or are stolen by, the others.
+    workers in 3 of 23 tries on a loaded 2-core machine, both workers running
+    and holding the archive. The preference is loose: a busy or lost worker's
+    runs go to, or are stolen by, the others.
     """
     workers = sorted(client.scheduler_info()["workers"])
     if not workers:
