@@ -15,8 +15,8 @@ How one run is executed (:func:`run_task`, on a worker):
 
 * the archive travels as bytes (scattered once to every worker), so workers
   need no shared file system and a rebuild during the sweep cannot mix in;
-* run i is offered first to worker i modulo the workers there when the sweep
-  starts (:func:`_round_robin`); an idle worker steals queued runs, so a
+* run i is offered first to the i-th of the workers' threads there when the
+  sweep starts, modulo their number (:func:`_round_robin`); an idle worker steals queued runs, so a
   worker that joins later, or a faster one, still gets work;
 * the run happens in a child process forked from the worker for that run
   only, so the worker never loads an FMU: pythonfmu keeps every FMU it loaded
@@ -734,17 +734,23 @@ class Engine:
 
 
 def _round_robin(client) -> Callable[[int], dict]:
-    """``submit`` arguments that offer run i first to worker i modulo the workers.
+    """``submit`` arguments that offer run i first to the i-th of the workers' threads.
 
-    Left to itself, dask placed all four runs of a sweep on one of two idle
-    workers in 3 of 23 tries on a loaded 2-core machine, both workers running
-    and holding the archive. The preference is loose: a busy or lost worker's
-    runs go to, or are stolen by, the others.
+    Every worker appears once per thread it has, the workers interleaved
+    (threads 1 and 3: a, b, b, b), so run i goes to a worker i modulo the
+    threads there when the sweep starts.  Left to itself, dask placed all four
+    runs of a sweep on one of two idle workers in 3 of 23 tries on a loaded
+    2-core machine, both workers running and holding the archive. The
+    preference is loose: a busy or lost worker's runs go to, or are stolen by,
+    the others.
     """
-    workers = sorted(client.scheduler_info()["workers"])
-    if not workers:
+    workers = client.scheduler_info()["workers"]
+    threads = {address: max(1, int(info.get("nthreads", 1))) for address, info in workers.items()}
+    slots = [address for turn in range(max(threads.values(), default=0))
+             for address in sorted(threads) if threads[address] > turn]
+    if not slots:
         return lambda i: {}
-    return lambda i: {"workers": [workers[i % len(workers)]], "allow_other_workers": True}
+    return lambda i: {"workers": [slots[i % len(slots)]], "allow_other_workers": True}
 
 
 def _connect(address: str, timeout: float):

@@ -161,17 +161,22 @@ def test_runs_are_offered_to_the_workers_in_turn_loosely():
     from cosim.sweeps import _round_robin
 
     class Client:
-        """What _round_robin asks of a dask client: the scheduler's workers."""
-        def __init__(self, addresses):
-            self.addresses = addresses
+        """What _round_robin asks of a dask client: the scheduler's workers and their threads."""
+        def __init__(self, threads):
+            self.threads = threads
 
         def scheduler_info(self):
-            return {"workers": {a: {} for a in self.addresses}}
+            return {"workers": {a: {"nthreads": n} for a, n in self.threads.items()}}
 
-    offer = _round_robin(Client(["tcp://b:2", "tcp://a:1"]))
+    offer = _round_robin(Client({"tcp://b:2": 1, "tcp://a:1": 1}))
     assert [offer(i)["workers"] for i in range(3)] == [["tcp://a:1"], ["tcp://b:2"], ["tcp://a:1"]]
     assert all(offer(i)["allow_other_workers"] for i in range(3)), "a lost worker's runs move"
-    assert _round_robin(Client([]))(0) == {}, "no workers yet: dask places the runs"
+    assert _round_robin(Client({}))(0) == {}, "no workers yet: dask places the runs"
+    weighted = _round_robin(Client({"tcp://a:1": 1, "tcp://b:2": 3}))
+    placed = [weighted(i)["workers"][0] for i in range(8)]
+    assert placed[:4] == ["tcp://a:1", "tcp://b:2", "tcp://b:2", "tcp://b:2"], \
+        "the workers interleaved, each once per thread"
+    assert placed.count("tcp://b:2") == 3 * placed.count("tcp://a:1"), "runs in proportion to threads"
 
 
 def test_scheduler_and_two_worker_processes_equal_the_sequence(archive, in_sequence, tmp_path,
