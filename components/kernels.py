@@ -17,7 +17,12 @@ order and the same C library calls. The rules that keep it so:
   floats, unpacked into locals at the top of a function (the plant's as the
   fixed-length :data:`PlantK`);
 * only ``math`` functions (mypyc calls the C library's ``sin``, ``cos``,
-  ``sqrt``, ``exp``, ``pow`` directly and the others through ``math``);
+  ``sqrt``, ``exp``, ``pow`` directly and the others through ``math``, a
+  boxed float per call: hence :func:`is_finite`, and squares as
+  ``math.pow(x, 2.0)``, the C call ``x ** 2`` makes, where a boxed power
+  would be compiled);
+* every unpacked name a float local (a ``_`` in an unpacking is a boxed
+  object in compiled code);
 * sums written out left to right, never ``sum()``;
 * ``min``/``max`` of two floats only (mypyc keeps CPython's semantics).
 """
@@ -31,7 +36,7 @@ __all__ = [
     "BACKDRIVE_SLIP_VELOCITY", "SATURATED_SLIP", "PlantK",
     "contact_offsets", "point_contact_offsets", "solve_symmetric",
     "plant_constants", "knee_resistance", "plant_accelerations", "exact_slip", "plant_advance", "plant_outputs",
-    "plant_step",
+    "plant_step", "is_finite",
     "flank_penetration", "mesh_force", "drive_integrate", "drive_step",
     "gait_sample", "rpbc_law", "smc_sliding_variable", "smc_law",
     "encoder_count", "encoder_sample",
@@ -60,6 +65,15 @@ PlantK = tuple[float, float, float, float, float, float, float, float, float, fl
 # ---------------------------------------------------------------------------
 # Geometry and linear algebra
 # ---------------------------------------------------------------------------
+
+def is_finite(x: float) -> bool:
+    """``math.isfinite(x)`` in arithmetic: x - x is 0 for a finite x and NaN otherwise.
+
+    mypyc calls ``math.isfinite`` through Python (a boxed float per call); this
+    compiles to two C operations and gives the same answer for every float.
+    """
+    return x - x == 0.0
+
 
 def contact_offsets(l2: float, reach: float, l_cy: float, radius: float, sin_heel: float,
                     cos_heel: float, sin_toe: float, cos_toe: float, cos_q2: float,
@@ -184,7 +198,7 @@ def plant_accelerations(k: PlantK, q1: float, q2: float, q3: float, qd1: float,
     (m11, a, bm, th3, th4, th5, weight, g_a, g_b, l2, reach, l_cy, b_slide, b_thigh,
      f_slide, inv_v_slide, lever2, d_sq, d_2or, b_flex, b_ext, k_stop, c_stop,
      belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt,
-     _, _, _, _, radius, sin_heel, cos_heel, sin_toe, cos_toe) = k
+     _knee_30, _knee_31, _knee_32, _knee_33, radius, sin_heel, cos_heel, sin_toe, cos_toe) = k
     s2, c2 = math.sin(q2), math.cos(q2)
     sp, cp = math.sin(q2 + q3), math.cos(q2 + q3)
     s3, c3 = math.sin(q3), math.cos(q3)
@@ -333,7 +347,7 @@ def plant_outputs(k: PlantK, q1: float, q2: float, q3: float, qd1: float,
     (m11, a, bm, th3, th4, th5, weight, g_a, g_b, l2, reach, l_cy, b_slide, b_thigh,
      f_slide, inv_v_slide, lever2, d_sq, d_2or, b_flex, b_ext, k_stop, c_stop,
      belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt,
-     _, _, _, _, radius, sin_heel, cos_heel, sin_toe, cos_toe) = k
+     _knee_30, _knee_31, _knee_32, _knee_33, radius, sin_heel, cos_heel, sin_toe, cos_toe) = k
     c2, s2 = math.cos(q2), math.sin(q2)
     sp, cp = math.sin(q2 + q3), math.cos(q2 + q3)
     knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, radius, sin_heel,
@@ -370,8 +384,8 @@ def plant_step(k: PlantK, q1: float, q2: float, q3: float, qd1: float, qd2: floa
     and the caller reports the state.
     """
     q1, q2, q3, qd1, qd2, qd3 = plant_advance(k, q1, q2, q3, qd1, qd2, qd3, f1, tau2, h, n)
-    if not (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(q3)
-            and math.isfinite(qd1) and math.isfinite(qd2) and math.isfinite(qd3)):
+    if not (is_finite(q1) and is_finite(q2) and is_finite(q3)
+            and is_finite(qd1) and is_finite(qd2) and is_finite(qd3)):
         return q1, q2, q3, qd1, qd2, qd3, math.nan, math.nan, math.nan, False, math.nan
     fe, fx, z_foot, in_contact, energy = plant_outputs(k, q1, q2, q3, qd1, qd2, qd3)
     return q1, q2, q3, qd1, qd2, qd3, fe, fx, z_foot, in_contact, energy
@@ -593,8 +607,9 @@ def rpbc_law(k: tuple[float, ...], q1_ref: float, q2_ref: float, q1_ref_dot: flo
     m12 = t13 * cos_q2 + t14 * cos_phi
     m22 = t23 + 2.0 * t24 * cos_q3
     kinetic = 0.5 * (m11 * s1 * s1 + 2.0 * m12 * s1 * s2 + m22 * s2 * s2)
-    potential = lambda1 * pi1 * e1 ** 2 + lambda2 * (t26 + pi2) * e2 ** 2
-    error_norm = math.sqrt(e1 ** 2 + e2 ** 2 + e1_dot ** 2 + e2_dot ** 2)
+    potential = lambda1 * pi1 * math.pow(e1, 2.0) + lambda2 * (t26 + pi2) * math.pow(e2, 2.0)
+    error_norm = math.sqrt(math.pow(e1, 2.0) + math.pow(e2, 2.0) + math.pow(e1_dot, 2.0)
+                           + math.pow(e2_dot, 2.0))
     return (min(max(u1_command, -u1_max), u1_max), min(max(u2_command, -u2_max), u2_max),
             s1, s2, kinetic + potential, error_norm, u1_command, u2_command)
 

@@ -121,6 +121,24 @@ def test_gait_and_controller_kernels_compiled_equal_interpreted(compiled):
             assert compiled.smc_law(*smc) == kernels.smc_law(*smc)
 
 
+_FLOATS = (0.0, -0.0, 5e-324, -5e-324, 2.2250738585072014e-308, 1.0, -1.0, 1e308,
+           -1.7976931348623157e308, 1.7976931348623157e308, math.inf, -math.inf, math.nan,
+           math.pi, -1e-300, 123456.789)
+
+
+def test_is_finite_agrees_with_math_isfinite_interpreted_and_compiled(compiled):
+    for x in _FLOATS + tuple(math.ldexp(1.0, e) for e in range(-1074, 1024, 7)):
+        assert kernels.is_finite(x) is math.isfinite(x), x
+        assert compiled.is_finite(x) is math.isfinite(x), x
+
+
+def test_squares_as_math_pow_equal_the_power_operator():
+    """The kernels write x ** 2 as math.pow(x, 2.0) (compiled: a C call, not a boxed power)."""
+    for k in range(20000):
+        x = math.sin(0.37 * k) * 10.0 ** (k % 17 - 8)
+        assert math.pow(x, 2.0) == x ** 2, x
+
+
 def _copy(compiled_folder, tmp_path):
     folder = tmp_path / "components"
     shutil.copytree(compiled_folder, folder)
