@@ -12,7 +12,15 @@ time of this process (so that other load on the machine counts less):
   adapter).
 
 Each is timed with 1 and with 10 variables (the Plant's Real outputs) so that
-the fixed and the per-variable part can be told apart:
+the fixed and the per-variable part can be told apart.
+
+A third measurement isolates what pythonfmu's C++ layer costs per call, apart
+from the Python it calls and from ctypes: ``fmi2GetReal`` (1 variable),
+``fmi2SetReal`` (1) and ``fmi2DoStep`` of a pythonfmu slave whose methods do
+nothing (built with pythonfmu's own builder, no project code in it), less the
+same methods called in process, less a ctypes call of a C function with the
+same signature that does nothing (compiled here with ``cc``; skipped without
+one):
 
     python benchmarks/adapter_get_set.py [--calls 20000] [--repeat 5]
 """
@@ -23,7 +31,9 @@ import argparse
 import sys
 import tempfile
 import time
-from ctypes import POINTER, c_double, c_uint
+import os
+import subprocess
+from ctypes import CDLL, POINTER, c_double, c_int, c_size_t, c_uint, c_void_p
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -92,6 +102,84 @@ def _fmi_side(fmu_path, md, vr, calls, repeat):
     return result
 
 
+#: A pythonfmu slave that does nothing: what is left of a call through its binary is
+#: pythonfmu's crossing and ctypes.
+_IDLE_SLAVE = """
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class Idle(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.u = 0.0
+        self.y = 0.0
+        self.register_variable(Real("u", causality=Fmi2Causality.input))
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+        self._values = [0.0]
+
+    def get_real(self, vrs):
+        return self._values
+
+    def set_real(self, vrs, values):
+        pass
+
+    def do_step(self, current_time, step_size):
+        return True
+"""
+
+#: C functions of fmi2GetReal's / fmi2SetReal's and fmi2DoStep's signatures that do nothing.
+_NO_OP_C = """#include <stddef.h>
+int get_or_set(void *c, const unsigned *vr, size_t n, double *v) { return 0; }
+int do_step(void *c, double t, double h, int last) { return 0; }
+"""
+
+
+def _crossing(calls, repeat):
+    """pythonfmu's own cost per call (us): through the binary, less Python, less ctypes."""
+    from pythonfmu.builder import FmuBuilder
+
+    folder = Path(tempfile.mkdtemp())
+    (folder / "idle_slave.py").write_text(_IDLE_SLAVE)
+    (folder / "no_op.c").write_text(_NO_OP_C)
+    try:
+        subprocess.run(["cc", "-O2", "-shared", "-fPIC", "-o", str(folder / "no_op.so"),
+                        str(folder / "no_op.c")], check=True, capture_output=True)
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    no_op = CDLL(str(folder / "no_op.so"))
+    no_op.get_or_set.argtypes = [c_void_p, POINTER(c_uint), c_size_t, POINTER(c_double)]
+    no_op.do_step.argtypes = [c_void_p, c_double, c_double, c_int]
+    fmu_path = FmuBuilder.build_FMU(folder / "idle_slave.py", dest=folder)
+    md = read_model_description(fmu_path)
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu_path),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="idle")
+    fmu.instantiate(loggingOn=False)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    c, f = fmu.component, fmu._functions
+    vr, value = (c_uint * 1)(0), (c_double * 1)(1.0)
+    pointer = POINTER(c_double)(value)
+    through = {
+        "get": _best(lambda: f["fmi2GetReal"](c, vr, 1, pointer), calls, repeat),
+        "set": _best(lambda: f["fmi2SetReal"](c, vr, 1, pointer), calls, repeat),
+        "doStep": _best(lambda: f["fmi2DoStep"](c, 0.0, 5e-4, 1), calls, repeat),
+    }
+    ctypes_only = {
+        "get": _best(lambda: no_op.get_or_set(c, vr, 1, pointer), calls, repeat),
+        "set": _best(lambda: no_op.get_or_set(c, vr, 1, pointer), calls, repeat),
+        "doStep": _best(lambda: no_op.do_step(c, 0.0, 5e-4, 1), calls, repeat),
+    }
+    sys.path.insert(0, str(folder))
+    idle = __import__("idle_slave").Idle(instance_name="idle", resources=None)
+    in_process = {
+        "get": _best(lambda: idle.get_real([0]), calls, repeat),
+        "set": _best(lambda: idle.set_real([0], [1.0]), calls, repeat),
+        "doStep": _best(lambda: idle.do_step(0.0, 5e-4), calls, repeat),
+    }
+    return {name: (through[name], ctypes_only[name], in_process[name]) for name in through}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--calls", type=int, default=20000, help="calls per round (default 20000)")
@@ -108,7 +196,15 @@ def main(argv=None) -> int:
               f"{times['get all']:.3f} us "
               f"(fixed {fixed:.3f} us + {per_variable:.3f} us per variable); "
               f"setReal 2 vars {times['set 2']:.3f} us")
-    return 0
+    crossing = _crossing(args.calls, args.repeat)
+    if crossing is None:
+        print("crossing: skipped (no C compiler to build the no-op C function)")
+    for name, (through, ctypes_only, in_process) in (crossing or {}).items():
+        print(f"crossing {name:6s}: {through:.3f} us through pythonfmu's binary = "
+              f"{ctypes_only:.3f} ctypes + {in_process:.3f} Python + "
+              f"{through - ctypes_only - in_process:.3f} pythonfmu")
+    sys.stdout.flush()
+    os._exit(0)  # pythonfmu's native teardown can abort at interpreter exit
 
 
 if __name__ == "__main__":
