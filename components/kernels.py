@@ -63,7 +63,7 @@ PlantK = tuple[float, float, float, float, float, float, float, float, float, fl
 
 
 # ---------------------------------------------------------------------------
-# Geometry and linear algebra
+# Arithmetic that compiles to C
 # ---------------------------------------------------------------------------
 
 def is_finite(x: float) -> bool:
@@ -74,6 +74,10 @@ def is_finite(x: float) -> bool:
     """
     return x - x == 0.0
 
+
+# ---------------------------------------------------------------------------
+# Geometry and linear algebra
+# ---------------------------------------------------------------------------
 
 def contact_offsets(l2: float, reach: float, l_cy: float, radius: float, sin_heel: float,
                     cos_heel: float, sin_toe: float, cos_toe: float, cos_q2: float,
