@@ -33,10 +33,10 @@ import math
 from typing import Final
 
 __all__ = [
-    "BACKDRIVE_SLIP_VELOCITY", "SATURATED_SLIP", "PlantK",
+    "BACKDRIVE_SLIP_VELOCITY", "SATURATED_SLIP", "TANH_IS_ONE", "PlantK",
     "contact_offsets", "point_contact_offsets", "solve_symmetric",
     "plant_constants", "knee_resistance", "plant_accelerations", "exact_slip", "plant_advance", "plant_outputs",
-    "plant_step", "is_finite",
+    "plant_step", "is_finite", "tanh",
     "flank_penetration", "mesh_force", "drive_integrate", "drive_step",
     "gait_sample", "rpbc_law", "smc_sliding_variable", "smc_law",
     "encoder_count", "encoder_sample",
@@ -50,6 +50,9 @@ BACKDRIVE_SLIP_VELOCITY: Final = 1.0e-2
 #: (tanh = 1), and sinh would overflow near 710: the friction flow is then a
 #: constant deceleration.
 SATURATED_SLIP: Final = 30.0
+
+#: From this |x| on, tanh(x) is +-1 in double precision (it first is at x = 19.06).
+TANH_IS_ONE: Final = 20.0
 
 
 #: The plant's lumped constants, as :func:`plant_constants` packs them. A tuple of a
@@ -73,6 +76,19 @@ def is_finite(x: float) -> bool:
     compiles to two C operations and gives the same answer for every float.
     """
     return x - x == 0.0
+
+
+def tanh(x: float) -> float:
+    """``math.tanh(x)``, without the call where the result is +-1 (|x| >= :data:`TANH_IS_ONE`).
+
+    The regularised frictions are saturated most of the time, and mypyc calls
+    ``math.tanh`` through Python; the result is the same for every float.
+    """
+    if x >= TANH_IS_ONE:
+        return 1.0
+    if x <= -TANH_IS_ONE:
+        return -1.0
+    return math.tanh(x)
 
 
 # ---------------------------------------------------------------------------
@@ -217,7 +233,7 @@ def plant_accelerations(k: PlantK, q1: float, q2: float, q3: float, qd1: float,
     if penetration > 0.0:
         fe = k_belt * penetration + c_belt * (qd1 + jz2 * qd2 + shank_x * qd3)
     r1 = (f1 + a * s2 * qd2 * qd2 + bm * sp * qd23 * qd23 + weight
-          - b_slide * qd1 - f_slide * math.tanh(qd1 * inv_v_slide))
+          - b_slide * qd1 - f_slide * tanh(qd1 * inv_v_slide))
     r2 = tau2 + th4 * s3 * (qd2 + qd23) * qd3 + g_a * c2 + g_b * cp - b_thigh * qd2
     r3 = -th4 * s3 * qd2 * qd2 + g_b * cp - knee_resistance(k, q3, qd3, fe)
     if q3 < 0.0:
@@ -230,7 +246,7 @@ def plant_accelerations(k: PlantK, q1: float, q2: float, q3: float, qd1: float,
         r3 -= fe * shank_x
         if with_belt_friction and mu > 0.0:
             jx2, jx3 = -knee_z - shank_z, -shank_z
-            fx = -mu * fe * math.tanh((jx2 * qd2 + jx3 * qd3 + belt_speed) * inv_v_belt)
+            fx = -mu * fe * tanh((jx2 * qd2 + jx3 * qd3 + belt_speed) * inv_v_belt)
             r2 += fx * jx2
             r3 += fx * jx3
     return solve_symmetric(m11, m12, b_cp, m22, m23, th5, r1, r2, r3)
@@ -365,7 +381,7 @@ def plant_outputs(k: PlantK, q1: float, q2: float, q3: float, qd1: float,
         if fe < 0.0:
             fe = 0.0
     slip = jx2 * qd2 + jx3 * qd3 + belt_speed
-    fx = -mu * fe * math.tanh(slip / v_belt) if fe > 0.0 else 0.0
+    fx = -mu * fe * tanh(slip / v_belt) if fe > 0.0 else 0.0
     c3 = math.cos(q3)
     m12 = a * c2 + bm * cp
     kinetic = 0.5 * (m11 * qd1 * qd1 + (th3 + 2.0 * th4 * c3) * qd2 * qd2 + th5 * qd3 * qd3) \
@@ -432,7 +448,7 @@ def _drive_slopes(x: float, v: float, tau: float, x_load: float, v_load: float,
     force = mesh_force(x - (x_load + v_load * tau), v - v_load, half_gap, k_mesh, c_mesh)
     resist = c_drive * v + force
     if backdrive != 0.0:
-        resist += backdrive * abs(force) * math.tanh(v / BACKDRIVE_SLIP_VELOCITY)
+        resist += backdrive * abs(force) * tanh(v / BACKDRIVE_SLIP_VELOCITY)
     return (effort_cmd - resist) * inverse_inertia, force
 
 

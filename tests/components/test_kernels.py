@@ -132,6 +132,17 @@ def test_is_finite_agrees_with_math_isfinite_interpreted_and_compiled(compiled):
         assert compiled.is_finite(x) is math.isfinite(x), x
 
 
+def test_tanh_equals_math_tanh_on_both_sides_of_its_saturation(compiled):
+    xs = [kernels.TANH_IS_ONE * (1.0 + d) for d in (-1e-15, 0.0, 1e-15)]
+    xs += [19.0 + 0.001 * k for k in range(4000)] + list(_FLOATS)
+    xs += [math.sinh(0.01 * k) for k in range(-3000, 3000)]
+    for x in xs + [-x for x in xs]:
+        expected = math.tanh(x)
+        for module in (kernels, compiled):
+            value = module.tanh(x)
+            assert value == expected or (math.isnan(value) and math.isnan(expected)), x
+
+
 def test_squares_as_math_pow_equal_the_power_operator():
     """The kernels write x ** 2 as math.pow(x, 2.0) (compiled: a C call, not a boxed power)."""
     for k in range(20000):
