@@ -76,13 +76,19 @@ def _python_side(vr, calls, repeat):
     }
 
 
-def _fmi_side(fmu_path, md, vr, calls, repeat):
+def _stepping(fmu_path, md, name):
+    """An fmpy instance of the FMU at `fmu_path`, in step mode."""
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu_path),
-                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plant")
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
     fmu.instantiate(loggingOn=False)
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()
+    return fmu
+
+
+def _fmi_side(fmu_path, md, vr, calls, repeat):
+    fmu = _stepping(fmu_path, md, "plant")
     get, set_ = fmu._functions["fmi2GetReal"], fmu._functions["fmi2SetReal"]
     c = fmu.component
     many = (c_uint * len(OUTPUTS))(*[vr[n] for n in OUTPUTS])
@@ -150,13 +156,7 @@ def _crossing(calls, repeat):
     no_op.get_or_set.argtypes = [c_void_p, POINTER(c_uint), c_size_t, POINTER(c_double)]
     no_op.do_step.argtypes = [c_void_p, c_double, c_double, c_int]
     fmu_path = FmuBuilder.build_FMU(folder / "idle_slave.py", dest=folder)
-    md = read_model_description(fmu_path)
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu_path),
-                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="idle")
-    fmu.instantiate(loggingOn=False)
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
+    fmu = _stepping(fmu_path, read_model_description(fmu_path), "idle")
     c, f = fmu.component, fmu._functions
     vr, value = (c_uint * 1)(0), (c_double * 1)(1.0)
     pointer = POINTER(c_double)(value)
