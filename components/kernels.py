@@ -83,6 +83,9 @@ def tanh(x: float) -> float:
 
     The regularised frictions are saturated most of the time, and mypyc calls
     ``math.tanh`` through Python; the result is the same for every float.
+    The trade: interpreted, the extra call costs about 0.1 us, so the thigh
+    drive's step (40 calls) is 8 % (saturated) to 20 % slower; compiled, that
+    step is 4.9 times faster when saturated.
     """
     if x >= TANH_IS_ONE:
         return 1.0
