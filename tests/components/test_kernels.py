@@ -150,6 +150,41 @@ def test_squares_as_math_pow_equal_the_power_operator():
         assert math.pow(x, 2.0) == x ** 2, x
 
 
+#: math functions mypyc 1.11+ compiles to C calls (mypyc/primitives/float_ops.py).
+_MYPYC_MATH = {"sin", "cos", "tan", "sqrt", "exp", "log", "floor", "ceil", "fabs", "pow",
+               "copysign", "isinf", "isnan"}
+#: The kernels' calls through Python, each where no C equivalent gives the same bits:
+#: function -> math functions it may call.
+_PYTHON_MATH = {"tanh": {"tanh"}, "exact_slip": {"asinh", "sinh"}, "rpbc_law": {"hypot"}}
+
+
+def test_kernels_keep_the_rules_that_let_mypyc_compile_them_to_c():
+    """The module docstring's rules, checked on the source: no ``sum()``, no ``**``,
+    no ``_`` in an unpacking, and math only through mypyc's C calls but where listed."""
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(kernels))
+    broken = []
+    for function in (n for n in tree.body if isinstance(n, ast.FunctionDef)):
+        allowed = _MYPYC_MATH | _PYTHON_MATH.get(function.name, set())
+        for node in ast.walk(function):
+            where = f"{function.name}, line {getattr(node, 'lineno', '?')}"
+            if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Pow):
+                broken.append(f"{where}: ** (use math.pow)")
+            elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name) \
+                    and node.func.id == "sum":
+                broken.append(f"{where}: sum()")
+            elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) \
+                    and node.value.id == "math" and isinstance(node.ctx, ast.Load) \
+                    and node.attr not in allowed and node.attr not in ("inf", "nan", "pi"):
+                broken.append(f"{where}: math.{node.attr} is called through Python")
+            elif isinstance(node, ast.Tuple) and isinstance(node.ctx, ast.Store) and any(
+                    isinstance(e, ast.Name) and e.id == "_" for e in node.elts):
+                broken.append(f"{where}: _ in an unpacking")
+    assert not broken, "\n".join(broken)
+
+
 def _copy(compiled_folder, tmp_path):
     folder = tmp_path / "components"
     shutil.copytree(compiled_folder, folder)
