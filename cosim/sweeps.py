@@ -16,8 +16,9 @@ How one run is executed (:func:`run_task`, on a worker):
 * the archive travels as bytes (scattered once to every worker), so workers
   need no shared file system and a rebuild during the sweep cannot mix in;
 * run i is offered first to the i-th of the workers' threads there when the
-  sweep starts, modulo their number (:func:`_round_robin`); an idle worker steals queued runs, so a
-  worker that joins later, or a faster one, still gets work;
+  sweep starts, modulo their number (:func:`_round_robin`); an idle worker
+  steals queued runs, so a worker that joins later, or a faster one, still
+  gets work;
 * the run happens in a child process forked from the worker for that run
   only, so the worker never loads an FMU: pythonfmu keeps every FMU it loaded
   alive for the life of a process (memory would grow with each run) and its

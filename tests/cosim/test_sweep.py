@@ -176,7 +176,8 @@ def test_runs_are_offered_to_the_workers_in_turn_loosely():
     placed = [weighted(i)["workers"][0] for i in range(8)]
     assert placed[:4] == ["tcp://a:1", "tcp://b:2", "tcp://b:2", "tcp://b:2"], \
         "the workers interleaved, each once per thread"
-    assert placed.count("tcp://b:2") == 3 * placed.count("tcp://a:1"), "runs in proportion to threads"
+    assert placed.count("tcp://b:2") == 3 * placed.count("tcp://a:1"), \
+        "runs in proportion to threads"
 
 
 def test_scheduler_and_two_worker_processes_equal_the_sequence(archive, in_sequence, tmp_path,
