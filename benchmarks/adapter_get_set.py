@@ -28,11 +28,11 @@ one):
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
 import sys
 import tempfile
 import time
-import os
-import subprocess
 from ctypes import CDLL, POINTER, c_double, c_int, c_size_t, c_uint, c_void_p
 from pathlib import Path
 
@@ -160,24 +160,19 @@ def _crossing(calls, repeat):
     c, f = fmu.component, fmu._functions
     vr, value = (c_uint * 1)(0), (c_double * 1)(1.0)
     pointer = POINTER(c_double)(value)
-    through = {
-        "get": _best(lambda: f["fmi2GetReal"](c, vr, 1, pointer), calls, repeat),
-        "set": _best(lambda: f["fmi2SetReal"](c, vr, 1, pointer), calls, repeat),
-        "doStep": _best(lambda: f["fmi2DoStep"](c, 0.0, 5e-4, 1), calls, repeat),
-    }
-    ctypes_only = {
-        "get": _best(lambda: no_op.get_or_set(c, vr, 1, pointer), calls, repeat),
-        "set": _best(lambda: no_op.get_or_set(c, vr, 1, pointer), calls, repeat),
-        "doStep": _best(lambda: no_op.do_step(c, 0.0, 5e-4, 1), calls, repeat),
-    }
     sys.path.insert(0, str(folder))
     idle = __import__("idle_slave").Idle(instance_name="idle", resources=None)
-    in_process = {
-        "get": _best(lambda: idle.get_real([0]), calls, repeat),
-        "set": _best(lambda: idle.set_real([0], [1.0]), calls, repeat),
-        "doStep": _best(lambda: idle.do_step(0.0, 5e-4), calls, repeat),
+    # per call: (through the binary, the no-op C function, the slave's method in process)
+    calls_by_name = {
+        "get": (lambda: f["fmi2GetReal"](c, vr, 1, pointer),
+                lambda: no_op.get_or_set(c, vr, 1, pointer), lambda: idle.get_real([0])),
+        "set": (lambda: f["fmi2SetReal"](c, vr, 1, pointer),
+                lambda: no_op.get_or_set(c, vr, 1, pointer), lambda: idle.set_real([0], [1.0])),
+        "doStep": (lambda: f["fmi2DoStep"](c, 0.0, 5e-4, 1),
+                   lambda: no_op.do_step(c, 0.0, 5e-4, 1), lambda: idle.do_step(0.0, 5e-4)),
     }
-    return {name: (through[name], ctypes_only[name], in_process[name]) for name in through}
+    return {name: tuple(_best(call, calls, repeat) for call in three)
+            for name, three in calls_by_name.items()}
 
 
 def main(argv=None) -> int:
