@@ -9,7 +9,7 @@ duration. Each figure is measured twice, in two fresh processes: with the
 interpreted kernels and with the kernels compiled by ``cosim build``'s compile
 step (a ``components`` copy with the compiled files beside it, as in an FMU):
 
-    python benchmarks/components_bench.py [ssp] [--duration 2] [--kernels both]
+    python benchmarks/components_bench.py [ssp] [--duration 4] [--kernels both]
 
 ``--save FILE`` also writes the loop's trajectory (``.npz``: time, plant state,
 drive efforts, voltages) so that two versions of the components can be compared
@@ -29,6 +29,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 
@@ -39,54 +40,78 @@ _COMPONENTS_PATH = "COMPONENTS_BENCH_PATH"
 if os.environ.get(_COMPONENTS_PATH):
     sys.path.insert(0, os.environ[_COMPONENTS_PATH])
 
-from cosim.rig.monolithic import _build, _sample, parameters_from_ssp  # noqa: E402
+from cosim.rig import monolithic  # noqa: E402
+from cosim.rig.monolithic import parameters_from_ssp  # noqa: E402
+
+#: The component methods whose calls are replayed and timed, per instance.
+MEASURED = {"gait": ("evaluate",), "hip_drive": ("step",), "thigh_drive": ("step",),
+            "plant": ("step", "outputs"), "sensors": ("sample",), "controller": ("sample",)}
 
 
-def record(parameters, duration, h=5e-4):
-    """Run the loop once; return the call streams and the trajectory."""
-    gait, hip, thigh, plant, pp, ctrl, clock = _build(parameters)
-    from components.plant import initial_state
-    n = int(round(duration / h))
-    x = initial_state(pp)
-    hip.reset(x[0], x[3])
-    thigh.reset(x[1], x[4])
-    fresh = copy.deepcopy((hip, thigh, ctrl))
-    out = plant.outputs(x)
-    ref = gait.evaluate(0.0)
-    held = _sample(ctrl, ref, hip.outputs(0.0, x[0], x[3]), thigh.outputs(0.0, x[1], x[4]),
-                   x, out.Fe)
-    u1, u2 = held.u1, held.u2
-    calls = {"gait": [], "hip": [], "thigh": [], "plant": [], "rpbc": []}
-    traj = np.empty((n + 1, 14))
-    traj[0] = (*x, 0.0, 0.0, u1, u2, ref.q1_ref, ref.q2_ref, ref.phase, out.Fe)
-    for k in range(n):
-        t_next = (k + 1) * h
-        calls["gait"].append(t_next)
-        ref = gait.evaluate(t_next)
-        calls["hip"].append((u1, x[0], x[3], h))
-        f1 = hip.step(u1, x[0], x[3], h).effort
-        calls["thigh"].append((u2, x[1], x[4], h))
-        tau2 = thigh.step(u2, x[1], x[4], h).effort
-        calls["plant"].append((x, (f1, tau2), h))
-        x = plant.step(x, (f1, tau2), h)
-        out = plant.outputs(x)
-        if clock.tick(h):
-            ho, to = hip.outputs(u1, x[0], x[3]), thigh.outputs(u2, x[1], x[4])
-            calls["rpbc"].append(((ref.q1_ref, ref.q2_ref), (ref.q1_ref_dot, ref.q2_ref_dot),
-                                  (ref.q1_ref_ddot, ref.q2_ref_ddot),
-                                  (ho.x_drive, to.x_drive, x[2]),
-                                  (ho.v_drive, to.v_drive, x[5]), out.Fe))
-            held = ctrl.sample(*calls["rpbc"][-1])
-            u1, u2 = held.u1, held.u2
-        traj[k + 1] = (*x, f1, tau2, u1, u2, ref.q1_ref, ref.q2_ref, ref.phase, out.Fe)
-    return (gait, fresh[0], fresh[1], plant, fresh[2]), calls, traj
+class _Logged:
+    """Stands in for a component: logs the calls of its measured methods (arguments and
+    result, in order) and keeps a copy of the component as it was before the first."""
+
+    def __init__(self, target, methods, log):
+        self._target, self._methods, self._log = target, methods, log
+        self.before = None
+
+    def __getattr__(self, name):
+        method = getattr(self._target, name)
+        if name not in self._methods:
+            return method
+        calls = self._log.setdefault(name, [])
+
+        def logged(*args):
+            if self.before is None:
+                self.before = copy.deepcopy(self._target)
+            result = method(*args)
+            calls.append((args, result))
+            return result
+        return logged
 
 
-def summary(traj, h=5e-4, after=2.0):
-    """Stride figures of a trajectory: a pointwise comparison is meaningless in this
-    loop (the backlash limit cycle amplifies round-off), its statistics are not."""
-    time_ = h * np.arange(len(traj))
-    phase, q3, fe = traj[:, 12], traj[:, 2], traj[:, 13]
+def record(parameters, duration):
+    """Run :func:`cosim.rig.monolithic.simulate_monolithic` once with every component
+    logged; return ``(components, calls, trajectory)``: per instance the component as
+    before its first measured call, its calls ``{method: [(args, result)]}``, and the
+    arrays :func:`summary` reads."""
+    build, logs, components = monolithic._build, {}, {}
+
+    def logged(name, component):
+        components[name] = _Logged(component, MEASURED[name], logs.setdefault(name, {}))
+        return components[name]
+
+    def logging_build(params):
+        gait, hip, thigh, plant, pp, ctrl, clock, (sensors, sensor_clock) = build(params)
+        return (logged("gait", gait), logged("hip_drive", hip), logged("thigh_drive", thigh),
+                logged("plant", plant), pp, logged("controller", ctrl), clock,
+                (logged("sensors", sensors), sensor_clock))
+
+    with mock.patch.object(monolithic, "_build", logging_build):
+        result = monolithic.simulate_monolithic(parameters, stop_time=duration)
+    steps = logs["plant"]["step"]
+    refs = [ref for _, ref in logs["gait"]["evaluate"]]
+    trajectory = {
+        "time": result.time,
+        "x": np.array([steps[0][0][0], *(x for _, x in steps)]),
+        "q1_ref": np.array([r.q1_ref for r in refs]),
+        "q2_ref": np.array([r.q2_ref for r in refs]),
+        "phase": np.array([r.phase for r in refs]),
+        "fe": result.fe,
+        "tau2": np.array([0.0, *(out.effort for _, out in logs["thigh_drive"]["step"])]),
+    }
+    return {name: c.before for name, c in components.items()}, logs, trajectory
+
+
+def summary(traj):
+    """Stride figures of a trajectory's second half (after the start ramp): a pointwise
+    comparison is meaningless in this loop (the backlash limit cycle amplifies
+    round-off), its statistics are not; the knee and force figures need a whole
+    stride (1.15 s) in that half, else they are NaN."""
+    time_, q = traj["time"], traj["x"]
+    after = time_[-1] / 2
+    phase, q3, fe = traj["phase"], q[:, 2], traj["fe"]
     cuts = np.flatnonzero(np.diff(phase) < -0.5) + 1
     ranges, peaks = [], []
     for a, b in zip(cuts[:-1], cuts[1:]):
@@ -94,50 +119,42 @@ def summary(traj, h=5e-4, after=2.0):
             ranges.append(np.ptp(q3[a:b]))
             peaks.append(fe[a:b].max())
     late = time_ >= after
-    return {"knee_range_deg": float(np.degrees(np.mean(ranges))),
-            "peak_fe_N": float(np.mean(peaks)),
-            "rms_q1_error_mm": float(1e3 * np.sqrt(np.mean((traj[late, 0] - traj[late, 10]) ** 2))),
-            "rms_q2_error_deg": float(np.degrees(np.sqrt(np.mean((traj[late, 1] - traj[late, 11]) ** 2)))),
-            "rms_tau2_Nm": float(np.sqrt(np.mean(traj[late, 7] ** 2))),
+
+    def rms(values):
+        return float(np.sqrt(np.mean(values[late] ** 2)))
+    return {"knee_range_deg": float(np.degrees(np.mean(ranges))) if ranges else math.nan,
+            "peak_fe_N": float(np.mean(peaks)) if peaks else math.nan,
+            "rms_q1_error_mm": 1e3 * rms(q[:, 0] - traj["q1_ref"]),
+            "rms_q2_error_deg": float(np.degrees(rms(q[:, 1] - traj["q2_ref"]))),
+            "rms_tau2_Nm": rms(traj["tau2"]),
             "strides": len(ranges)}
 
 
-def _time(fn, args, star=True):
+def _time(fn, args):
     """Mean CPU time per call, us (process time: less inflated by other processes' load)."""
     start = time.process_time()
-    if star:
-        for a in args:
-            fn(*a)
-    else:
-        for a in args:
-            fn(a)
+    for a in args:
+        fn(*a)
     return (time.process_time() - start) / len(args) * 1e6
 
 
-def replay(objects, calls, repeats=3):
-    """Best-of-``repeats`` mean cost per call, us, for each component."""
-    gait, hip, thigh, plant, ctrl = objects
+def replay(components, calls, repeats=3):
+    """Best-of-``repeats`` mean cost per call, us, of each measured method, each call
+    stream replayed alone on a copy of its component as it was before the stream."""
     costs = {}
     for _ in range(repeats):
-        h, t, c = copy.deepcopy((hip, thigh, ctrl))
-        c.reset()
-        figures = {
-            "gait.evaluate": _time(gait.evaluate, calls["gait"], star=False),
-            "hip_drive.step": _time(h.step, calls["hip"]),
-            "thigh_drive.step": _time(t.step, calls["thigh"]),
-            "plant.step": _time(plant.step, calls["plant"]),
-            "plant.outputs": _time(plant.outputs, [c[0] for c in calls["plant"]], star=False),
-            "controller.sample": _time(c.sample, calls["rpbc"]),
-        }
-        for name, value in figures.items():
-            costs[name] = min(costs.get(name, math.inf), value)
+        for name, methods in calls.items():
+            component = copy.deepcopy(components[name])
+            for method, stream in methods.items():
+                key = f"{name}.{method}"
+                cost = _time(getattr(component, method), [args for args, _ in stream])
+                costs[key] = min(costs.get(key, math.inf), cost)
     return costs
 
 
 def _measure(args) -> dict:
     """All figures of one process (whichever kernels its ``components`` loads)."""
     from components import kernel_loader
-    from cosim.rig.monolithic import simulate_monolithic
 
     parameters = parameters_from_ssp(args.ssp)
     for item in args.set:
@@ -148,12 +165,12 @@ def _measure(args) -> dict:
     objects, calls, traj = record(parameters, args.duration)
     loop = time.process_time() - start
     if args.save:
-        np.savez(args.save, traj=traj)
-    steps = len(calls["gait"])
+        np.savez(args.save, **traj)
+    steps = len(calls["plant"]["step"])
     mono = math.inf
     for _ in range(args.repeats):
         start = time.process_time()
-        simulate_monolithic(parameters, stop_time=args.duration)
+        monolithic.simulate_monolithic(parameters, stop_time=args.duration)
         mono = min(mono, time.process_time() - start)
     return {"kernels": kernel_loader.IDENTITY, "note": kernel_loader.NOTE,
             "recording_loop_us_per_step": loop / steps * 1e6,
@@ -194,7 +211,7 @@ def _child(args, kind: str, path: Path | None) -> dict:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("ssp", nargs="?", default=str(ROOT / "ssp" / "rpbc_backlash.ssp"))
-    parser.add_argument("--duration", type=float, default=2.0, help="simulated s (2)")
+    parser.add_argument("--duration", type=float, default=4.0, help="simulated s (4)")
     parser.add_argument("--repeats", type=int, default=3, help="replays, best taken (3)")
     parser.add_argument("--save", default=None, help="write the trajectory to this .npz")
     parser.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
@@ -218,7 +235,7 @@ def main(argv=None):
     rows = [(name, [r["per_call_us"][name] for r in results.values()])
             for name in next(iter(results.values()))["per_call_us"]]
     rows += [("no-FMI loop (monolithic)", [r["monolithic_us_per_step"] for r in results.values()]),
-             ("recording loop", [r["recording_loop_us_per_step"] for r in results.values()])]
+             ("the same with every call logged", [r["recording_loop_us_per_step"] for r in results.values()])]
     for name, values in rows:
         ratio = f"{values[0] / values[1]:13.1f}x" if len(values) == 2 else ""
         print(f"  {name:26s}" + "".join(f"{v:13.2f}" for v in values) + ratio)
