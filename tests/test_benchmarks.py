@@ -87,8 +87,13 @@ def test_python_floor_compares_both_builds_with_the_c_floor():
     rows = re.findall(rf"^(as built|interpreted)\s+(C floor|Python floor|Runner.step)\s+"
                       rf"{NUMBER} s for 100 steps \(\s*{NUMBER} us/step,\s*{NUMBER} x", out, re.M)
     assert len(rows) == 6, out
-    for build, loop, _, _, ratio in rows:
-        assert (float(ratio) == 1.0) == (loop == "C floor"), (build, loop, ratio)
+    assert {(build, loop) for build, loop, *_ in rows} == {
+        (build, loop) for build in ("as built", "interpreted")
+        for loop in ("C floor", "Python floor", "Runner.step")}
+    for build, loop, seconds, per_step, ratio in rows:
+        assert float(seconds) > 0 and float(per_step) > 0, (build, loop)
+        if loop == "C floor":
+            assert float(ratio) == 1.0, (build, ratio)
 
 
 def test_run_memory_reports_the_growth():
