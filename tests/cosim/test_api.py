@@ -9,6 +9,7 @@ import pytest
 
 import cosim
 import ssd_writer as w
+from cosim.errors import CosimWarning
 from cosim.plan import Column
 from cosim.results import CsvWriter, read_csv
 from test_master import _archive, _failer, _timing_system
@@ -131,8 +132,15 @@ def _types_system(tmp_path, fmus):
 
 def test_every_type_round_trips_through_the_csv(tmp_path, fmus):
     path = _types_system(tmp_path, fmus)
-    memory = cosim.simulate(path, record=["src.*"])
-    disk = cosim.simulate(path, record=["src.*"], output_dir=tmp_path / "out")
+    # the FMU's four inputs are left open on purpose: each run says so, per input
+    runs = []
+    for kw in ({}, {"output_dir": tmp_path / "out"}):
+        with pytest.warns(CosimWarning) as warned:
+            runs.append(cosim.simulate(path, record=["src.*"], **kw))
+        assert sorted(str(w_.message) for w_ in warned) == sorted(
+            f"input src.{n}_in is not connected; it keeps its start value {v}"
+            for n, v in (("r", "0.0"), ("i", "0"), ("b", "False"), ("s", "''")))
+    memory, disk = runs
     assert memory.success and disk.success
     expect = {"src.r_src": ("float64", [0.0, 1.0, 2.0, 3.0, 4.0]),
               "src.i_src": ("int64", [0, 1, 2, 3, 4]),

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import ssd_writer as w
-from cosim.errors import ExperimentError, SspError
+from cosim.errors import CosimWarning, ExperimentError, SspError
 from cosim import simulate
 from cosim.results import read_csv
 
@@ -155,7 +155,8 @@ def test_feedthrough_every_type(tmp_path, fmus):
     conns = [w.connection(f"src.{n}_src", f"ft.{n}_in") for n, _ in _TYPES]
     path = _archive(tmp_path, fmus, comps, conns, ("CosimTestTypes",),
                     start=0, stop=1.0, step=0.25)
-    r = _run(path, tmp_path, record=["src.*_src", "ft.*_out"])
+    with pytest.warns(CosimWarning, match=r"input src\.\w_in is not connected"):
+        r = _run(path, tmp_path, record=["src.*_src", "ft.*_out"])
     assert r.success, r.message
     for n, _ in _TYPES:
         assert list(r[f"ft.{n}_out"]) == list(r[f"src.{n}_src"])
