@@ -180,7 +180,8 @@ def test_parameters_inline_ssv_and_set(tmp_path, fmus):
     with pytest.warns(UserWarning, match="plant.u is not connected"):
         r = _run(path, tmp_path)
     assert r["plant.x"][0] == 3.0, ".ssv binding after inline wins"
-    r = _run(path, tmp_path, set={"plant.x0": "-1"})
+    with pytest.warns(CosimWarning, match="plant.u is not connected"):
+        r = _run(path, tmp_path, set={"plant.x0": "-1"})
     assert r["plant.x"][0] == -1.0
     assert r.summary["parameters"] == {"plant.x0": -1.0}
 
