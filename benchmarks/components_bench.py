@@ -1,9 +1,9 @@
 """Per-call cost of the components on the closed loop's own inputs, interpreted and compiled.
 
-Runs the RPBC topology of an archive (default ``ssp/rpbc_backlash.ssp``) for
-``--duration`` seconds from ``components`` alone, as ``cosim.rig.monolithic`` does,
-records the arguments of every component call, then replays each call stream
-alone and prints the mean cost per call in microseconds; then it times
+Runs ``cosim.rig.monolithic.simulate_monolithic`` (the RPBC topology of an
+archive, default ``ssp/rpbc_backlash.ssp``, from ``components`` alone) for
+``--duration`` seconds with every component call logged, then replays each
+call stream alone and prints the mean cost per call in microseconds; then it times
 ``cosim.rig.monolithic.simulate_monolithic`` (the no-FMI loop) over the same
 duration. Each figure is measured twice, in two fresh processes: with the
 interpreted kernels and with the kernels compiled by ``cosim build``'s compile
@@ -11,8 +11,8 @@ step (a ``components`` copy with the compiled files beside it, as in an FMU):
 
     python benchmarks/components_bench.py [ssp] [--duration 4] [--kernels both]
 
-``--save FILE`` also writes the loop's trajectory (``.npz``: time, plant state,
-drive efforts, voltages) so that two versions of the components can be compared
+``--save FILE`` also writes the loop's trajectory (``.npz``: time, plant state x,
+the references q1_ref, q2_ref and phase, fe, tau2) so that two versions of the components can be compared
 (with ``--kernels both``, ``FILE`` gets the suffix ``-interpreted`` / ``-compiled``).
 """
 
