@@ -230,15 +230,17 @@ def main(argv=None):
     steps = next(iter(results.values()))["steps"]
     print(f"{args.ssp}, {args.duration} s simulated ({steps} steps); CPU us per call, best of "
           f"{args.repeats}; kernels: " + ", ".join(r["kernels"] for r in results.values()))
-    print(f"  {'':26s}" + "".join(f"{kind:>13s}" for kind in kinds)
-          + ("      speed-up" if len(kinds) == 2 else ""))
     rows = [(name, [r["per_call_us"][name] for r in results.values()])
             for name in next(iter(results.values()))["per_call_us"]]
     rows += [("no-FMI loop (monolithic)", [r["monolithic_us_per_step"] for r in results.values()]),
-             ("the same with every call logged", [r["recording_loop_us_per_step"] for r in results.values()])]
+             ("the same with every call logged",
+              [r["recording_loop_us_per_step"] for r in results.values()])]
+    width = max(len(name) for name, _ in rows)
+    print(f"  {'':{width}s}" + "".join(f"{kind:>13s}" for kind in kinds)
+          + ("      speed-up" if len(kinds) == 2 else ""))
     for name, values in rows:
         ratio = f"{values[0] / values[1]:13.1f}x" if len(values) == 2 else ""
-        print(f"  {name:26s}" + "".join(f"{v:13.2f}" for v in values) + ratio)
+        print(f"  {name:{width}s}" + "".join(f"{v:13.2f}" for v in values) + ratio)
     for kind, r in results.items():
         print(f"  stride figures ({kind}): "
               + ", ".join(f"{k} {v:.4g}" for k, v in r["stride_figures"].items()))
