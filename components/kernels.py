@@ -221,7 +221,8 @@ def plant_accelerations(k: PlantK, q1: float, q2: float, q3: float, qd1: float,
     (m11, a, bm, th3, th4, th5, weight, g_a, g_b, l2, reach, l_cy, b_slide, b_thigh,
      f_slide, inv_v_slide, lever2, d_sq, d_2or, b_flex, b_ext, k_stop, c_stop,
      belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt,
-     _knee_30, _knee_31, _knee_32, _knee_33, radius, sin_heel, cos_heel, sin_toe, cos_toe) = k
+     inv_cushion, c_cushion, stance_rise, inv_stance_load, radius, sin_heel, cos_heel, sin_toe,
+     cos_toe) = k
     s2, c2 = math.sin(q2), math.cos(q2)
     sp, cp = math.sin(q2 + q3), math.cos(q2 + q3)
     s3, c3 = math.sin(q3), math.cos(q3)
@@ -370,7 +371,8 @@ def plant_outputs(k: PlantK, q1: float, q2: float, q3: float, qd1: float,
     (m11, a, bm, th3, th4, th5, weight, g_a, g_b, l2, reach, l_cy, b_slide, b_thigh,
      f_slide, inv_v_slide, lever2, d_sq, d_2or, b_flex, b_ext, k_stop, c_stop,
      belt_z, k_belt, c_belt, belt_speed, mu, inv_v_belt, v_belt,
-     _knee_30, _knee_31, _knee_32, _knee_33, radius, sin_heel, cos_heel, sin_toe, cos_toe) = k
+     inv_cushion, c_cushion, stance_rise, inv_stance_load, radius, sin_heel, cos_heel, sin_toe,
+     cos_toe) = k
     c2, s2 = math.cos(q2), math.sin(q2)
     sp, cp = math.sin(q2 + q3), math.cos(q2 + q3)
     knee_x, knee_z, shank_x, shank_z = contact_offsets(l2, reach, l_cy, radius, sin_heel,
