@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -77,8 +78,9 @@ def _python_side(vr, calls, repeat):
 
 
 def _stepping(fmu_path, md, name):
-    """An fmpy instance of the FMU at `fmu_path`, in step mode."""
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu_path),
+    """An fmpy instance of the FMU at `fmu_path`, in step mode, unpacked beside it."""
+    unzipped = extract(fmu_path, Path(fmu_path).parent / f"{name}-unzipped")
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipped,
                     modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
     fmu.instantiate(loggingOn=False)
     fmu.setupExperiment(startTime=0.0)
@@ -140,11 +142,12 @@ int do_step(void *c, double t, double h, int last) { return 0; }
 """
 
 
-def _crossing(calls, repeat):
-    """pythonfmu's own cost per call (us): through the binary, less Python, less ctypes."""
+def _crossing(folder, calls, repeat):
+    """pythonfmu's own cost per call (us): through the binary, less Python, less ctypes.
+
+    The idle slave, its FMU and the no-op C library are made in `folder`."""
     from pythonfmu.builder import FmuBuilder
 
-    folder = Path(tempfile.mkdtemp())
     (folder / "idle_slave.py").write_text(_IDLE_SLAVE)
     (folder / "no_op.c").write_text(_NO_OP_C)
     try:
@@ -175,29 +178,40 @@ def _crossing(calls, repeat):
             for name, three in calls_by_name.items()}
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--calls", type=int, default=20000, help="calls per round (default 20000)")
-    parser.add_argument("--repeat", type=int, default=5, help="rounds, the best is kept (default 5)")
-    args = parser.parse_args(argv)
-    fmu_path = build_fmu(ROOT / "fmus" / "prosthesis_rig_plant.py", tempfile.mkdtemp())
+def _measure(work: Path, calls: int, repeat: int) -> None:
+    """Print the three measurements, with every file made in `work`."""
+    (work / "plant").mkdir()
+    fmu_path = build_fmu(ROOT / "fmus" / "prosthesis_rig_plant.py", work / "plant")
     md = read_model_description(fmu_path)
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    for label, times in (("python", _python_side(vr, args.calls, args.repeat)),
-                         ("fmi", _fmi_side(fmu_path, md, vr, args.calls, args.repeat))):
+    for label, times in (("python", _python_side(vr, calls, repeat)),
+                         ("fmi", _fmi_side(fmu_path, md, vr, calls, repeat))):
         per_variable = (times["get all"] - times["get 1"]) / (len(OUTPUTS) - 1)
         fixed = times["get 1"] - per_variable
         print(f"{label:6s}: getReal 1 var {times['get 1']:.3f} us, {len(OUTPUTS)} vars "
               f"{times['get all']:.3f} us "
               f"(fixed {fixed:.3f} us + {per_variable:.3f} us per variable); "
               f"setReal 2 vars {times['set 2']:.3f} us")
-    crossing = _crossing(args.calls, args.repeat)
+    (work / "crossing").mkdir()
+    crossing = _crossing(work / "crossing", calls, repeat)
     if crossing is None:
         print("crossing: skipped (no C compiler to build the no-op C function)")
     for name, (through, ctypes_only, in_process) in (crossing or {}).items():
         print(f"crossing {name:6s}: {through:.3f} us through pythonfmu's binary = "
               f"{ctypes_only:.3f} ctypes + {in_process:.3f} Python + "
               f"{through - ctypes_only - in_process:.3f} pythonfmu")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--calls", type=int, default=20000, help="calls per round (default 20000)")
+    parser.add_argument("--repeat", type=int, default=5, help="rounds, the best is kept (default 5)")
+    args = parser.parse_args(argv)
+    work = Path(tempfile.mkdtemp(prefix="cosim-adapter-bench-"))
+    try:
+        _measure(work, args.calls, args.repeat)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
     sys.stdout.flush()
     os._exit(0)  # pythonfmu's native teardown can abort at interpreter exit
 

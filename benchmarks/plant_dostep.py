@@ -37,35 +37,36 @@ def main(argv=None) -> int:
     parser.add_argument("--substep", type=float, default=None,
                         help="the plant's internal step (default: the FMU's)")
     args = parser.parse_args(argv)
-    fmu_path = build_fmu(ROOT / "fmus" / "prosthesis_rig_plant.py", tempfile.mkdtemp())
-    md = read_model_description(fmu_path)
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu_path),
-                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plant")
-    fmu.instantiate()
-    fmu.setupExperiment(startTime=0.0)
-    if args.substep:
-        fmu.setReal([vr["substep"]], [args.substep])
-    fmu.setReal([vr["q1_start"]], [0.07])
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    inputs, outputs = [vr["F1"], vr["tau2"]], [vr[n] for n in
-                                               ("q1", "q2", "q3", "q1_dot", "q2_dot", "q3_dot",
-                                                "Fe", "Fx", "z_foot", "energy")]
-    contact = [vr["in_contact"]]
-    times, in_contact = [], 0
-    for k in range(args.steps):
-        t = k * H
-        # press the hip down (about 1000 N peaks) and swing the thigh at 0.87 Hz
-        fmu.setReal(inputs, [900.0 + 400.0 * math.sin(2 * math.pi * 0.87 * t),
-                             -25.0 * math.sin(2 * math.pi * 0.87 * t)])
-        start = time.perf_counter()
-        fmu.doStep(t, H)
-        times.append(time.perf_counter() - start)
-        fmu.getReal(outputs)
-        in_contact += fmu.getBoolean(contact)[0]
-    fmu.terminate()
-    fmu.freeInstance()
+    with tempfile.TemporaryDirectory(prefix="cosim-plant-dostep-") as work:
+        fmu_path = build_fmu(ROOT / "fmus" / "prosthesis_rig_plant.py", work)
+        md = read_model_description(fmu_path)
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu_path, Path(work) / "unzipped"),
+                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plant")
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        if args.substep:
+            fmu.setReal([vr["substep"]], [args.substep])
+        fmu.setReal([vr["q1_start"]], [0.07])
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        inputs, outputs = [vr["F1"], vr["tau2"]], [vr[n] for n in
+                                                   ("q1", "q2", "q3", "q1_dot", "q2_dot", "q3_dot",
+                                                    "Fe", "Fx", "z_foot", "energy")]
+        contact = [vr["in_contact"]]
+        times, in_contact = [], 0
+        for k in range(args.steps):
+            t = k * H
+            # press the hip down (about 1000 N peaks) and swing the thigh at 0.87 Hz
+            fmu.setReal(inputs, [900.0 + 400.0 * math.sin(2 * math.pi * 0.87 * t),
+                                 -25.0 * math.sin(2 * math.pi * 0.87 * t)])
+            start = time.perf_counter()
+            fmu.doStep(t, H)
+            times.append(time.perf_counter() - start)
+            fmu.getReal(outputs)
+            in_contact += fmu.getBoolean(contact)[0]
+        fmu.terminate()
+        fmu.freeInstance()
     us = np.array(times) * 1e6
     print(f"Plant doStep ({args.steps} steps of {H} s): median {np.median(us):.1f} us, "
           f"90th percentile {np.percentile(us, 90):.1f} us, in contact {in_contact / args.steps:.0%}")

@@ -117,10 +117,11 @@ def main(argv=None) -> int:
         _report(args.only, args.ssp, args.steps)
         return 0
     print(f"reference workload {machine_reference():.3f} s", flush=True)
-    interpreted = build_interpreted(args.ssp, tempfile.mkdtemp())
-    for kind, ssp in (("as built", args.ssp), ("interpreted", str(interpreted))):
-        subprocess.run([sys.executable, __file__, ssp, "--steps", str(args.steps),
-                        "--only", kind], check=True)
+    with tempfile.TemporaryDirectory(prefix="cosim-python-floor-") as work:
+        interpreted = build_interpreted(args.ssp, work)
+        for kind, ssp in (("as built", args.ssp), ("interpreted", str(interpreted))):
+            subprocess.run([sys.executable, __file__, ssp, "--steps", str(args.steps),
+                            "--only", kind], check=True)
     return 0
 
 
