@@ -41,6 +41,7 @@ if os.environ.get(_COMPONENTS_PATH):
     sys.path.insert(0, os.environ[_COMPONENTS_PATH])
 
 from cosim.rig import monolithic  # noqa: E402
+from cosim.rig.bench import stride_stats  # noqa: E402
 from cosim.rig.monolithic import parameters_from_ssp  # noqa: E402
 
 #: The component methods whose calls are replayed and timed, per instance.
@@ -111,23 +112,20 @@ def summary(traj):
     stride (1.15 s) in that half, else they are NaN."""
     time_, q = traj["time"], traj["x"]
     after = time_[-1] / 2
-    phase, q3, fe = traj["phase"], q[:, 2], traj["fe"]
-    cuts = np.flatnonzero(np.diff(phase) < -0.5) + 1
-    ranges, peaks = [], []
-    for a, b in zip(cuts[:-1], cuts[1:]):
-        if time_[a] >= after:
-            ranges.append(np.ptp(q3[a:b]))
-            peaks.append(fe[a:b].max())
+    strides = stride_stats(time_, traj["phase"], q[:, 2], traj["fe"], after=after)
     late = time_ >= after
 
     def rms(values):
         return float(np.sqrt(np.mean(values[late] ** 2)))
-    return {"knee_range_deg": float(np.degrees(np.mean(ranges))) if ranges else math.nan,
-            "peak_fe_N": float(np.mean(peaks)) if peaks else math.nan,
+
+    def mean(values):
+        return float(np.mean(values)) if len(values) else math.nan
+    return {"knee_range_deg": math.degrees(mean(strides["knee_range"])),
+            "peak_fe_N": mean(strides["peak_fe"]),
             "rms_q1_error_mm": 1e3 * rms(q[:, 0] - traj["q1_ref"]),
             "rms_q2_error_deg": float(np.degrees(rms(q[:, 1] - traj["q2_ref"]))),
             "rms_tau2_Nm": rms(traj["tau2"]),
-            "strides": len(ranges)}
+            "strides": len(strides["start"])}
 
 
 def _time(fn, args):
