@@ -516,6 +516,27 @@ def _tuple_getter(names: list[str]) -> Callable[[dict], tuple]:
     return getter if len(names) > 1 else (lambda values: (getter(values),))
 
 
+def _store_nothing(d: dict, values: Sequence) -> None:
+    return None
+
+
+def _dict_storer(names: Sequence[str]) -> Callable[[dict, Sequence], None]:
+    """A fast writer of several keys of a dict: ``store(d, values)`` does
+    ``d[names[i]] = values[i]`` for each ``i``, in order.
+
+    The writer is one unpacking statement generated for the names (string
+    constants in its code, so any name works): a third of the time of
+    ``d.update(zip(names, values))``, which pays for a zip and a pair per key.
+    Used on an instance's ``__dict__``, like :func:`_tuple_getter`.
+    """
+    if not names:
+        return _store_nothing
+    targets = ", ".join(f"d[{name!r}]" for name in names)
+    namespace: dict[str, Any] = {}
+    exec(f"def store(d, values):\n    {targets}, = values\n", namespace)  # noqa: S102
+    return namespace["store"]
+
+
 #: Module namespaces kept alive on purpose (see ``RigSlave.__init_subclass__``).
 _NAMESPACE_REFS: list[dict] = []
 
@@ -582,7 +603,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self._real_inputs = [v.name for v in table if v.causality == "input" and v.type == "Real"]
         self._read_real_inputs = _tuple_getter(self._real_inputs)
         self._read_real_io = _tuple_getter(self._real_inputs + self._real_outputs)
-        self._set_plans: dict[tuple, tuple[int, tuple[str, ...]]] = {}   # see _new_set_plan
+        self._set_plans: dict[tuple, tuple[int, Callable]] = {}   # see _new_set_plan
         self._ranged = [v for v in table if v.causality == "parameter"
                         and (v.min is not None or v.max is not None)]
         for var in table:
@@ -630,7 +651,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     # ``operator.itemgetter`` over the instance ``__dict__``, so a variable
     # costs a dict-key lookup and nothing is copied after the hooks run.
     # A set likewise looks up, per list of value references, its plan made once
-    # (the names, and what setting them implies: see _new_set_plan).
+    # (what setting them implies, and a writer of the names: see _new_set_plan).
     # pythonfmu passes each set_* the Python type of its FMI type, and hands a
     # Real to the host with PyFloat_AsDouble, so nothing is converted on the
     # way in or out of a Real.
@@ -700,25 +721,26 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     def get_string(self, vrs):
         return self._get_as(vrs, str)
 
-    def _new_set_plan(self, key: tuple) -> tuple[int, tuple[str, ...]]:
-        """What setting the value references `key` implies: (``_SETS_*`` flags, names)."""
+    def _new_set_plan(self, key: tuple) -> tuple[int, Callable[[dict, Sequence], None]]:
+        """What setting the value references `key` implies, and how: (``_SETS_*``
+        flags, a :func:`_dict_storer` of their names)."""
         flags = 0
         for vr in key:
             flags |= self._set_flags[vr]
-        plan = (flags, tuple(self._names[vr] for vr in key))
+        plan = (flags, _dict_storer([self._names[vr] for vr in key]))
         if len(self._set_plans) < _MAX_READERS:
             self._set_plans[key] = plan
         return plan
 
     def _set(self, vrs, values) -> None:
         try:
-            flags, names = self._set_plans[tuple(vrs)]
+            flags, store = self._set_plans[tuple(vrs)]
         except KeyError:
-            flags, names = self._new_set_plan(tuple(vrs))
+            flags, store = self._new_set_plan(tuple(vrs))
         if flags & _SETS_FIXED and self._mode not in _FIXED_SETTABLE:
             self._refuse_fixed(vrs)
             return
-        self.__dict__.update(zip(names, values))
+        store(self.__dict__, values)
         if self._mode != "stepping":
             self._dirty_init = True
         elif not flags:

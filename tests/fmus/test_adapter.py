@@ -122,6 +122,24 @@ def test_output_with_feedthrough_follows_input_without_a_step(gain_fmu):
         inst.close()
 
 
+def test_one_set_of_several_variables_stores_each_in_order(gain_fmu):
+    inst = Instance(gain_fmu)
+    u, k = inst.vr["u"], inst.vr["k"]
+    try:
+        inst.fmu.enterInitializationMode()
+        inst.fmu.exitInitializationMode()
+        inst.fmu.setReal([k, u], [4.0, 0.25])       # a tunable and an input in one call
+        assert inst.real("y") == 1.0
+        inst.fmu.setReal([u, k], [-2.0, 0.5])       # the same two in the other order
+        assert inst.real("y") == -1.0
+        inst.fmu.setReal([u, u], [3.0, 5.0])        # a name twice: the last value stays
+        assert inst.real("y") == 2.5
+        inst.fmu.setReal([], [])
+        assert inst.real("y") == 2.5 and inst.errors() == []
+    finally:
+        inst.close()
+
+
 def test_impossible_parameter_fails_initialization_naming_it(gain_fmu):
     inst = Instance(gain_fmu, k=-1.0)
     inst.fmu.enterInitializationMode()
