@@ -1,7 +1,8 @@
 """``cosim bench``: how fast is the master, and where does the time go.
 
 Every figure is the median of ``--repeats`` runs, each kind measured in its
-own fresh subprocess (``python -m cosim.rig.bench _worker KIND ...``), so a
+own fresh subprocess (``python -m cosim.rig.bench _worker KIND ...``; the
+master's and the floor's runs one per process, taking turns), so a
 failing FMU (pythonfmu reports Python exceptions as fmi2Fatal, after which a
 process may not instantiate FMUs again) cannot take the bench down and every
 memory figure starts from a clean interpreter.
@@ -329,10 +330,12 @@ def _worker_master(a):
 
 def _worker_floor(a):
     runs = [floor_run(a.ssp, a.duration, a.step) for _ in range(a.repeats)]
-    timed = floor_run(a.ssp, a.duration, a.step, timed=True)
-    return {"loop_s": [r["loop_s"] for r in runs], "loop_cpu_s": [r["loop_cpu_s"] for r in runs],
-            "final": runs[-1]["final"], "timed_loop_s": timed["loop_s"],
-            "calls_s": timed["calls_s"]}
+    out = {"loop_s": [r["loop_s"] for r in runs], "loop_cpu_s": [r["loop_cpu_s"] for r in runs],
+           "final": runs[-1]["final"]}
+    if a.timed:
+        timed = floor_run(a.ssp, a.duration, a.step, timed=True)
+        out |= {"timed_loop_s": timed["loop_s"], "calls_s": timed["calls_s"]}
+    return out
 
 
 def _worker_interpreted(a):
@@ -414,6 +417,7 @@ def _worker_main(argv):
     p.add_argument("--step", type=float, required=True)
     p.add_argument("--repeats", type=int, default=1)
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--timed", action="store_true", help="floor: also time each FMI call")
     a = p.parse_args(argv)
     import warnings
     warnings.simplefilter("ignore")
@@ -494,8 +498,7 @@ def run_bench(ssp=DEFAULT_SSP, *, duration=10.0, step=SAMPLE_PERIOD, repeats=3, 
             say(f"{name}: {archive['error']}")
             continue
         path = archive["ssp"]
-        m = _spawn("master", path, duration, step, repeats, out / name, env=env)
-        f = _spawn("floor", path, duration, step, repeats, out / name, env=env)
+        m, f = _master_and_floor(path, duration, step, repeats, out / name, env)
         fp = _spawn("fmpy", path, duration, step, repeats, out / name, env=env) if fmpy else {}
         bench[name] = dict(_figures(m, f, mono, fp, duration), ssp=path)
         say(f"{name}: master wall {_shown(bench[name]['master_wall_s'], '.3f')} s, "
@@ -519,6 +522,40 @@ def run_bench(ssp=DEFAULT_SSP, *, duration=10.0, step=SAMPLE_PERIOD, repeats=3, 
 
 def _diff(a, b):
     return None if a is None or b is None else a - b
+
+
+def _master_and_floor(ssp, duration, step, repeats, out, env):
+    """The master's and the floor's runs, one per fresh process, in turns.
+
+    Taking turns (master, floor, master, floor, ...) lets a change of the
+    machine's speed during the bench (a neighbour on the other core) weigh on
+    both alike, so that their ratio ``vs_floor`` holds still.  The last floor
+    process also times each FMI call (``calls_s``).  Returns the two workers'
+    outputs merged: lists of every run's figures, the last run's final values.
+    """
+    masters, floors = [], []
+    for i in range(repeats):
+        masters.append(_spawn("master", ssp, duration, step, 1, out / f"run{i}", env=env))
+        extra = ("--timed",) if i == repeats - 1 else ()
+        floors.append(_spawn("floor", ssp, duration, step, 1, out, *extra, env=env))
+    return _merged(masters), _merged(floors)
+
+
+def _merged(outputs):
+    """One worker output from several: list figures joined, the rest from the last
+    run (``peak_rss_mb``: the largest), the first error if any."""
+    merged = {}
+    for output in outputs:
+        if output.get("error"):
+            return {"error": output["error"]}
+        for key, value in output.items():
+            if isinstance(value, list):
+                merged.setdefault(key, []).extend(value)
+            elif key == "peak_rss_mb":
+                merged[key] = max(value, merged.get(key, value))
+            else:
+                merged[key] = value
+    return merged
 
 
 def _figures(m, f, mono, fp, duration):

@@ -67,3 +67,30 @@ def test_bench_smoke(tmp_path):
             "the timed calls make most of the timed loop"
         assert 0 < split["do_step_total"] < calls
         assert split["setup_and_teardown"] > 0
+
+
+def test_master_and_floor_take_turns_and_merge(monkeypatch, tmp_path):
+    from cosim.rig import bench
+
+    spawned = []
+
+    def fake_spawn(kind, ssp, duration, step, repeats, out, *extra, env=None):
+        spawned.append((kind, repeats, extra))
+        k = len(spawned)
+        figures = {"loop_s": [float(k)], "final": {"x": k}}
+        if kind == "master":
+            figures["peak_rss_mb"] = 100.0 - k
+        if extra:
+            figures["calls_s"] = {"plant": {"do_step": 0.1}}
+        return figures
+
+    monkeypatch.setattr(bench, "_spawn", fake_spawn)
+    m, f = bench._master_and_floor("a.ssp", 1.0, 5e-4, 3, tmp_path, None)
+    assert [kind for kind, _, _ in spawned] == ["master", "floor"] * 3
+    assert all(repeats == 1 for _, repeats, _ in spawned)
+    assert [extra for kind, _, extra in spawned if kind == "floor"] == [(), (), ("--timed",)]
+    assert m["loop_s"] == [1.0, 3.0, 5.0] and f["loop_s"] == [2.0, 4.0, 6.0]
+    assert m["final"] == {"x": 5} and m["peak_rss_mb"] == 99.0
+    assert f["calls_s"] == {"plant": {"do_step": 0.1}}
+    assert bench._merged([{"loop_s": [1.0]}, {"error": "worker floor exited with 1: boom"}]) == {
+        "error": "worker floor exited with 1: boom"}
