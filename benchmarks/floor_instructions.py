@@ -46,8 +46,10 @@ LINE = re.compile(r"^\s*([\d,]+) \(\s*[\d.]+%\)\s+(.*?)(?: \[[^\]]*\])?$")
 def inclusive_costs(annotated: str) -> dict[tuple[str, str], int]:
     """``(file name, function) -> inclusive instructions`` from ``callgrind_annotate``'s text.
 
-    The file is its last path component (``???`` where unknown); a recursion
-    level's mark (``'2``) is dropped and its cost added to the function's.
+    The file is its last path component (``???`` where unknown). The inner
+    levels of a recursion (``function'2``) are left out: the outer level's
+    inclusive cost holds them already. Functions of the same name in files of
+    the same name (the FMUs' identical binaries) are summed.
     """
     costs: dict[tuple[str, str], int] = {}
     for line in annotated.splitlines():
@@ -55,9 +57,9 @@ def inclusive_costs(annotated: str) -> dict[tuple[str, str], int]:
         if not match or ":" not in match.group(2):
             continue
         where, function = match.group(2).split(":", 1)
-        key = (Path(where).name, re.sub(r"'\d+$", "", function))
-        if key[1] != function.strip():   # a recursion level: counted once, at its outer level
+        if re.search(r"'\d+$", function):
             continue
+        key = (Path(where).name, function)
         costs[key] = costs.get(key, 0) + int(match.group(1).replace(",", ""))
     return costs
 
@@ -67,10 +69,6 @@ def _total(annotated: str) -> int:
     if match is None:
         raise RuntimeError("callgrind_annotate printed no program total")
     return int(match.group(1).replace(",", ""))
-
-
-def _function(costs: dict, file_name: str, function: str) -> int:
-    return costs.get((file_name, function), 0)
 
 
 def split(annotated: str, steps: int) -> dict[str, float]:
@@ -84,7 +82,7 @@ def split(annotated: str, steps: int) -> dict[str, float]:
     fmi = sum(c for (_, f), c in costs.items() if FMI_FUNCTIONS.match(f))
     # pythonfmu calls every FMU method through PyObject_CallMethod, which calls
     # the bound method it looked up: that call is where the FMU's Python begins
-    methods = _function(costs, "classobject.c", "method_vectorcall")
+    methods = costs.get(("classobject.c", "method_vectorcall"), 0)
     kernels = sum(c for (_, f), c in costs.items() if f.startswith("CPyPy_"))
     parts = {
         "total": total,
@@ -92,7 +90,7 @@ def split(annotated: str, steps: int) -> dict[str, float]:
         "crossing": fmi - methods,
         "log_queue": sum(c for (_, f), c in costs.items()
                          if f.startswith("PySlaveInstance::clearLogBuffer")),
-        "method_lookup": _function(costs, "object.c", "PyObject_GetAttrString"),
+        "method_lookup": costs.get(("object.c", "PyObject_GetAttrString"), 0),
         "python": methods - kernels,
         "kernels": kernels,
     }

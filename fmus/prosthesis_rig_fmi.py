@@ -525,8 +525,8 @@ def _dict_storer(names: Sequence[str]) -> Callable[[dict, Sequence], None]:
     ``d[names[i]] = values[i]`` for each ``i``, in order.
 
     The writer is one unpacking statement generated for the names (string
-    constants in its code, so any name works): a third of the time of
-    ``d.update(zip(names, values))``, which pays for a zip and a pair per key.
+    constants in its code, so any name works): about a quarter of the time
+    of ``d.update(zip(names, values))``, which pays for a zip and a pair per key.
     Used on an instance's ``__dict__``, like :func:`_tuple_getter`.
     """
     if not names:

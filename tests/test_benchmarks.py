@@ -90,7 +90,7 @@ def test_floor_instructions_split_adds_up():
              + count["of which the method looked up by name"])
     assert 0 < parts < crossing, out
     # pythonfmu's four strings and its list per call, whatever the build: thousands per step
-    assert count[main[1]] > 10_000 and count[main[2]] > 10_000, out
+    assert crossing > 10_000 and count[main[2]] > 10_000, out
 
 
 def test_floor_instructions_parses_callgrind_annotate():
