@@ -12,7 +12,7 @@ from pathlib import Path
 
 from . import systems
 from .commands import HelpFormatter, interruptible
-from .build import build_all
+from .build import build_all, compile_bytecode
 from .crosscheck import write_cross_check
 from .locations import CACHE_NAME, locations
 
@@ -47,7 +47,8 @@ def register(subparsers) -> None:
         "build", help="build the FMUs (and the SSP archives) from the sources",
         description="Build every FMU script of fmus/ into an FMU and package the scenarios\n"
                     "of ssp/scenarios.json into <scenario>.ssp archives. Only missing or\n"
-                    "stale artefacts are rebuilt unless --force is given.\n\n"
+                    "stale artefacts are rebuilt unless --force is given. The Python\n"
+                    "bytecode caches of the master and the components are written too.\n\n"
                     "Where the artefacts go (never into site-packages):\n"
                     "  running from a checkout: <checkout>/build/fmus and <checkout>/ssp;\n"
                     "  installed (pip install .): the sources are the package's data and the\n"
@@ -71,6 +72,7 @@ def register(subparsers) -> None:
 @interruptible("artefacts built so far are kept")
 def _run_build(args) -> int:
     fmus = build_all(args.fmu_dir, force=args.force)
+    compile_bytecode()
     if args.cross_check is not None:
         for folder in write_cross_check(args.cross_check, fmus):
             print(f"cross-check {folder}")

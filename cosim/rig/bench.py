@@ -62,6 +62,11 @@ what it means, the measured value and ``met`` (true, false, or null when not
 measured).  Figures are wall-clock times: on a shared machine they depend on
 its load, which ``load_average`` records (``os.getloadavg`` before and after).
 
+Each run is the first of a fresh process, as ``cosim run`` is; the bench
+first writes the bytecode caches of the master and the components
+(``bytecode_cached``: whether it could), as any run after the first has them,
+also where ``PYTHONDONTWRITEBYTECODE`` keeps Python from writing them.
+
 ``machine`` records what the figures were measured on: the processor's
 name, the cores, the Python, and ``reference_s``, the median time of a fixed
 pure-Python workload (:func:`machine_reference`) that involves none of the
@@ -489,11 +494,14 @@ def run_bench(ssp=DEFAULT_SSP, *, duration=10.0, step=SAMPLE_PERIOD, repeats=3, 
     report : callable or None
         Called with one line per finished measurement.
     """
+    from prosthesis_rig_cosim.rig.build import compile_bytecode   # not in the workers' imports
+
     out = Path(output_dir or DEFAULT_OUTPUT_DIR)
     out.mkdir(parents=True, exist_ok=True)
     say = report or (lambda s: None)
     bench = {"ssp": str(ssp), "duration_s": duration, "step_size_s": step,
              "repeats": repeats, "steps": int(round(duration / step)),
+             "bytecode_cached": compile_bytecode(),
              "load_average": {"before": list(os.getloadavg())},
              "machine": machine_record()}
     say(f"machine: {bench['machine']['processor']}, reference workload "

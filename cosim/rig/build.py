@@ -65,6 +65,7 @@ __all__ = [
     "find_fmu_sources",
     "build_fmu",
     "build_all",
+    "compile_bytecode",
     "is_stale",
     "CompiledKernels",
     "compile_kernels",
@@ -97,6 +98,20 @@ def default_fmu_dir() -> Path:
 
 def _fmus_dir() -> Path:
     return locations().fmu_scripts
+
+
+def compile_bytecode() -> bool:
+    """Write the bytecode caches of the master and the components where missing or stale.
+
+    Python reads a module's ``.pyc`` even where ``PYTHONDONTWRITEBYTECODE`` stops
+    it from writing one; without them every process compiles the ~40 modules a
+    run imports again (about 35 ms a run on the development machine,
+    docs/speed.md).  False where a folder is not writable (nothing else changes).
+    """
+    import compileall
+
+    folders = (Path(__file__).resolve().parents[1], _components_dir())
+    return all([compileall.compile_dir(str(folder), quiet=2) for folder in folders])
 
 
 def _components_dir() -> Path:

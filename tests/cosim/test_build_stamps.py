@@ -177,3 +177,23 @@ print(json.dumps([r.success, [p for p in compiled if "/resources/" in p]]))
     run = subprocess.run([sys.executable, "-c", code, str(archive), str(tmp_path)],
                          capture_output=True, text=True, check=True)
     assert json.loads(run.stdout.splitlines()[-1]) == [True, []]
+
+
+def test_bytecode_caches_are_written_and_leave_the_stamp_alone(tree, monkeypatch):
+    """``cosim build`` writes the components' ``.pyc`` files (also where
+    PYTHONDONTWRITEBYTECODE is set), each valid for its source, and that is no
+    change of the build's inputs."""
+    import importlib.util
+
+    _, components, dest = tree
+    (fmu,), _ = _build(dest)
+    assert build.compile_bytecode()
+    sources = sorted(components.rglob("*.py"))
+    assert sources
+    for source in sources:
+        cached = Path(importlib.util.cache_from_source(str(source)))
+        header = cached.read_bytes()[:16]
+        assert header[:4] == importlib.util.MAGIC_NUMBER, source
+        assert int.from_bytes(header[12:16], "little") == source.stat().st_size, source
+    _forbid_full_check(monkeypatch)
+    assert _build(dest) == ([fmu], [])
