@@ -414,10 +414,35 @@ def check_binary(name, unzip_dir, model_description):
         _check_pythonfmu_resources(where, Path(unzip_dir) / "resources")
 
 
+class FMU2PrototypedSlave(FMU2Slave):
+    """fmpy's ``FMU2Slave``, its C prototypes worked out once per process.
+
+    fmpy derives each FMI function's argument and result types from the
+    signature of its Python method, for every FMU it loads (2 ms each); the
+    types are the same for every FMU, so the first load's are kept and only the
+    library's symbols are looked up for the next.  (fmpy picks the FMI version
+    by the class's name: it starts with ``FMU2``.)
+    """
+
+    _prototypes: dict | None = None   # function name -> (argnames, argtypes, restype)
+
+    def _loadFunctions(self):
+        known = FMU2PrototypedSlave._prototypes
+        if known is None:
+            super()._loadFunctions()
+            FMU2PrototypedSlave._prototypes = {name: (f.argnames, f.argtypes, f.restype)
+                                  for name, f in self._functions.items()}
+            return
+        for name, (argnames, argtypes, restype) in known.items():
+            function = getattr(self.dll, name)
+            function.argnames, function.argtypes, function.restype = argnames, argtypes, restype
+            self._functions[name] = function
+
+
 def _load_library(name, unzip_dir, model_description):
     """fmpy's ``FMU2Slave`` (it loads the library); SspError naming the member if that fails."""
     try:
-        return FMU2Slave(
+        return FMU2PrototypedSlave(
             guid=model_description.guid, unzipDirectory=str(unzip_dir),
             modelIdentifier=model_description.coSimulation.modelIdentifier,
             instanceName=name)

@@ -288,3 +288,37 @@ def test_discard_beyond_max_halvings_stops_cleanly(tmp_path, fmus):
     assert r.message.startswith("d: fmi2DoStep failed with status 2")
     assert "at t = 0.0 s" in r.message
     assert r.csv_path.read_text().splitlines()[1:] == ["0.0,0.0,0,0"]
+
+
+def test_fmi_prototypes_kept_from_the_first_fmu_are_fmpys_own(tmp_path, fmus):
+    """The instances reuse the C prototypes worked out for the first FMU; every later
+    FMU's functions get the types fmpy itself gives them, bound to its own library."""
+    import zipfile
+
+    from fmpy.fmi2 import FMU2Slave
+
+    from prosthesis_rig_cosim import instances
+
+    names = sorted(fmus)[:2]
+    loaded = []
+    for name in names:
+        folder = tmp_path / name
+        zipfile.ZipFile(fmus[name]).extractall(folder)
+        md = instances.load_model_description(fmus[name], unzip_dir=folder)
+        ours = instances._load_library(name, folder, md)
+        theirs = FMU2Slave(guid=md.guid, unzipDirectory=str(folder),
+                           modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        loaded.append((ours, theirs))
+    assert instances.FMU2PrototypedSlave._prototypes is not None
+    for ours, theirs in loaded:
+        assert set(ours._functions) == set(theirs._functions) and len(ours._functions) > 30
+        for fname, mine in ours._functions.items():
+            fmpys = theirs._functions[fname]
+            assert (mine.argnames, mine.argtypes, mine.restype) == (
+                fmpys.argnames, fmpys.argtypes, fmpys.restype), fname
+            assert mine.__name__ == fname
+    (first, _), (second, _) = loaded
+    assert first._functions["fmi2DoStep"] is not second._functions["fmi2DoStep"]
+    for ours, theirs in loaded:
+        ours.freeLibrary()
+        theirs.freeLibrary()
