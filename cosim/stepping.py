@@ -92,8 +92,10 @@ __all__ = ["Runner", "MAX_HALVINGS", "CHUNK_ROWS", "FEED_ROWS", "COMPILED_LOOP",
 
 #: Retries of a discarded step by halving (2**MAX_HALVINGS sub-steps at most).
 MAX_HALVINGS = 4
-#: Rows of the recording block handed to the writer at once.
-CHUNK_ROWS = 1024
+#: Rows of the recording block handed to the writer at once.  The writer formats
+#: a block while the loop fills the next, so a run ends by waiting for about one
+#: block's text (~4 ms at 256 rows of the rig, ~17 ms at 1024, docs/speed.md).
+CHUNK_ROWS = 256
 #: Rows of an analyser's block (:meth:`prosthesis_rig_cosim.analysers.Analyser.update_block`).
 FEED_ROWS = 1024
 #: True when the compiled inner loop (``prosthesis_rig_cosim._loop``, built by setup.py) loaded.
