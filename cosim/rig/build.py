@@ -209,9 +209,38 @@ def _resource_members(script: Path, helpers: list[Path], components_dir: Path) -
         rel = path.relative_to(components_dir).as_posix()
         members[f"resources/{BUNDLED_COMPONENTS}/{rel}"] = path.read_bytes()
     for path in sorted(_pythonfmu_dir().glob("*.py")):
-        members[f"resources/pythonfmu/{path.name}"] = path.read_bytes()
+        data = path.read_bytes()
+        members[f"resources/pythonfmu/{path.name}"] = (
+            bundled_pythonfmu_init(data) if path.name == "__init__.py" else data)
     members["resources/slavemodule.txt"] = script.stem.encode()
     return members
+
+
+#: The line of pythonfmu's ``__init__.py`` that imports its FMU builder.
+_BUILDER_IMPORT = b"from .builder import FmuBuilder\n"
+#: What replaces it in an FMU's copy: the same name, imported on first use.
+_LAZY_BUILDER = b'''
+
+def __getattr__(name):
+    """``FmuBuilder`` on first use: an FMU runs its slave and never builds one."""
+    if name == "FmuBuilder":
+        from .builder import FmuBuilder
+        return FmuBuilder
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+'''
+
+
+def bundled_pythonfmu_init(original: bytes) -> bytes:
+    """pythonfmu's ``__init__.py`` as an FMU carries it: the builder imported lazily.
+
+    An FMU needs pythonfmu's slave side only; the builder pulls in argparse,
+    xml.dom.minidom and the packaging code (5 ms at every process's first FMU).
+    ``pythonfmu.FmuBuilder`` still works.  A version of pythonfmu whose
+    ``__init__.py`` lacks the line is bundled unchanged.
+    """
+    if original.count(_BUILDER_IMPORT) != 1:
+        return original
+    return original.replace(_BUILDER_IMPORT, b"") + _LAZY_BUILDER
 
 
 @dataclass(frozen=True)

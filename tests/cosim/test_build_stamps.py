@@ -197,3 +197,21 @@ def test_bytecode_caches_are_written_and_leave_the_stamp_alone(tree, monkeypatch
         assert int.from_bytes(header[12:16], "little") == source.stat().st_size, source
     _forbid_full_check(monkeypatch)
     assert _build(dest) == ([fmu], [])
+
+
+def test_an_fmu_imports_pythonfmu_without_its_builder(tmp_path, fmus):
+    """The FMU's copy of pythonfmu loads the slave side only; ``FmuBuilder`` is
+    still there, imported when asked for."""
+    import subprocess
+    import sys
+
+    folder = tmp_path / "fmu"
+    zipfile.ZipFile(next(iter(fmus.values()))).extractall(folder)
+    probe = ("import sys; sys.path.insert(0, sys.argv[1]); import pythonfmu; "
+             "print(pythonfmu.__file__.startswith(sys.argv[1]), 'pythonfmu.builder' in sys.modules, "
+             "pythonfmu.Fmi2Slave.__name__); print(pythonfmu.FmuBuilder.__name__, "
+             "'pythonfmu.builder' in sys.modules)")
+    run = subprocess.run([sys.executable, "-I", "-c", probe, str(folder / "resources")],
+                         capture_output=True, text=True, check=True)
+    assert run.stdout.split() == ["True", "False", "Fmi2Slave", "FmuBuilder", "True"]
+    assert build.bundled_pythonfmu_init(b"x = 1\n") == b"x = 1\n"
