@@ -24,6 +24,16 @@ Correctness:
   ``prosthesis_rig_cosim.master.make_workdir``); otherwise, or when it cannot be created, the
   FMU is extracted into the run's folder as before.
 
+Hashing the FMUs of an SSP archive is most of what remains (an archive of 12 MB
+takes about 10 ms), so the digest of an FMU extracted from an archive is
+remembered in ``digests.json`` under the archive's identity: its device,
+inode, size, modification and change times (``os.stat``, nanoseconds) and the
+member's name.  Any change of the archive changes its change time, which no
+program can set back, and a digest is remembered only of an archive that was
+last changed more than :data:`SETTLED_SECONDS` before and is unchanged after
+the hashing, so an archive rewritten within one tick of the clock is hashed
+again.
+
 Where: ``COSIM_FMU_CACHE`` names the folder (``off`` extracts every run, as
 without a cache), else ``$XDG_CACHE_HOME/cosim/fmus``, else
 ``~/.cache/cosim/fmus``.  Entries unused for :data:`MAX_IDLE_SECONDS` are
@@ -66,6 +76,12 @@ STALE_PRIVATE_SECONDS = 3600.0
 _LAYOUT = b"cosim fmu cache 1\n"
 _MANIFEST = "manifest.json"
 _CONTENT = "fmu"
+#: The remembered digests of FMUs in archives (a file of the cache folder, not an entry).
+_MEMO = "digests.json"
+#: Digests remembered at most (the oldest go first).
+MAX_MEMO = 256
+#: An archive changed less than this long ago is hashed, not remembered, s.
+SETTLED_SECONDS = 2.0
 
 
 def cache_root() -> Path | None:
@@ -98,6 +114,57 @@ def _digest(fmu: Path) -> str:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def _identity(archive: Path) -> str | None:
+    """The archive's device, inode, size, modification and change time; None if unreadable."""
+    try:
+        info = os.stat(archive)
+    except OSError:
+        return None
+    return f"{info.st_dev}:{info.st_ino}:{info.st_size}:{info.st_mtime_ns}:{info.st_ctime_ns}"
+
+
+def _read_memo(root: Path) -> dict:
+    try:
+        memo = json.loads((root / _MEMO).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return memo if isinstance(memo, dict) else {}
+
+
+def _remember(root: Path, key: str, digest: str) -> None:
+    """Add ``key -> digest`` to the memo (written whole, renamed into place)."""
+    memo = _read_memo(root)
+    memo.pop(key, None)
+    memo[key] = digest
+    kept = dict(list(memo.items())[-MAX_MEMO:])
+    try:
+        handle, tmp = tempfile.mkstemp(prefix=".memo-", dir=root)
+        with os.fdopen(handle, "w", encoding="utf-8") as out:
+            json.dump(kept, out)
+        os.replace(tmp, root / _MEMO)
+    except OSError:
+        pass
+
+
+def _member_digest(fmu: Path, root: Path, origin: tuple) -> str:
+    """The digest of `fmu`, extracted from the member ``origin = (archive, name)``:
+    remembered for the archive as it is, else computed (and remembered once the
+    archive has settled)."""
+    archive, member = origin
+    before = _identity(archive)
+    key = None if before is None else f"{before}:{member}"
+    if key is not None:
+        known = _read_memo(root).get(key)
+        if isinstance(known, str):
+            return known
+    digest = _digest(fmu)
+    settled = before is not None and time.time_ns() - int(before.rsplit(":", 1)[1]) > \
+        SETTLED_SECONDS * 1e9
+    if settled and _identity(archive) == before:
+        _remember(root, key, digest)
+    return digest
 
 
 def _file_list(content: Path) -> list:
@@ -151,6 +218,8 @@ def _prune(root: Path, keep: Path) -> None:
     except OSError:
         return
     for name in names:
+        if name == _MEMO:
+            continue
         path = root / name
         try:
             idle = now - os.lstat(path).st_mtime
@@ -189,19 +258,21 @@ def _extract_entry(fmu: Path, root: Path, entry: Path, budget) -> bool:
     return _intact(entry) is not None
 
 
-def place_fmu(fmu, dest, *, budget=None) -> None:
+def place_fmu(fmu, dest, *, budget=None, origin=None) -> None:
     """Make the folder `dest` (not existing yet) hold the FMU archive `fmu` extracted.
 
     From the cache when there is one (`dest` becomes a symbolic link to the
     entry), else by extracting into `dest`.  Extraction errors are those of
     :func:`prosthesis_rig_cosim.ssp.extract_ssp`; `budget` is charged with the extracted
-    size in both cases.
+    size in both cases.  `origin`, ``(archive, member name)``, says that `fmu`
+    was just extracted from that SSP archive: its digest is then remembered
+    for the archive (see the module docstring).
     """
     fmu, dest = Path(fmu), Path(dest)
     root = cache_root()
     if root is not None:
         try:
-            entry = root / _digest(fmu)
+            entry = root / (_member_digest(fmu, root, origin) if origin else _digest(fmu))
         except OSError:
             entry = None
         if entry is not None:

@@ -336,7 +336,7 @@ def _load_system(path, workdir, root):
                                    else " not found")])
             if fmu not in seen:
                 d = Path(workdir) / f"fmu{i}"
-                place_fmu(fmu, d, budget=budget)
+                place_fmu(fmu, d, budget=budget, origin=_member_of(path, root, fmu, contained))
                 md = load_model_description(fmu, f"component {comp.name!r}: ", unzip_dir=d)
                 check_binary(comp.name, d, md)
                 seen[fmu] = (d, md, _interface(comp.name, fmu, md))
@@ -346,6 +346,16 @@ def _load_system(path, workdir, root):
     if problems:
         raise SspError(problems)
     return _System(ssd, interfaces, dirs, models)
+
+
+def _member_of(archive, root, fmu, contained):
+    """``(archive, member name)`` of an FMU extracted from the archive into `root`; else None."""
+    if not contained:
+        return None
+    try:
+        return archive, fmu.relative_to(Path(root).resolve()).as_posix()
+    except ValueError:
+        return None
 
 
 def _interface(name, fmu, md):

@@ -39,7 +39,8 @@ def cache(tmp_path, monkeypatch):
 
 
 def _entries(root):
-    return sorted(p.name for p in root.iterdir() if not p.name.startswith("."))
+    return sorted(p.name for p in root.iterdir()
+                  if not p.name.startswith(".") and p.name != fmucache._MEMO)
 
 
 def test_second_run_links_to_the_first_extraction_and_charges_the_same_budget(tmp_path, cache):
@@ -165,3 +166,56 @@ def test_a_killed_extraction_is_cleared_only_once_stale(tmp_path, cache, monkeyp
     os.utime(stale, (old, old))
     place_fmu(_archive(tmp_path / "m1.fmu", dict(FILES, k=b"1")), tmp_path / "run1")
     assert fresh.exists() and not stale.exists()
+
+
+def _settled(path, seconds=10.0):
+    """`path` as if last written `seconds` ago (its change time stays now: not settled)."""
+    past = time.time() - seconds
+    os.utime(path, (past, past))
+
+
+def _ssp_with(tmp_path, name, fmu_files):
+    """An SSP archive holding one FMU, and that FMU as a run extracts it."""
+    inner = _archive(tmp_path / "inner.fmu", fmu_files)
+    ssp = _archive(tmp_path / name, {"resources/m.fmu": inner.read_bytes()})
+    extracted = tmp_path / f"{name}-resources" / "m.fmu"
+    extracted.parent.mkdir(exist_ok=True)
+    extracted.write_bytes(inner.read_bytes())
+    return ssp, extracted
+
+
+def test_the_digest_of_an_fmu_in_a_settled_archive_is_remembered(tmp_path, cache, monkeypatch):
+    ssp, fmu = _ssp_with(tmp_path, "s.ssp", FILES)
+    monkeypatch.setattr(fmucache, "SETTLED_SECONDS", 0.0)   # the archive is old enough
+    place_fmu(fmu, tmp_path / "run0", origin=(ssp, "resources/m.fmu"))
+    hashed = []
+    monkeypatch.setattr(fmucache, "_digest", lambda path: hashed.append(path) or "x" * 64)
+    place_fmu(fmu, tmp_path / "run1", origin=(ssp, "resources/m.fmu"))
+    assert hashed == [] and os.readlink(tmp_path / "run0") == os.readlink(tmp_path / "run1")
+    assert _tree(tmp_path / "run1") == FILES
+    place_fmu(fmu, tmp_path / "run2", origin=(ssp, "resources/other.fmu"))
+    assert hashed == [fmu], "another member of the archive is hashed"
+
+
+def test_a_rewritten_archive_is_hashed_again_even_with_its_old_times(tmp_path, cache, monkeypatch):
+    monkeypatch.setattr(fmucache, "SETTLED_SECONDS", 0.0)
+    ssp, fmu = _ssp_with(tmp_path, "s.ssp", FILES)
+    info = ssp.stat()
+    place_fmu(fmu, tmp_path / "run0", origin=(ssp, "resources/m.fmu"))
+    changed = {**FILES, "resources/a.py": b"x = 2\n"}   # same size
+    _, fmu = _ssp_with(tmp_path, "s.ssp", changed)
+    os.utime(ssp, ns=(info.st_atime_ns, info.st_mtime_ns))   # mtime back: ctime moves on
+    assert ssp.stat().st_size == info.st_size
+    place_fmu(fmu, tmp_path / "run1", origin=(ssp, "resources/m.fmu"))
+    assert _tree(tmp_path / "run1") == changed
+    assert len(_entries(cache)) == 2
+
+
+def test_an_archive_changed_just_now_is_not_remembered(tmp_path, cache, monkeypatch):
+    ssp, fmu = _ssp_with(tmp_path, "s.ssp", FILES)
+    _settled(ssp)
+    place_fmu(fmu, tmp_path / "run0", origin=(ssp, "resources/m.fmu"))
+    assert not (cache / fmucache._MEMO).exists(), "a change time of now is not settled"
+    monkeypatch.setattr(fmucache, "SETTLED_SECONDS", 0.0)
+    place_fmu(fmu, tmp_path / "run1", origin=(ssp, "resources/m.fmu"))
+    assert len(fmucache._read_memo(cache)) == 1
