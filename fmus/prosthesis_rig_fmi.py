@@ -87,6 +87,7 @@ __all__ = [
     "Var",
     "with_ranges",
     "RigSlave",
+    "kept_by",
     "UNITS",
     "DISPLAY_UNITS",
     "model_description_xml",
@@ -592,6 +593,17 @@ _MAX_READERS = 64
 _STOP_TOLERANCE = 1e-9
 
 
+def kept_by(paths: str, name: str, doc: str) -> property:
+    """A slave attribute kept as the attribute `name` of its hot-path object `paths`
+    (``"_hot"``: :class:`prosthesis_rig_hot.HotPaths`), where every call reads it typed."""
+    def get(self):
+        return getattr(getattr(self, paths), name)
+
+    def set_(self, value):
+        setattr(getattr(self, paths), name, value)
+    return property(get, set_, doc=doc)
+
+
 class RigSlave(_pythonfmu()[0].Fmi2Slave):
     """Base class of this project's FMUs: a variable table plus four hooks.
 
@@ -606,6 +618,16 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     DEFAULT_STOP_TIME: ClassVar[float] = 1.0
     #: Declare and implement fmi2GetFMUstate/fmi2SetFMUstate (see the module docstring).
     CAN_GET_AND_SET_STATE: ClassVar[bool] = False
+
+    # The bookkeeping every FMI call reads, kept typed by the hot paths.
+    _mode = kept_by("_hot", "mode", "instantiated | initialization | stepping | failed | terminated")
+    _time = kept_by("_hot", "time", "The communication point reached, s")
+    _end_limit = kept_by("_hot", "end_limit", "No doStep may end after this time, s")
+    _dirty_init = kept_by("_hot", "dirty_init", "Something was set since start() ran in "
+                          "initialization mode")
+    _dirty_inputs = kept_by("_hot", "dirty_inputs", "An input was set since feedthrough() ran")
+    _dirty_tunables = kept_by("_hot", "dirty_tunables", "A tunable parameter was set since "
+                              "the last step")
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -645,16 +667,16 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         for var in table:
             setattr(self, var.name, var.start)
         self._register_table()
-        self._mode = "instantiated"     # instantiated | initialization | stepping | failed
+        self._bind_hot_paths()   # before the bookkeeping below, which it keeps
+        self._mode = "instantiated"
         self._time = 0.0
         self._start_time = 0.0
         self._stop_time = None           # fmi2SetupExperiment's stop time, if defined
-        self._end_limit = math.inf       # no doStep may end after this time
-        self._dirty_init = True         # something was set since start() ran in init mode
-        self._dirty_inputs = False      # an input was set since feedthrough() ran
+        self._end_limit = math.inf
+        self._dirty_init = True
+        self._dirty_inputs = False
         self._dirty_tunables = False
         self.failure = ""                # why the FMU failed, once it has
-        self._bind_hot_paths()
         self._host_logger = _HostLogger.find(kwargs.get("logger"), self.instance_name)
         if self.resources:
             self._guard_native_exit()

@@ -12,9 +12,13 @@ for three loops the compiled copy runs in place of a call (see :data:`COMPILED`)
 which store and add the same values in the same order: they give the same
 results bit for bit.
 
-The state stays where the rest of the adapter base keeps it: in the slave's
-attributes, read and written here through the slave's ``__dict__``.  Only the
-common case runs here; every unusual one (a set refused, a lazy hook to run,
+The variables stay where the rest of the adapter base keeps them: in the
+slave's attributes, read and written here through the slave's ``__dict__``.
+The base's bookkeeping that every call reads (the mode, the time reached, the
+end limit, the dirty flags) lives here, as typed attributes of
+:class:`HotPaths` (``mode``, ``time``, ...), and the slave's ``_mode``,
+``_time``, ... are properties onto them; likewise the sampled timing's memory
+in :class:`SampledPaths`.  Only the common case runs here; every unusual one (a set refused, a lazy hook to run,
 a step refused, a model error, a non-finite value) is handed to the slave's
 own methods, which check and report it as they always do.
 """
@@ -34,6 +38,9 @@ FIXED_SETTABLE: Final = ("instantiated", "initialization")
 TIME_SLACK: Final = 1e-12
 #: ``math.isfinite``, bound once (compiled, ``math.isfinite`` is a name looked up per call).
 _IS_FINITE: Final = math.isfinite
+#: Value-reference tuples whose reader and set plan a slave keeps by identity (the
+#: lean runtime hands out one tuple object per list it is asked for again).
+RECENT: Final = 8
 
 
 def _probe() -> None:
@@ -70,26 +77,62 @@ class HotPaths:
         self.step = slave.step
         self.feedthrough = slave.feedthrough
         self.feedthrough_vrs = slave._feedthrough_vrs
+        # the base's bookkeeping (the slave's _mode, _time, _end_limit, _dirty_*)
+        self.mode: str = "instantiated"   # instantiated | initialization | stepping | failed
+        self.time: float = 0.0            # the communication point reached
+        self.end_limit: float = math.inf  # no doStep may end after this time
+        self.dirty_init: bool = True      # something was set since start() ran in init mode
+        self.dirty_inputs: bool = False   # an input was set since feedthrough() ran
+        self.dirty_tunables: bool = False  # a tunable parameter was set since the last step
+        # the last RECENT tuples of value references asked for, with their reader
+        # and their set plan (None until one was made); filled round robin
+        self.recent_vrs: list = [None] * RECENT
+        self.recent_readers: list = [None] * RECENT
+        self.recent_plans: list = [None] * RECENT
+        self.next_recent = 0
+
+    def _recent(self, vrs: Any) -> int:
+        """The slot of the tuple `vrs` itself among the recent ones (a new slot if
+        it is not there; -1 for anything but a tuple, which may change in place)."""
+        if type(vrs) is not tuple:
+            return -1
+        recent = self.recent_vrs
+        for i in range(RECENT):
+            if recent[i] is vrs:
+                return i
+        i = self.next_recent
+        self.next_recent = (i + 1) % RECENT
+        recent[i] = vrs
+        self.recent_readers[i] = None
+        self.recent_plans[i] = None
+        return i
 
     # -- gets -------------------------------------------------------------------
     def _reader(self, vrs: Any) -> Any:
-        values = self.values
-        if values["_dirty_init"] or values["_dirty_inputs"]:
-            if values["_mode"] == "stepping":
+        if self.dirty_init or self.dirty_inputs:
+            if self.mode == "stepping":
                 self.refresh_feedthrough(vrs)
             else:
                 self.slave._refresh(vrs)
+        slot = self._recent(vrs)
+        if slot >= 0:
+            reader = self.recent_readers[slot]
+            if reader is not None:
+                return reader
         reader = self.readers.get(tuple(vrs))
-        return reader if reader is not None else self.slave._new_reader(vrs)
+        if reader is None:
+            reader = self.slave._new_reader(vrs)
+        if slot >= 0:
+            self.recent_readers[slot] = reader
+        return reader
 
     def refresh_feedthrough(self, vrs: Any) -> None:
         """``feedthrough()`` if an input was set since it ran and `vrs` holds an output
         that depends on one (stepping mode); a failure goes to the slave's
         ``_feedthrough_raised``."""
-        values = self.values
-        if not values["_dirty_inputs"] or self.feedthrough_vrs.isdisjoint(vrs):
+        if not self.dirty_inputs or self.feedthrough_vrs.isdisjoint(vrs):
             return
-        values["_dirty_inputs"] = False
+        self.dirty_inputs = False
         raised: BaseException | None = None
         try:
             self.feedthrough()
@@ -117,13 +160,10 @@ class HotPaths:
     # -- sets -------------------------------------------------------------------
     def set(self, vrs: Any, new_values: Any) -> None:
         """Store `new_values` under `vrs` and mark what that implies (lazy hooks)."""
-        key = tuple(vrs)
-        plan = self.set_plans.get(key)
-        if plan is None:
-            plan = self.slave._new_set_plan(key)
+        plan = self._plan(vrs)
         flags: int = plan[0]
         values = self.values
-        if flags & SETS_FIXED and values["_mode"] not in FIXED_SETTABLE:
+        if flags & SETS_FIXED and self.mode not in FIXED_SETTABLE:
             self.slave._refuse_fixed(vrs)
             return
         names: tuple = plan[2]
@@ -133,14 +173,29 @@ class HotPaths:
                 values[names[i]] = given[i]
         else:
             plan[1](values, new_values)
-        if values["_mode"] != "stepping":
-            values["_dirty_init"] = True
+        if self.mode != "stepping":
+            self.dirty_init = True
         elif not flags:
             return   # the inputs of an FMU without feedthrough, every step
         elif flags & SETS_TUNABLE:
-            values["_dirty_tunables"] = True
+            self.dirty_tunables = True
         if flags & SETS_INPUT:
-            values["_dirty_inputs"] = True
+            self.dirty_inputs = True
+
+    def _plan(self, vrs: Any) -> Any:
+        """The slave's set plan of `vrs` (made on first use), kept by identity too."""
+        slot = self._recent(vrs)
+        if slot >= 0:
+            plan = self.recent_plans[slot]
+            if plan is not None:
+                return plan
+        key = tuple(vrs)
+        plan = self.set_plans.get(key)
+        if plan is None:
+            plan = self.slave._new_set_plan(key)
+        if slot >= 0:
+            self.recent_plans[slot] = plan
+        return plan
 
     # -- doStep -----------------------------------------------------------------
     def do_step(self, current_time: float, step_size: float) -> bool:
@@ -151,17 +206,13 @@ class HotPaths:
         non-positive size, past the stop time or after a tunable parameter
         changed goes through the slave's ``_step_preconditions`` first.
         """
-        values = self.values
         slave = self.slave
-        mode: str = values["_mode"]
-        if mode != "stepping":
+        if self.mode != "stepping":
             return bool(slave._refuse_step())
-        reached: float = values["_time"]
-        end_limit: float = values["_end_limit"]
-        offset = current_time - reached
+        offset = current_time - self.time
         if not (-TIME_SLACK <= offset <= TIME_SLACK and step_size > 0.0
-                and current_time + step_size <= end_limit) \
-                or values["_dirty_tunables"]:
+                and current_time + step_size <= self.end_limit) \
+                or self.dirty_tunables:
             if not slave._step_preconditions(current_time, step_size):
                 return False
         raised: BaseException | None = None
@@ -171,9 +222,9 @@ class HotPaths:
             raised = error
         if raised is not None:  # outside the handler on purpose (see RigSlave._guarded)
             return bool(slave._step_raised(current_time, step_size, raised))
-        values["_time"] = current_time + step_size
-        values["_dirty_inputs"] = False
-        if self._io_finite(values):
+        self.time = current_time + step_size
+        self.dirty_inputs = False
+        if self._io_finite(self.values):
             return True
         return bool(slave._reject_step(current_time, current_time + step_size, None))
 
@@ -200,10 +251,10 @@ class SampledPaths:
     here so that the compiled copy covers them (a sampled FMU with no delay
     evaluates its law on every read after a set).  The law's hooks (``law``,
     ``law_state``, ...) and the sample schedule stay the slave's; the timing's
-    state (``_schedule``, ``_memory``, ``_sampled``, ``_pending``) stays in the
-    slave's attributes, read and written through its ``__dict__``.  A schedule
-    is installed through :meth:`use_schedule`, which keeps whether it publishes
-    at the sample instant.
+    memory is kept here (``memory``, ``sampled``, ``pending``: the slave's
+    ``_memory``, ``_sampled`` and ``_pending`` are properties onto them).  A
+    schedule is installed through :meth:`use_schedule`, which keeps whether it
+    publishes at the sample instant.
     """
 
     def __init__(self, slave: Any) -> None:
@@ -214,6 +265,9 @@ class SampledPaths:
         self.schedule: Any = None   # the slave's SampleSchedule (use_schedule)
         self.counter: Any = None    # and its counter
         self.immediate = False      # the schedule's, kept here: read on every sample
+        self.memory: Any = None     # the law's memory before the first evaluation at this instant
+        self.sampled: Any = None    # the inputs of the latest evaluation at this instant
+        self.pending: Any = ()      # the outputs the next publication shows
 
     def use_schedule(self, schedule: Any) -> None:
         """Make `schedule` (a ``SampleSchedule``) the slave's ``_schedule``; its
@@ -230,16 +284,15 @@ class SampledPaths:
 
     def step(self, t: float, h: float) -> None:
         """The sample of this instant made final; the latest published when its delay ends."""
-        values = self.values
         counter = self.counter
         if counter.at_sample():
             self.sample_now()
-            values["_memory"] = None          # the evaluation of t_j is final
+            self.memory = None          # the evaluation of t_j is final
         published: int = counter.advance(h)
         if published < 0:   # not the fixed step: the schedule judges it (and may raise)
             published = 1 if self.schedule.advance(h) else 0
         if published:
-            self.publish(values["_pending"])
+            self.publish(self.pending)
 
     def sample_now(self) -> None:
         """Evaluate the law at the current sample instant on the current inputs.
@@ -250,19 +303,19 @@ class SampledPaths:
         values = self.values
         slave = self.slave
         inputs = self.read_inputs(values)
-        memory = values["_memory"]
-        if memory is not None and inputs == values["_sampled"]:
+        memory = self.memory
+        if memory is not None and inputs == self.sampled:
             return   # evaluated at this instant on these inputs (at t0 there is no memory)
         at_start: bool = self.counter.at_start()   # the law's hooks do not move the schedule
         if at_start:
             slave.reset_law()
         elif memory is None:
-            values["_memory"] = slave.law_state()
+            self.memory = slave.law_state()
         else:
             slave.restore_law_state(memory)
-        values["_sampled"] = inputs
+        self.sampled = inputs
         pending = slave.first_sample() if at_start else slave.law()
-        values["_pending"] = pending
+        self.pending = pending
         if self.immediate:
             self.publish(pending)
 

@@ -33,7 +33,7 @@ each algorithm.
 
 from typing import ClassVar
 
-from prosthesis_rig_fmi import HOT_PATHS, RigSlave
+from prosthesis_rig_fmi import HOT_PATHS, RigSlave, kept_by
 
 from prosthesis_rig_components.sampling import SampleSchedule
 
@@ -50,6 +50,13 @@ class SampledSlave(RigSlave):
     #: The outputs a sample publishes, in the order :meth:`law` returns them.
     OUTPUTS: ClassVar[tuple[str, ...]] = ()
 
+    # The timing's memory, kept by prosthesis_rig_hot.SampledPaths.
+    _memory = kept_by("_sampling", "memory", "The law's memory before the first evaluation "
+                      "at this instant (None: not evaluated at it yet)")
+    _sampled = kept_by("_sampling", "sampled", "The inputs of the latest evaluation at this "
+                       "instant")
+    _pending = kept_by("_sampling", "pending", "The outputs the next publication shows")
+
     def configure(self) -> None:
         self.configure_law()
         self._sampling.use_schedule(
@@ -57,8 +64,8 @@ class SampledSlave(RigSlave):
 
     def start(self) -> None:
         self._schedule.reset()
-        self._memory = None      # the law's memory before the first evaluation at this instant
-        self._sampled = None     # the inputs of the latest evaluation at this instant
+        self._memory = None
+        self._sampled = None
         self._pending = ()
         self._sampling.sample_now()
         self._sampling.publish(self._pending)
