@@ -651,7 +651,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         self.description = self.DESCRIPTION
         table = self.VARIABLES
         self._names = [v.name for v in table]
-        self._readers: dict[tuple, Callable[[dict], tuple]] = {}   # see _new_reader
+        self._readers: dict[tuple, Callable[[dict], tuple] | str] = {}   # see _new_reader
         self._read_all = _tuple_getter(self._names)
         self._set_flags = [_set_flags(v, table) for v in table]
         self._feedthrough_vrs = frozenset(
@@ -726,9 +726,13 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     # pythonfmu passes each set_* the Python type of its FMI type, and hands a
     # Real to the host with PyFloat_AsDouble, so nothing is converted on the
     # way in or out of a Real.
-    def _new_reader(self, vrs) -> Callable[[dict], tuple]:
+    def _new_reader(self, vrs) -> Callable[[dict], tuple] | str:
+        """The reader of `vrs` for the hot paths (``prosthesis_rig_hot.HotPaths._read``):
+        a :func:`_tuple_getter` of their names, or the name itself for one variable
+        (read there without a call)."""
         key = tuple(vrs)
-        reader = _tuple_getter([self._names[vr] for vr in key])
+        names = [self._names[vr] for vr in key]
+        reader = names[0] if len(names) == 1 else _tuple_getter(names)
         if len(self._readers) < _MAX_READERS:
             self._readers[key] = reader
         return reader
@@ -872,6 +876,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
             if not (isinstance(state, dict) and {"model", "variables", "base"} <= set(state)):
                 self._fail(f"fmi2SetFMUstate: not a state of this FMU ({type(state).__name__})")
             self.__dict__.update(zip(self._names, state["variables"]))
+            self._hot.inputs_suspect = True   # the next step checks the inputs again
             (self._mode, self._time, self._start_time, self._dirty_init,
              self._dirty_inputs, self._dirty_tunables, self.failure) = state["base"]
             self._guarded(lambda: self.set_state(state["model"]), "fmi2SetFMUstate")

@@ -74,6 +74,10 @@ class HotPaths:
         self.set_plans: dict[Any, Any] = slave._set_plans
         self.real_io = real_io
         self.io_names: tuple = tuple(slave._real_inputs + slave._real_outputs)
+        self.output_names: tuple = tuple(slave._real_outputs)
+        # False while every Real value stored by a set since the last check of the
+        # inputs was finite (compiled; interpreted, a step checks the inputs always)
+        self.inputs_suspect: bool = True
         self.step = slave.step
         self.feedthrough = slave.feedthrough
         self.feedthrough_vrs = slave._feedthrough_vrs
@@ -108,6 +112,15 @@ class HotPaths:
         return i
 
     # -- gets -------------------------------------------------------------------
+    def _read(self, vrs: Any) -> tuple:
+        """The values of `vrs` as a tuple: the slave's reader of them, or, for one
+        variable, its name (``slave._new_reader``), looked up here."""
+        reader = self._reader(vrs)
+        values = self.values
+        if type(reader) is str:
+            return (values[reader],)
+        return reader(values)
+
     def _reader(self, vrs: Any) -> Any:
         if self.dirty_init or self.dirty_inputs:
             if self.mode == "stepping":
@@ -148,14 +161,14 @@ class HotPaths:
         tuple and reads a tuple back; a list for pythonfmu's binary, which passes
         a list and reads the result with ``PyList_GetItem``.
         """
-        read = self._reader(vrs)(self.values)
+        read = self._read(vrs)
         return read if type(vrs) is tuple else list(read)
 
     def get_integer(self, vrs: Any) -> list:
-        return [int(value) for value in self._reader(vrs)(self.values)]
+        return [int(value) for value in self._read(vrs)]
 
     def get_string(self, vrs: Any) -> list:
-        return [str(value) for value in self._reader(vrs)(self.values)]
+        return [str(value) for value in self._read(vrs)]
 
     # -- sets -------------------------------------------------------------------
     def set(self, vrs: Any, new_values: Any) -> None:
@@ -169,10 +182,18 @@ class HotPaths:
         names: tuple = plan[2]
         if COMPILED and type(new_values) is list and len(new_values) == len(names):
             given: list = new_values
+            finite = True
             for i in range(len(names)):
-                values[names[i]] = given[i]
+                value = given[i]
+                values[names[i]] = value
+                if isinstance(value, float):
+                    number: float = value
+                    finite = finite and number - number == 0.0   # False for NaN, +-inf
+            if not finite:
+                self.inputs_suspect = True
         else:
             plan[1](values, new_values)
+            self.inputs_suspect = True
         if self.mode != "stepping":
             self.dirty_init = True
         elif not flags:
@@ -202,7 +223,8 @@ class HotPaths:
         """Advance one communication step; False (fmi2Discard, terminated) on failure.
 
         ``step()``, then one finiteness check of every Real input and output
-        (one sum).  A step in any other mode, from another time, of a
+        (one sum; of the outputs only while every value set since the inputs
+        were last checked was finite, see :attr:`inputs_suspect`).  A step in any other mode, from another time, of a
         non-positive size, past the stop time or after a tunable parameter
         changed goes through the slave's ``_step_preconditions`` first.
         """
@@ -224,7 +246,11 @@ class HotPaths:
             return bool(slave._step_raised(current_time, step_size, raised))
         self.time = current_time + step_size
         self.dirty_inputs = False
-        if self._io_finite(self.values):
+        if self.inputs_suspect or not COMPILED:
+            if self._io_finite(self.values):
+                self.inputs_suspect = False
+                return True
+        elif self._finite(self.values, self.output_names):
             return True
         return bool(slave._reject_step(current_time, current_time + step_size, None))
 
@@ -236,7 +262,10 @@ class HotPaths:
             return True
         if not COMPILED:
             return bool(_IS_FINITE(sum(self.real_io(values))))
-        names = self.io_names
+        return self._finite(values, self.io_names)
+
+    def _finite(self, values: dict[str, Any], names: tuple) -> bool:
+        """Whether the sum of the values of `names` is finite (compiled only)."""
         total = 0.0
         for i in range(len(names)):
             value: float = values[names[i]]

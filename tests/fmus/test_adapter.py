@@ -292,3 +292,66 @@ except Exception as exc:
     assert "refused:" in run.stdout, run.stdout + run.stderr
     assert "are already loaded in this process" in run.stdout
     assert str(COMPONENTS) in run.stdout, "the message must say where the loaded sources are"
+
+
+IGNORING = '''"""An FMU whose output ignores one of its inputs."""
+from prosthesis_rig_fmi import RigSlave, Var
+class AdapterTestIgnoring(RigSlave):
+    MODEL_NAME = "AdapterTestIgnoring"
+    DESCRIPTION = "y = u; the input w is never used"
+    VARIABLES = (
+        Var("u", "input", "used", unit="m", start=0.0),
+        Var("w", "input", "ignored", unit="m", start=0.0),
+        Var("y", "output", "u after the step", unit="m"),
+    )
+    def step(self, t, h):
+        self.y = self.u
+'''
+
+
+#: The steps of the test below, in a process of their own (an FMU in this one would run
+#: the interpreted hot paths: the tests have imported ``components`` from the checkout).
+_IGNORING_RUN = '''
+import json, sys
+sys.path.insert(0, sys.argv[2])
+from test_adapter import Instance
+from fmpy.fmi1 import FMICallException
+bad = float(sys.argv[3])
+inst = Instance(sys.argv[1])
+u, w = inst.vr["u"], inst.vr["w"]
+inst.fmu.enterInitializationMode()
+inst.fmu.exitInitializationMode()
+inst.fmu.doStep(0.0, 0.5)
+inst.fmu.setReal([w, u], [bad, 1.0])
+inst.fmu.setReal([w], [2.0])            # set over before the step: no failure
+inst.fmu.doStep(0.5, 0.5)
+first = [inst.real("y"), inst.errors()]
+inst.fmu.setReal([u, w], [3.0, bad])
+try:
+    inst.fmu.doStep(1.0, 0.5)
+    refused = False
+except FMICallException:
+    refused = True
+print(json.dumps({"first": first, "refused": refused, "errors": inst.errors(),
+                  "compiled": "prosthesis_rig_hot_compiled" in sys.modules}))
+'''
+
+
+@pytest.mark.parametrize("bad", ["nan", "inf", "-inf"])
+def test_a_non_finite_input_no_output_shows_still_fails_the_step(tmp_path, bad):
+    """Every Real input is checked at each step (also those no output depends on),
+    whichever way it was set, and a value set over the bad one clears it; with the
+    compiled hot paths where the FMU carries them."""
+    import json
+
+    script = tmp_path / "prosthesis_rig_test_ignoring.py"
+    script.write_text(IGNORING)
+    fmu = build_fmu(script, tmp_path / "out")
+    run = subprocess.run([sys.executable, "-c", _IGNORING_RUN, str(fmu), str(Path(__file__).parent),
+                          bad], capture_output=True, text=True, check=True)
+    result = json.loads(run.stdout.splitlines()[-1])
+    assert result["first"] == [1.0, []]
+    assert result["refused"]
+    assert any(f"at t = 1.0 s: input w is {float(bad)!r}" in e for e in result["errors"]), result
+    carries = "resources/prosthesis_rig_hot_compiled.json" in zipfile.ZipFile(fmu).namelist()
+    assert result["compiled"] == carries
