@@ -3,7 +3,10 @@
 The one implementation of the CSV cells (the format is described in
 :mod:`prosthesis_rig_cosim.results`): :func:`format_value` for one value, :func:`format_rows`
 for a block of rows (column by column with C loops: ``map(repr, ...)`` over
-each column, then one join).
+each column, then one join).  :func:`block_bytes` makes a block's text with
+the C formatter ``prosthesis_rig_cosim._csvtext`` beside this file where setup.py
+built it (the same bytes, about 30 % less time; blocks with String columns and
+builds without it use :func:`format_rows`).
 
 :class:`prosthesis_rig_cosim.results.CsvWriter` runs this file as a script in a child
 process (``python -I -S csvformat.py FD``, the CSV's open file descriptor
@@ -37,7 +40,8 @@ import struct
 import sys
 from array import array
 
-__all__ = ["format_value", "format_rows", "block_text", "HEADER", "RECORD"]
+__all__ = ["format_value", "format_rows", "block_text", "block_bytes", "HEADER", "RECORD",
+           "NATIVE"]
 
 #: Size of a message's length prefix (little-endian unsigned 64-bit).
 HEADER = struct.Struct("<Q")
@@ -98,6 +102,47 @@ def block_text(block):
     types, times, reals, ints, strings = block
     return format_rows(types, _values("d", times), _values("d", reals),
                        _values("q", ints), strings)
+
+
+def _native_format_block():
+    """``format_block`` of the C formatter beside this file, or None where it was not built.
+
+    Loaded by file name: the writer process runs this file as a script, without
+    the package on its path.
+    """
+    import importlib.machinery
+    import importlib.util
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        path = os.path.join(here, "_csvtext" + suffix)
+        if os.path.isfile(path):
+            loader = importlib.machinery.ExtensionFileLoader("prosthesis_rig_cosim._csvtext", path)
+            spec = importlib.util.spec_from_file_location(loader.name, path, loader=loader)
+            try:
+                module = importlib.util.module_from_spec(spec)
+                loader.exec_module(module)
+            except ImportError:   # built for another Python
+                continue
+            return module.format_block
+    return None
+
+
+#: The C formatter's ``format_block``, None where it is not built (see :func:`block_bytes`).
+NATIVE = _native_format_block()
+#: Its code of each column type.
+_KINDS = {"Real": "r", "Boolean": "b", "Integer": "i", "Enumeration": "i"}
+
+
+def block_bytes(block):
+    """:func:`block_text` of a block, UTF-8 encoded; with the C formatter where it is
+    built and the block has no String column (the same bytes)."""
+    types, times, reals, ints, strings = block
+    if NATIVE is not None and not strings and times:
+        kinds = "".join(_KINDS.get(t, "s") for t in types)
+        if "s" not in kinds:
+            return NATIVE(kinds.encode("ascii"), times, reals, ints)
+    return block_text(block).encode("utf-8")
 
 
 def _values(code, raw):
@@ -163,7 +208,7 @@ class _Child:
 
     def write(self, rows_before, block):
         """Write one block; False (after the E record) if the disk refused it."""
-        data = block_text(block).encode("utf-8")
+        data = block_bytes(block)
         self.size = os.lseek(self.fd, 0, os.SEEK_CUR)
         self.rows = rows_before
         try:

@@ -34,6 +34,10 @@ last changed more than :data:`SETTLED_SECONDS` before and is unchanged after
 the hashing, so an archive rewritten within one tick of the clock is hashed
 again.
 
+What a run derives from an entry's files alone (its model description, read
+and checked) can be kept beside them by :func:`remembered`, so that the next run
+of the same FMU unpickles it instead of parsing and checking the XML again.
+
 Where: ``COSIM_FMU_CACHE`` names the folder (``off`` extracts every run, as
 without a cache), else ``$XDG_CACHE_HOME/cosim/fmus``, else
 ``~/.cache/cosim/fmus``.  Entries unused for :data:`MAX_IDLE_SECONDS` are
@@ -46,6 +50,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import pickle
 import shutil
 import stat
 import string
@@ -56,7 +61,7 @@ from pathlib import Path
 
 from .ssp import extract_ssp
 
-__all__ = ["place_fmu", "cache_root", "URI_SAFE", "MAX_ENTRIES"]
+__all__ = ["place_fmu", "cache_root", "remembered", "URI_SAFE", "MAX_ENTRIES"]
 
 #: Characters a folder handed to an FMU may hold in its path (see
 #: ``prosthesis_rig_cosim.master.make_workdir``: pythonfmu decodes only ``%20`` of a URI).
@@ -292,3 +297,42 @@ def place_fmu(fmu, dest, *, budget=None, origin=None) -> None:
                     pass
     dest.mkdir()
     extract_ssp(fmu, dest, budget=budget)
+
+
+def _entry_of(dest: Path) -> Path | None:
+    """The cache entry the folder `dest` of :func:`place_fmu` links to (None: extracted in place)."""
+    try:
+        target = Path(os.readlink(dest))
+    except OSError:
+        return None
+    return target.parent if target.name == _CONTENT and target.parent.parent == cache_root() else None
+
+
+def remembered(dest, name: str, version: str, make):
+    """``make()``, kept in the cache entry that `dest` links to (see the module docstring).
+
+    `make` must depend on the entry's files only; `version` names everything
+    else its value depends on (the reader's version): a kept value of another
+    version is made again.  Outside the cache, or when the kept value cannot be
+    read or written, ``make()`` is simply called.  What ``make()`` raises is not kept.
+    """
+    entry = _entry_of(Path(dest))
+    if entry is None:
+        return make()
+    path = entry / f"{name}.pickle"
+    try:
+        with open(path, "rb") as handle:
+            kept_version, value = pickle.load(handle)
+        if kept_version == version:
+            return value
+    except Exception:  # noqa: BLE001 - missing, truncated or from another Python: make it anew
+        pass
+    value = make()
+    try:
+        handle, tmp = tempfile.mkstemp(prefix=".kept-", dir=entry)
+        with os.fdopen(handle, "wb") as out:
+            pickle.dump((version, value), out, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, path)
+    except (OSError, pickle.PicklingError):
+        pass
+    return value

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from fmpy import __version__ as _fmpy_version
 
 from .plugins import hooks as plugin_hooks
 from .analysers import AnalysisContext, SystemView, VariableInfo
@@ -44,7 +45,7 @@ from .results import (CsvWriter, MemoryStore, ResultFiles, ResultsError,
                       package_versions, read_csv, summary_json,
                       write_text_atomically)
 from .ownership import OWNER_FILE, remove_orphaned_workdirs
-from .fmucache import URI_SAFE, place_fmu
+from .fmucache import URI_SAFE, place_fmu, remembered
 from .ssp import ExtractionBudget, extract_ssp, read_ssd, resolve_source
 from .stepping import Runner
 from .guardian import announce
@@ -337,7 +338,7 @@ def _load_system(path, workdir, root):
             if fmu not in seen:
                 d = Path(workdir) / f"fmu{i}"
                 place_fmu(fmu, d, budget=budget, origin=_member_of(path, root, fmu, contained))
-                md = load_model_description(fmu, f"component {comp.name!r}: ", unzip_dir=d)
+                md = _model_description(fmu, f"component {comp.name!r}: ", d)
                 check_binary(comp.name, d, md)
                 seen[fmu] = (d, md, _interface(comp.name, fmu, md))
             dirs[comp.name], models[comp.name], interfaces[comp.name] = seen[fmu]
@@ -346,6 +347,18 @@ def _load_system(path, workdir, root):
     if problems:
         raise SspError(problems)
     return _System(ssd, interfaces, dirs, models)
+
+
+def _model_description(fmu, where, folder):
+    """:func:`load_model_description` of the FMU extracted in `folder`, kept in the FMU
+    cache with its files (see :func:`prosthesis_rig_cosim.fmucache.remembered`)."""
+    return remembered(folder, "model_description", _MODEL_DESCRIPTION_VERSION,
+                      lambda: load_model_description(fmu, where, unzip_dir=folder))
+
+
+#: What a kept model description depends on besides the FMU's files: fmpy's classes
+#: and this module's checks.
+_MODEL_DESCRIPTION_VERSION = f"fmpy {_fmpy_version} checks 1"
 
 
 def _member_of(archive, root, fmu, contained):

@@ -48,7 +48,7 @@ __all__ = ["CsvWriter", "ResultFiles", "FolderLock", "OutputLocked", "ResultsErr
            "typed_array", "write_summary", "read_csv", "read_columns", "package_versions",
            "summary_json"]
 
-from .csvformat import HEADER, RECORD, block_text, format_value
+from .csvformat import HEADER, RECORD, block_bytes, format_value
 from .ownership import command_pid, lock_owner, process_alive
 from .errors import CosimError, ExperimentError
 
@@ -95,7 +95,7 @@ _INT_TYPES = ("Integer", "Enumeration", "Boolean")
 
 
 def pack_block(types, times, columns):
-    """A block of rows as raw bytes, as :func:`prosthesis_rig_cosim.csvformat.block_text` reads it.
+    """A block of rows as raw bytes, as :func:`prosthesis_rig_cosim.csvformat.block_bytes` reads it.
 
     ``(types, times, reals, ints, strings)``: the times and the Real columns
     (column-major) as float64 bytes, the Integer, Enumeration and Boolean
@@ -134,7 +134,7 @@ class CsvWriter:
     formatting costs about 16 us per step of the rig, under the GIL that
     pythonfmu FMUs also need): :meth:`write_block` only packs the values into
     raw bytes (:func:`pack_block`) and hands them over through a pipe, and
-    the process formats them with :func:`prosthesis_rig_cosim.csvformat.block_text`.  Until
+    the process formats them with :func:`prosthesis_rig_cosim.csvformat.block_bytes`.  Until
     it says it is ready, and where it cannot run (no fork or exec, resource
     limits, an interpreter that cannot run the script), the same function
     formats the same bytes here: the file is the same byte for byte, and no
@@ -181,7 +181,7 @@ class CsvWriter:
                            0o666)
         head = ['"time"'] + [format_value(header_name(c))
                              for c in self.columns]
-        self._write(",".join(head) + "\n", 0)
+        self._write((",".join(head) + "\n").encode("utf-8"), 0)
         self._process = _WriterProcess.start(self._fd) if background else None
 
     @property
@@ -222,7 +222,7 @@ class CsvWriter:
             if self._sealed:
                 return
             if not self._handed_over(block, n):
-                self._write(block_text(block), n)
+                self._write(block_bytes(block), n)
 
     def _handed_over(self, block, n):
         """Give `block` to the writer process if it is ready; False: not given."""
@@ -267,10 +267,10 @@ class CsvWriter:
         self.rows, self._size = process.rows, process.size
         self._truncate()
         for _, n, block in process.pending:
-            self._write(block_text(block), n)
+            self._write(block_bytes(block), n)
 
-    def _write(self, text, rows):
-        data = memoryview(text.encode("utf-8"))
+    def _write(self, data, rows):
+        data = memoryview(data)
         try:
             while data:
                 done = os.write(self._fd, data)

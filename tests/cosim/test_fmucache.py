@@ -219,3 +219,37 @@ def test_an_archive_changed_just_now_is_not_remembered(tmp_path, cache, monkeypa
     monkeypatch.setattr(fmucache, "SETTLED_SECONDS", 0.0)
     place_fmu(fmu, tmp_path / "run1", origin=(ssp, "resources/m.fmu"))
     assert len(fmucache._read_memo(cache)) == 1
+
+
+def test_a_value_derived_from_an_entry_is_kept_with_it(tmp_path, cache):
+    fmu = _archive(tmp_path / "m.fmu", FILES)
+    for k in range(2):
+        place_fmu(fmu, tmp_path / f"run{k}")
+    calls = []
+
+    def make(value="read"):
+        calls.append(value)
+        return {"value": value}
+
+    assert fmucache.remembered(tmp_path / "run0", "md", "v1", make) == {"value": "read"}
+    assert fmucache.remembered(tmp_path / "run1", "md", "v1", make) == {"value": "read"}
+    assert calls == ["read"], "the second run of the same FMU unpickles it"
+    assert fmucache.remembered(tmp_path / "run1", "md", "v2", lambda: make("v2")) == {"value": "v2"}
+    assert calls == ["read", "v2"], "a value of another version is made again"
+
+    def fail():
+        raise ValueError("unreadable")
+    with pytest.raises(ValueError):
+        fmucache.remembered(tmp_path / "run0", "other", "v1", fail)
+    assert not list((cache).glob("*/other.pickle")), "a failure is not kept"
+    assert len(_entries(cache)) == 1
+
+
+def test_a_value_of_an_fmu_outside_the_cache_is_made_every_time(tmp_path, monkeypatch):
+    monkeypatch.setenv(fmucache.ENV, "off")
+    fmu = _archive(tmp_path / "m.fmu", FILES)
+    place_fmu(fmu, tmp_path / "run0")
+    calls = []
+    for _ in range(2):
+        fmucache.remembered(tmp_path / "run0", "md", "v1", lambda: calls.append(1))
+    assert calls == [1, 1]

@@ -258,3 +258,40 @@ def test_hand_over_interrupted_part_way_writes_each_row_once(tmp_path, monkeypat
     assert writer.process_id is None
     writer.close()
     assert (tmp_path / "out.csv").read_bytes() == _reference(tmp_path / "ref.csv", blocks)
+
+
+#: Doubles whose repr is unusual: signed zero, infinities, NaN, subnormals, the extremes,
+#: exponent switch-overs and values on the edge of 16 and 17 digits.
+_EDGE_REALS = [0.0, -0.0, float("inf"), float("-inf"), float("nan"), 5e-324, -5e-324,
+               2.2250738585072014e-308, 1.7976931348623157e308, -1.7976931348623157e308,
+               1e16, 9999999999999998.0, 1e-4, 1e-5, 0.1, 1 / 3, 2 / 3, 123456789012345678.0,
+               0.30000000000000004, 100.0, 1e22, 1e23, 2.0 ** 52, 2.0 ** -1074 * 3]
+
+
+def test_the_c_formatter_writes_the_bytes_of_the_python_one():
+    """cosim._csvtext gives format_rows's bytes for Reals of every magnitude and the
+    edge cases of repr, Booleans and 64-bit Integers; where setup.py built it, the
+    writer (and the writer process, which loads this file) uses it."""
+    from prosthesis_rig_cosim import csvformat
+
+    so = [p for p in os.listdir(os.path.dirname(csvformat.__file__)) if p.startswith("_csvtext.")]
+    if not so:
+        pytest.skip("cosim._csvtext is not built here (no C compiler at install)")
+    assert csvformat.NATIVE is not None
+    rng = np.random.default_rng(7)
+    n = 2000
+    reals = [rng.standard_normal(n) * 10.0 ** rng.integers(-320, 308, n) for _ in range(4)]
+    reals.append(np.array((_EDGE_REALS * (n // len(_EDGE_REALS) + 1))[:n]))
+    reals.append(rng.integers(-2 ** 53, 2 ** 53, n).astype(float))
+    others = [rng.integers(0, 2, n), rng.integers(-2 ** 63, 2 ** 63 - 1, n, dtype=np.int64),
+              rng.integers(-5, 5, n)]
+    types = ("Real", "Boolean", "Real", "Integer", "Real", "Real", "Enumeration", "Real", "Real")
+    columns = [reals[0], others[0], reals[1], others[1], reals[2], reals[3], others[2],
+               reals[4], reals[5]]
+    for rows in (1, 7, n):
+        block = results.pack_block(types, rng.random(rows) * 1e3,
+                                   [np.asarray(c)[:rows] for c in columns])
+        native = csvformat.block_bytes(block)
+        assert native == csvformat.block_text(block).encode("utf-8"), rows
+    strings = results.pack_block(("Real", "String"), [0.0], [[1.5], ['a "b"']])
+    assert csvformat.block_bytes(strings) == b'0.0,1.5,"a ""b"""\n'
