@@ -195,10 +195,13 @@ def _python_files(package_dir: Path) -> list[Path]:
     return sorted(p for p in package_dir.rglob("*.py") if "__pycache__" not in p.parts)
 
 
+@functools.lru_cache(maxsize=None)
 def _pythonfmu_dir() -> Path:
-    import pythonfmu
-
-    return Path(pythonfmu.__file__).resolve().parent
+    """pythonfmu's package folder, found without importing it (its builder is slow to import)."""
+    spec = importlib.util.find_spec("pythonfmu")
+    if spec is None or not spec.origin:
+        raise ModuleNotFoundError("pythonfmu is not installed (pip install pythonfmu)")
+    return Path(spec.origin).resolve().parent
 
 
 def _resource_members(script: Path, helpers: list[Path], components_dir: Path) -> dict[str, bytes]:
