@@ -7,7 +7,9 @@
  * into one buffer: a Real with PyOS_double_to_string(x, 'r', 0,
  * Py_DTSF_ADD_DOT_0), exactly what float.__repr__ calls, so the text is the
  * same byte for byte; a Boolean as 1 or 0; an Integer or Enumeration in
- * decimal.  Strings are not handled here (cosim.csvformat keeps them).
+ * decimal.  A Real bit for bit equal to the one above it in its column (a
+ * held output, a zero force in the swing phase) copies that cell's text.
+ * Strings are not handled here (cosim.csvformat keeps them).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -42,11 +44,32 @@ PyDoc_STRVAR(format_block_doc,
 "i Integer or Enumeration). `times` holds float64 values; `reals` the Real\n"
 "columns one after the other (float64), `ints` the others (int64).");
 
+/* The text of the cell above: where it starts in the buffer and its length. */
+typedef struct {
+    const char *text;
+    size_t n;
+} Above;
+
+static int append_real_below(char **at, const double *column, Py_ssize_t i, Above *above)
+{
+    char *start = *at;
+    if (i > 0 && memcmp(&column[i], &column[i - 1], sizeof(double)) == 0) {
+        memcpy(*at, above->text, above->n);
+        *at += above->n;
+    } else if (append_real(at, column[i]) < 0) {
+        return -1;
+    }
+    above->text = start;
+    above->n = (size_t)(*at - start);
+    return 0;
+}
+
 static PyObject *format_block(PyObject *self, PyObject *args)
 {
     Py_buffer kinds, times, reals, ints;
     PyObject *result = NULL;
     char *buffer = NULL, *at;
+    Above *above = NULL;
     Py_ssize_t n, n_real = 0, n_int = 0, i, j;
     (void)self;
     if (!PyArg_ParseTuple(args, "y*y*y*y*", &kinds, &times, &reals, &ints))
@@ -68,7 +91,8 @@ static PyObject *format_block(PyObject *self, PyObject *args)
         goto done;
     }
     buffer = PyMem_Malloc((size_t)n * (size_t)(kinds.len + 1) * CELL_MAX + 1);
-    if (buffer == NULL) {
+    above = PyMem_Calloc((size_t)n_real + 1, sizeof(Above));
+    if (buffer == NULL || above == NULL) {
         PyErr_NoMemory();
         goto done;
     }
@@ -83,8 +107,9 @@ static PyObject *format_block(PyObject *self, PyObject *args)
             char kind = ((const char *)kinds.buf)[j];
             *at++ = ',';
             if (kind == 'r') {
-                if (append_real(&at, real_values[r++ * n + i]) < 0)
+                if (append_real_below(&at, real_values + r * n, i, &above[r]) < 0)
                     goto done;
+                r++;
             } else if (kind == 'b') {
                 *at++ = int_values[k++ * n + i] ? '1' : '0';
             } else {
@@ -95,6 +120,7 @@ static PyObject *format_block(PyObject *self, PyObject *args)
     }
     result = PyBytes_FromStringAndSize(buffer, at - buffer);
 done:
+    PyMem_Free(above);
     PyMem_Free(buffer);
     PyBuffer_Release(&kinds);
     PyBuffer_Release(&times);

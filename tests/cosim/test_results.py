@@ -283,6 +283,9 @@ def test_the_c_formatter_writes_the_bytes_of_the_python_one():
     reals = [rng.standard_normal(n) * 10.0 ** rng.integers(-320, 308, n) for _ in range(4)]
     reals.append(np.array((_EDGE_REALS * (n // len(_EDGE_REALS) + 1))[:n]))
     reals.append(rng.integers(-2 ** 53, 2 ** 53, n).astype(float))
+    # runs of equal cells (copied from the cell above), and 0.0 next to -0.0 (not equal bits)
+    runs = np.repeat(np.array(_EDGE_REALS + [0.0, -0.0, 0.0]), 3)
+    reals[2] = np.resize(runs, n)
     others = [rng.integers(0, 2, n), rng.integers(-2 ** 63, 2 ** 63 - 1, n, dtype=np.int64),
               rng.integers(-5, 5, n)]
     types = ("Real", "Boolean", "Real", "Integer", "Real", "Real", "Enumeration", "Real", "Real")
