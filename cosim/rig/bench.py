@@ -72,6 +72,9 @@ name, the cores, the Python, and ``reference_s``, the median time of a fixed
 pure-Python workload (:func:`machine_reference`) that involves none of the
 project's code: figures from two machines compare through it (a machine that
 takes twice as long on it takes about twice as long on everything here).
+``reference_s_after`` is the same workload once the bench is done: a shared
+machine can change its speed during a bench (a neighbour on the host), and
+figures taken while it did compare with neither value alone.
 
 ``--soak`` adds a 600 s run checking flat memory (RSS sampled during the run)
 and no drift of the knee range and peak ground force over the strides.
@@ -538,6 +541,7 @@ def run_bench(ssp=DEFAULT_SSP, *, duration=10.0, step=SAMPLE_PERIOD, repeats=3, 
     if soak:
         bench["soak"] = _soak_figures(_spawn("soak", ssp, soak_duration, step, 1, out))
     bench["load_average"]["after"] = list(os.getloadavg())
+    bench["machine"]["reference_s_after"] = machine_reference()
     bench["goals"] = _goals(bench)
     (out / "bench.json").write_text(json.dumps(bench, indent=2, sort_keys=True) + "\n")
     return bench
@@ -748,7 +752,8 @@ def summary_lines(bench) -> list[str]:
     """What ``cosim bench`` prints at the end: the machine, both configurations, the goals."""
     machine = bench["machine"]
     lines = [f"machine: {machine['processor']}, {machine['cores']} cores, Python "
-             f"{machine['python']}, reference workload {machine['reference_s']:.3f} s; "
+             f"{machine['python']}, reference workload {machine['reference_s']:.3f} s "
+             f"before, {machine.get('reference_s_after', math.nan):.3f} s after; "
              f"load {bench['load_average']['before'][0]:.2f} before, "
              f"{bench['load_average'].get('after', [math.nan])[0]:.2f} after",
              f"{'configuration':13s} {'wall s':>7s} {'RTF':>6s} {'floor s':>8s} "

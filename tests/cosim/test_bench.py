@@ -36,7 +36,7 @@ def test_bench_smoke(tmp_path):
     assert b["steps"] == 400
     machine = b["machine"]
     assert machine["cores"] == os.cpu_count() and machine["processor"]
-    assert 0.0 < machine["reference_s"] < 60.0
+    assert 0.0 < machine["reference_s"] < 60.0 and 0.0 < machine["reference_s_after"] < 60.0
     assert {g["goal"].split()[0] for g in b["goals"]} >= {
         "compiled.real_time_factor", "interpreted.real_time_factor", "compiled.vs_fmpy",
         "compiled.vs_floor"}
