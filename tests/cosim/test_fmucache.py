@@ -174,10 +174,19 @@ def _settled(path, seconds=10.0):
     os.utime(path, (past, past))
 
 
+def _stored_archive(path, files):
+    """An archive of `files`, uncompressed and with fixed time stamps: its size
+    depends on the sizes of the files only."""
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_STORED) as zf:
+        for name, data in files.items():
+            zf.writestr(zipfile.ZipInfo(name, date_time=(2020, 1, 1, 0, 0, 0)), data)
+    return path
+
+
 def _ssp_with(tmp_path, name, fmu_files):
     """An SSP archive holding one FMU, and that FMU as a run extracts it."""
-    inner = _archive(tmp_path / "inner.fmu", fmu_files)
-    ssp = _archive(tmp_path / name, {"resources/m.fmu": inner.read_bytes()})
+    inner = _stored_archive(tmp_path / "inner.fmu", fmu_files)
+    ssp = _stored_archive(tmp_path / name, {"resources/m.fmu": inner.read_bytes()})
     extracted = tmp_path / f"{name}-resources" / "m.fmu"
     extracted.parent.mkdir(exist_ok=True)
     extracted.write_bytes(inner.read_bytes())
