@@ -194,7 +194,8 @@ def test_bytecode_caches_are_written_and_leave_the_stamp_alone(tree, monkeypatch
         cached = Path(importlib.util.cache_from_source(str(source)))
         header = cached.read_bytes()[:16]
         assert header[:4] == importlib.util.MAGIC_NUMBER, source
-        assert int.from_bytes(header[12:16], "little") == source.stat().st_size, source
+        if int.from_bytes(header[4:8], "little") == 0:   # checked by time and size (PEP 552)
+            assert int.from_bytes(header[12:16], "little") == source.stat().st_size, source
     _forbid_full_check(monkeypatch)
     assert _build(dest) == ([fmu], [])
 
