@@ -300,12 +300,14 @@ def place_fmu(fmu, dest, *, budget=None, origin=None) -> None:
 
 
 def _entry_of(dest: Path) -> Path | None:
-    """The cache entry the folder `dest` of :func:`place_fmu` links to (None: extracted in place)."""
+    """The cache entry that the folder `dest` of :func:`place_fmu` links to (None: the
+    FMU was extracted in place)."""
     try:
         target = Path(os.readlink(dest))
     except OSError:
         return None
-    return target.parent if target.name == _CONTENT and target.parent.parent == cache_root() else None
+    in_cache = target.name == _CONTENT and target.parent.parent == cache_root()
+    return target.parent if in_cache else None
 
 
 def remembered(dest, name: str, version: str, make):

@@ -430,8 +430,8 @@ class FMU2PrototypedSlave(FMU2Slave):
         known = FMU2PrototypedSlave._prototypes
         if known is None:
             super()._loadFunctions()
-            FMU2PrototypedSlave._prototypes = {name: (f.argnames, f.argtypes, f.restype)
-                                  for name, f in self._functions.items()}
+            FMU2PrototypedSlave._prototypes = {
+                name: (f.argnames, f.argtypes, f.restype) for name, f in self._functions.items()}
             return
         for name, (argnames, argtypes, restype) in known.items():
             function = getattr(self.dll, name)

@@ -620,7 +620,8 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
     CAN_GET_AND_SET_STATE: ClassVar[bool] = False
 
     # The bookkeeping every FMI call reads, kept typed by the hot paths.
-    _mode = kept_by("_hot", "mode", "instantiated | initialization | stepping | failed | terminated")
+    _mode = kept_by("_hot", "mode", "instantiated | initialization | stepping | failed | "
+                    "terminated")
     _time = kept_by("_hot", "time", "The communication point reached, s")
     _end_limit = kept_by("_hot", "end_limit", "No doStep may end after this time, s")
     _dirty_init = kept_by("_hot", "dirty_init", "Something was set since start() ran in "

@@ -18,9 +18,10 @@ The base's bookkeeping that every call reads (the mode, the time reached, the
 end limit, the dirty flags) lives here, as typed attributes of
 :class:`HotPaths` (``mode``, ``time``, ...), and the slave's ``_mode``,
 ``_time``, ... are properties onto them; likewise the sampled timing's memory
-in :class:`SampledPaths`.  Only the common case runs here; every unusual one (a set refused, a lazy hook to run,
-a step refused, a model error, a non-finite value) is handed to the slave's
-own methods, which check and report it as they always do.
+in :class:`SampledPaths`.  Only the common case runs here; every unusual one
+(a set refused, a lazy hook to run, a step refused, a model error, a
+non-finite value) is handed to the slave's own methods, which check and
+report it as they always do.
 """
 
 from __future__ import annotations
@@ -189,6 +190,8 @@ class HotPaths:
                 if isinstance(value, float):
                     number: float = value
                     finite = finite and number - number == 0.0   # False for NaN, +-inf
+                elif not isinstance(value, (int, str)):
+                    finite = False   # another kind of number: the step checks the inputs
             if not finite:
                 self.inputs_suspect = True
         else:
@@ -224,9 +227,10 @@ class HotPaths:
 
         ``step()``, then one finiteness check of every Real input and output
         (one sum; of the outputs only while every value set since the inputs
-        were last checked was finite, see :attr:`inputs_suspect`).  A step in any other mode, from another time, of a
-        non-positive size, past the stop time or after a tunable parameter
-        changed goes through the slave's ``_step_preconditions`` first.
+        were last checked was finite, see ``inputs_suspect``).  A step in any
+        other mode, from another time, of a non-positive size, past the stop
+        time or after a tunable parameter changed goes through the slave's
+        ``_step_preconditions`` first.
         """
         slave = self.slave
         if self.mode != "stepping":
