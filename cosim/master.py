@@ -356,9 +356,18 @@ def _model_description(fmu, where, folder):
                       lambda: load_model_description(fmu, where, unzip_dir=folder))
 
 
-#: What a kept model description depends on besides the FMU's files: fmpy's classes
-#: and this module's checks.
-_MODEL_DESCRIPTION_VERSION = f"fmpy {_fmpy_version} checks 1"
+def _reader_version():
+    """What a kept model description depends on besides the FMU's files: fmpy's
+    version and the source of the checks (:mod:`prosthesis_rig_cosim.instances`)."""
+    import hashlib
+
+    from . import instances
+
+    source = Path(instances.__file__).read_bytes()
+    return f"fmpy {_fmpy_version} instances {hashlib.sha256(source).hexdigest()[:16]}"
+
+
+_MODEL_DESCRIPTION_VERSION = _reader_version()
 
 
 def _member_of(archive, root, fmu, contained):

@@ -322,3 +322,27 @@ def test_fmi_prototypes_kept_from_the_first_fmu_are_fmpys_own(tmp_path, fmus):
     for ours, theirs in loaded:
         ours.freeLibrary()
         theirs.freeLibrary()
+
+
+def test_a_second_run_takes_the_model_descriptions_kept_in_the_fmu_cache(tmp_path, fmus,
+                                                                         monkeypatch):
+    """The second run of the same archive reads no modelDescription.xml: each FMU's is
+    kept in its cache entry; with another reader version they are read again."""
+    from prosthesis_rig_cosim import master
+
+    monkeypatch.setenv("COSIM_FMU_CACHE", str(tmp_path / "cache"))
+    read = []
+    real = master.load_model_description
+
+    def counting(*args, **kwargs):
+        read.append(args[0])
+        return real(*args, **kwargs)
+    monkeypatch.setattr(master, "load_model_description", counting)
+    ssp = _timing_system(tmp_path, fmus)
+    first = _run(ssp, tmp_path, output_dir=tmp_path / "a")
+    assert first.success and len(read) == 3
+    second = _run(ssp, tmp_path, output_dir=tmp_path / "b")
+    assert second.success and len(read) == 3, "kept: nothing read again"
+    np.testing.assert_array_equal(second.data["plant.x"], first.data["plant.x"])
+    monkeypatch.setattr(master, "_MODEL_DESCRIPTION_VERSION", "another reader")
+    assert _run(ssp, tmp_path, output_dir=tmp_path / "c").success and len(read) == 6
