@@ -128,17 +128,7 @@ class HotPaths:
                 self.refresh_feedthrough(vrs)
             else:
                 self.slave._refresh(vrs)
-        slot = self._recent(vrs)
-        if slot >= 0:
-            reader = self.recent_readers[slot]
-            if reader is not None:
-                return reader
-        reader = self.readers.get(tuple(vrs))
-        if reader is None:
-            reader = self.slave._new_reader(vrs)
-        if slot >= 0:
-            self.recent_readers[slot] = reader
-        return reader
+        return self._kept(vrs, False)
 
     def refresh_feedthrough(self, vrs: Any) -> None:
         """``feedthrough()`` if an input was set since it ran and `vrs` holds an output
@@ -174,7 +164,7 @@ class HotPaths:
     # -- sets -------------------------------------------------------------------
     def set(self, vrs: Any, new_values: Any) -> None:
         """Store `new_values` under `vrs` and mark what that implies (lazy hooks)."""
-        plan = self._plan(vrs)
+        plan = self._kept(vrs, True)
         flags: int = plan[0]
         values = self.values
         if flags & SETS_FIXED and self.mode not in FIXED_SETTABLE:
@@ -206,20 +196,22 @@ class HotPaths:
         if flags & SETS_INPUT:
             self.dirty_inputs = True
 
-    def _plan(self, vrs: Any) -> Any:
-        """The slave's set plan of `vrs` (made on first use), kept by identity too."""
+    def _kept(self, vrs: Any, plan: bool) -> Any:
+        """The slave's reader of `vrs` (or, `plan`, its set plan of them), made on
+        first use; found by the tuple's identity first, then in the slave's cache."""
+        kept = self.recent_plans if plan else self.recent_readers
         slot = self._recent(vrs)
         if slot >= 0:
-            plan = self.recent_plans[slot]
-            if plan is not None:
-                return plan
+            found = kept[slot]
+            if found is not None:
+                return found
         key = tuple(vrs)
-        plan = self.set_plans.get(key)
-        if plan is None:
-            plan = self.slave._new_set_plan(key)
+        found = (self.set_plans if plan else self.readers).get(key)
+        if found is None:
+            found = self.slave._new_set_plan(key) if plan else self.slave._new_reader(key)
         if slot >= 0:
-            self.recent_plans[slot] = plan
-        return plan
+            kept[slot] = found
+        return found
 
     # -- doStep -----------------------------------------------------------------
     def do_step(self, current_time: float, step_size: float) -> bool:
