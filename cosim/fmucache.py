@@ -59,6 +59,7 @@ import time
 import zipfile
 from pathlib import Path
 
+from .results import write_bytes_atomically
 from .ssp import extract_ssp
 
 __all__ = ["place_fmu", "cache_root", "remembered", "URI_SAFE", "MAX_ENTRIES"]
@@ -121,13 +122,15 @@ def _digest(fmu: Path) -> str:
     return digest.hexdigest()
 
 
-def _identity(archive: Path) -> str | None:
-    """The archive's device, inode, size, modification and change time; None if unreadable."""
+def _identity(archive: Path) -> tuple[str, int] | None:
+    """The archive's device, inode, size, modification and change time as a key, and
+    its change time (ns); None if unreadable."""
     try:
         info = os.stat(archive)
     except OSError:
         return None
-    return f"{info.st_dev}:{info.st_ino}:{info.st_size}:{info.st_mtime_ns}:{info.st_ctime_ns}"
+    key = f"{info.st_dev}:{info.st_ino}:{info.st_size}:{info.st_mtime_ns}:{info.st_ctime_ns}"
+    return key, info.st_ctime_ns
 
 
 def _read_memo(root: Path) -> dict:
@@ -145,10 +148,7 @@ def _remember(root: Path, key: str, digest: str) -> None:
     memo[key] = digest
     kept = dict(list(memo.items())[-MAX_MEMO:])
     try:
-        handle, tmp = tempfile.mkstemp(prefix=".memo-", dir=root)
-        with os.fdopen(handle, "w", encoding="utf-8") as out:
-            json.dump(kept, out)
-        os.replace(tmp, root / _MEMO)
+        write_bytes_atomically(root / _MEMO, json.dumps(kept).encode("utf-8"))
     except OSError:
         pass
 
@@ -159,14 +159,14 @@ def _member_digest(fmu: Path, root: Path, origin: tuple) -> str:
     archive has settled)."""
     archive, member = origin
     before = _identity(archive)
-    key = None if before is None else f"{before}:{member}"
-    if key is not None:
-        known = _read_memo(root).get(key)
-        if isinstance(known, str):
-            return known
+    if before is None:
+        return _digest(fmu)
+    key = f"{before[0]}:{member}"
+    known = _read_memo(root).get(key)
+    if isinstance(known, str):
+        return known
     digest = _digest(fmu)
-    settled = before is not None and time.time_ns() - int(before.rsplit(":", 1)[1]) > \
-        SETTLED_SECONDS * 1e9
+    settled = time.time_ns() - before[1] > SETTLED_SECONDS * 1e9
     if settled and _identity(archive) == before:
         _remember(root, key, digest)
     return digest
@@ -331,10 +331,8 @@ def remembered(dest, name: str, version: str, make):
         pass
     value = make()
     try:
-        handle, tmp = tempfile.mkstemp(prefix=".kept-", dir=entry)
-        with os.fdopen(handle, "wb") as out:
-            pickle.dump((version, value), out, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(tmp, path)
+        write_bytes_atomically(path, pickle.dumps((version, value),
+                                                  protocol=pickle.HIGHEST_PROTOCOL))
     except (OSError, pickle.PicklingError):
         pass
     return value

@@ -686,10 +686,16 @@ def write_summary(path, summary):
 
 def write_text_atomically(path, text):
     """Write `text` (UTF-8) to `path` through a temporary file beside it and a rename."""
+    write_bytes_atomically(path, text.encode("utf-8"))
+
+
+def write_bytes_atomically(path, data):
+    """Write `data` to `path` through a temporary file beside it (named by process
+    and thread, so concurrent writers never share one) and a rename."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
     try:
-        _write_into(tmp, text.encode("utf-8"))
+        _write_into(tmp, data)
         os.replace(tmp, path)
     finally:
         _remove(tmp)
