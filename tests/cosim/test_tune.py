@@ -235,7 +235,7 @@ def test_a_signal_ends_a_study_within_2_s_its_tables_written_and_no_worker_left(
         archives, tmp_path, sig):
     """``cosim tune`` keeps ``cosim sweep``'s promise (exit 130, the rows so far, no process
     of its local cluster left), and the study resumes from where the signal left it."""
-    import psutil
+    from processes import family as processes_below, gone
     spec = _spec(tmp_path, archives["rpbc_backlash"], _SMALL.replace("trials = 4", "trials = 40"))
     out, db = tmp_path / "out", tmp_path / "out" / STORAGE_NAME
     cosim = str(Path(sys.executable).with_name("cosim"))
@@ -246,7 +246,7 @@ def test_a_signal_ends_a_study_within_2_s_its_tables_written_and_no_worker_left(
     while _complete_count(db) < 2 and time.monotonic() < deadline:
         assert process.poll() is None, process.stderr.read()
         time.sleep(0.05)
-    family = psutil.Process(process.pid).children(recursive=True)
+    family = processes_below(process.pid)
     assert len(family) >= 2, "the local cluster's workers run"
     sent = time.monotonic()
     process.send_signal(sig)
@@ -255,8 +255,7 @@ def test_a_signal_ends_a_study_within_2_s_its_tables_written_and_no_worker_left(
     assert process.returncode == 130, err
     assert f"cosim: error: interrupted by {sig.name}; the study is kept" in err, err
     assert "Traceback" not in err
-    psutil.wait_procs(family, timeout=2.0)
-    assert not [p for p in family if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+    assert gone(family, 2.0) == [], "no process of the local cluster outlives the study"
     rows = read_table(out / TRIALS_NAME)
     finished = [r for r in rows if r["trial"] != "reference" and r["status"] == "ok"]
     assert 2 <= len(finished) < 40

@@ -13,10 +13,10 @@ import subprocess
 import sys
 import time
 
-import psutil
 import pytest
 
 import ssd_writer as w
+from processes import family as processes_below, gone
 
 _PACED = [("step_sleep", "Real", 0.01)]
 
@@ -51,21 +51,6 @@ def _error_line(err):
     return lines[0]
 
 
-def _family(pid):
-    """Every process below `pid`."""
-    return psutil.Process(pid).children(recursive=True)
-
-
-def _gone(processes, within):
-    deadline = time.monotonic() + within
-    while time.monotonic() < deadline:
-        alive = [p for p in processes if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
-        if not alive:
-            return []
-        time.sleep(0.05)
-    return alive
-
-
 def _start_sweep(cli, spec, out, wait, *extra):
     proc = cli.popen("sweep", spec, "--workers", "2", "--output-dir", out, "--quiet", *extra)
     wait(lambda: (out / "sweep.csv").exists() and len(_table(out / "sweep.csv")) >= 2,
@@ -78,7 +63,7 @@ def test_a_signal_ends_a_sweep_within_2_s_with_its_rows(tmp_path, fmus, cli, wai
     spec = _spec(tmp_path, _system(tmp_path, fmus), [2.0 + k for k in range(40)])
     out = tmp_path / "out"
     proc = _start_sweep(cli, spec, out, wait)
-    family = _family(proc.pid)
+    family = processes_below(proc.pid)
     assert len(family) >= 2, "the cluster's workers run"
     sent = time.monotonic()
     proc.send_signal(sig)
@@ -90,7 +75,7 @@ def test_a_signal_ends_a_sweep_within_2_s_with_its_rows(tmp_path, fmus, cli, wai
     rows = _table(out / "sweep.csv")
     assert 2 <= len(rows) < 40 and all(r["status"] == "ok" for r in rows)
     assert f"{len(rows)} runs finished" in line
-    assert _gone(family, 2.0) == [], "no process of the cluster outlives the sweep"
+    assert gone(family, 2.0) == [], "no process of the cluster outlives the sweep"
     assert cli.leftovers() == [], "dask's scratch space and the runs' folders removed"
     assert sorted(p.name for p in out.iterdir()) == ["sweep.csv"]
 
@@ -99,10 +84,10 @@ def test_workers_end_when_the_sweep_is_killed(tmp_path, fmus, cli, wait):
     spec = _spec(tmp_path, _system(tmp_path, fmus), [2.0 + k for k in range(12)])
     out = tmp_path / "out"
     proc = _start_sweep(cli, spec, out, wait)
-    family = _family(proc.pid)
+    family = processes_below(proc.pid)
     proc.kill()
     proc.communicate(timeout=30)
-    assert _gone(family, 2.0) == [], "the workers noticed their parent is gone"
+    assert gone(family, 2.0) == [], "the workers noticed their parent is gone"
     rows = _table(out / "sweep.csv")
     assert len(rows) >= 2
     # the next command removes what the killed one could not (its folders name its pid)
