@@ -5,8 +5,8 @@ The one implementation of the CSV cells (the format is described in
 for a block of rows (column by column with C loops: ``map(repr, ...)`` over
 each column, then one join).  :func:`block_bytes` makes a block's text with
 the C formatter ``prosthesis_rig_cosim._csvtext`` beside this file where setup.py
-built it (the same bytes, about 30 % less time; blocks with String columns and
-builds without it use :func:`format_rows`).
+built it (the same bytes in about a quarter less time, docs/speed.md; blocks
+with String columns and builds without it use :func:`format_rows`).
 
 :class:`prosthesis_rig_cosim.results.CsvWriter` runs this file as a script in a child
 process (``python -I -S csvformat.py FD``, the CSV's open file descriptor
