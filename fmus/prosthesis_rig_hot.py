@@ -288,7 +288,10 @@ class SampledPaths:
         self.outputs: tuple = tuple(slave.OUTPUTS)
         self.read_inputs = slave._read_real_inputs
         self.schedule: Any = None   # the slave's SampleSchedule (use_schedule)
-        self.counter: Any = None    # and its counter
+        self.counter: Any = None    # and its counter, whose methods are bound once:
+        self.at_sample: Any = None  # a call of a bound method skips the lookup by name
+        self.at_start: Any = None
+        self.advance_count: Any = None
         self.immediate = False      # the schedule's, kept here: read on every sample
         self.memory: Any = None     # the law's memory before the first evaluation at this instant
         self.sampled: Any = None    # the inputs of the latest evaluation at this instant
@@ -299,21 +302,24 @@ class SampledPaths:
         compiled counter (``kernels.SampleCounter``) is asked on every step."""
         self.values["_schedule"] = schedule
         self.schedule = schedule
-        self.counter = schedule.counter
+        counter = schedule.counter
+        self.counter = counter
+        self.at_sample = counter.at_sample
+        self.at_start = counter.at_start
+        self.advance_count = counter.advance
         self.immediate = bool(schedule.immediate)
 
     def feedthrough(self) -> None:
         """At a sample instant with no delay: the law on the inputs just set."""
-        if self.immediate and self.counter.at_sample():
+        if self.immediate and self.at_sample():
             self.sample_now()
 
     def step(self, t: float, h: float) -> None:
         """The sample of this instant made final; the latest published when its delay ends."""
-        counter = self.counter
-        if counter.at_sample():
+        if self.at_sample():
             self.sample_now()
             self.memory = None          # the evaluation of t_j is final
-        published: int = counter.advance(h)
+        published: int = self.advance_count(h)
         if published < 0:   # not the fixed step: the schedule judges it (and may raise)
             published = 1 if self.schedule.advance(h) else 0
         if published:
@@ -331,7 +337,7 @@ class SampledPaths:
         memory = self.memory
         if memory is not None and inputs == self.sampled:
             return   # evaluated at this instant on these inputs (at t0 there is no memory)
-        at_start: bool = self.counter.at_start()   # the law's hooks do not move the schedule
+        at_start: bool = self.at_start()   # the law's hooks do not move the schedule
         if at_start:
             slave.reset_law()
         elif memory is None:
