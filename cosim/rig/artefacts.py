@@ -13,7 +13,6 @@ from pathlib import Path
 from . import systems
 from .commands import HelpFormatter, interruptible
 from .build import build_all, compile_bytecode
-from .crosscheck import write_cross_check
 from .locations import CACHE_NAME, locations
 
 __all__ = ["ensure_built", "register"]
@@ -74,6 +73,8 @@ def _run_build(args) -> int:
     fmus = build_all(args.fmu_dir, force=args.force)
     compile_bytecode()
     if args.cross_check is not None:
+        from .crosscheck import write_cross_check   # numpy and components: not for a run
+
         for folder in write_cross_check(args.cross_check, fmus):
             print(f"cross-check {folder}")
     if not args.fmus_only:

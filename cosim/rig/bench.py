@@ -70,11 +70,15 @@ also where ``PYTHONDONTWRITEBYTECODE`` keeps Python from writing them.
 ``machine`` records what the figures were measured on: the processor's
 name, the cores, the Python, and ``reference_s``, the median time of a fixed
 pure-Python workload (:func:`machine_reference`) that involves none of the
-project's code: figures from two machines compare through it (a machine that
-takes twice as long on it takes about twice as long on everything here).
-``reference_s_after`` is the same workload once the bench is done: a shared
-machine can change its speed during a bench (a neighbour on the host), and
-figures taken while it did compare with neither value alone.
+project's code: a rough guide between two machines.  ``reference_s_after``
+is the same workload once the bench is done: a shared machine can change its
+speed during a bench (a neighbour on the host), and figures taken while it
+did compare with neither value alone.  On a shared host that small loop does
+not see every slow state: the development machine has run the floor at half
+its speed while the reference workload took its fast time (docs/speed.md).
+``floor_instructions_per_s`` of each configuration (:func:`floor_speed`,
+where valgrind counted the instructions) is the machine's speed on this very
+code during the bench; two benches of one build compare through it.
 
 ``--soak`` adds a 600 s run checking flat memory (RSS sampled during the run)
 and no drift of the knee range and peak ground force over the strides.
@@ -102,7 +106,7 @@ from prosthesis_rig_components.sampling import SAMPLE_PERIOD
 
 __all__ = ["register", "run_bench", "summary_lines", "floor_run", "stride_stats", "rss_mb",
            "peak_rss_mb", "build_interpreted", "initialized_runner", "machine_reference", "machine_record",
-           "floor_command",
+           "floor_command", "floor_speed",
            "CONFIGURATIONS", "DEFAULT_SSP"]
 
 #: The configurations measured: name -> environment of the master's process.
@@ -528,6 +532,7 @@ def run_bench(ssp=DEFAULT_SSP, *, duration=10.0, step=SAMPLE_PERIOD, repeats=3, 
             f"real-time factor {_shown(bench[name]['real_time_factor'], '.2f')}")
         if instructions:
             bench[name]["instructions"] = _instructions(path, duration, step, out / name)
+            bench[name]["floor_instructions_per_s"] = floor_speed(bench[name], bench["steps"])
             say(f"{name}: instructions counted")
     bench["monolithic_loop_s"] = _median(mono.get("loop_s", []))
     if memory:
@@ -549,6 +554,23 @@ def run_bench(ssp=DEFAULT_SSP, *, duration=10.0, step=SAMPLE_PERIOD, repeats=3, 
 
 def _diff(a, b):
     return None if a is None or b is None else a - b
+
+
+def floor_speed(figures: dict, steps: int) -> float | None:
+    """Instructions per second of the floor's loop: the instructions per step counted by
+    callgrind times `steps`, over the floor's median wall time.
+
+    The machine's speed on this very kind of code (six FMUs' binaries, the
+    interpreter, the compiled kernels), in the state it was in during the
+    bench.  The reference workload, a small loop, does not see every slow
+    state of a shared host (docs/speed.md): two boots compare by this figure.
+    None where the instructions were not counted.
+    """
+    per_step = (figures.get("instructions") or {}).get("per_step") or {}
+    total, floor = per_step.get("total"), figures.get("floor_loop_s")
+    if not total or not floor:
+        return None
+    return total * steps / floor
 
 
 #: Simulated time of the floor's and the master's runs counted by callgrind (s): counts
@@ -772,6 +794,10 @@ def summary_lines(bench) -> list[str]:
             lines.extend(instructions_table(f"{name} floor", counted))
             lines.append(f"  {name} master loop: {counted['master_loop_per_step']:,.0f} "
                          f"instructions per step, {counted['vs_floor']:.3f} x the floor's")
+            speed = bench[name].get("floor_instructions_per_s")
+            if speed:
+                lines.append(f"  {name} floor ran at {speed / 1e9:.2f} G instructions/s "
+                             f"(this machine's speed on this code, as the bench found it)")
         elif counted:
             lines.append(f"{name} floor instructions: {counted.get('skipped') or counted.get('error')}")
     for goal in bench["goals"]:

@@ -107,8 +107,13 @@ def _check_instructions(b, lines, names):
         counted = b[name]["instructions"]
         if not shutil.which("valgrind"):
             assert "valgrind" in counted["skipped"]
+            assert b[name]["floor_instructions_per_s"] is None
             continue
         parts = counted["per_step"]
+        speed = b[name]["floor_instructions_per_s"]
+        assert speed == parts["total"] * b["steps"] / b[name]["floor_loop_s"]
+        assert 1e8 < speed < 1e11, "a processor of 0.1 to 100 G instructions/s"
+        assert f"  {name} floor ran at {speed / 1e9:.2f} G instructions/s" in "\n".join(lines)
         assert abs(sum(parts[k] for k in ("master", "crossing", "python", "kernels"))
                    - parts["total"]) < 1e-6 * parts["total"], parts
         assert counted["steps"] == 400 and counted["master_loop_per_step"] > parts["total"]
@@ -116,3 +121,13 @@ def _check_instructions(b, lines, names):
     if shutil.which("valgrind"):
         assert b["interpreted"]["instructions"]["runtime"] == "pythonfmu", \
             "built without a compiler: pythonfmu's binary"
+
+
+def test_floor_speed_is_the_counted_instructions_over_the_floors_wall_time():
+    from prosthesis_rig_cosim.rig.bench import floor_speed
+
+    figures = {"floor_loop_s": 0.5, "instructions": {"per_step": {"total": 150_000.0}}}
+    assert floor_speed(figures, 20_000) == 6e9
+    assert floor_speed({"floor_loop_s": 0.5, "instructions": {"skipped": "no valgrind"}},
+                       20_000) is None
+    assert floor_speed({"floor_loop_s": None, **figures["instructions"]}, 20_000) is None
