@@ -5,13 +5,14 @@ The one implementation of the CSV cells (the format is described in
 for a block of rows (column by column with C loops: ``map(repr, ...)`` over
 each column, then one join).  :func:`block_bytes` makes a block's text with
 the C formatter ``prosthesis_rig_cosim._csvtext`` beside this file where setup.py
-built it (the same bytes in about a quarter less time, docs/speed.md; blocks
-with String columns and builds without it use :func:`format_rows`).
+built it (the same bytes, about ten times faster with its own shortest digits
+of a float; ``benchmarks/csv_format.py`` times both; blocks with String
+columns and builds without it use :func:`format_rows`).
 
 :class:`prosthesis_rig_cosim.results.CsvWriter` runs this file as a script in a child
 process (``python -I -S csvformat.py FD``, the CSV's open file descriptor
-inherited): formatting costs about 16 us per step of the rig, under the GIL
-the FMUs also need, so it runs beside the stepping loop instead.  The child
+inherited): formatting takes microseconds a row, under the GIL the FMUs also
+need, so it runs beside the stepping loop instead.  The child
 needs the standard library only (no numpy, nothing of ``cosim``), so it starts
 in milliseconds.
 

@@ -130,8 +130,8 @@ def _scalars(values):
 class CsvWriter:
     """Write rows to a CSV file as they come, whole rows only.
 
-    The text is made in a writer process beside the stepping loop (the
-    formatting costs about 16 us per step of the rig, under the GIL that
+    The text is made in a writer process beside the stepping loop (a row's
+    text takes microseconds, ``benchmarks/csv_format.py``, under the GIL that
     pythonfmu FMUs also need): :meth:`write_block` only packs the values into
     raw bytes (:func:`pack_block`) and hands them over through a pipe, and
     the process formats them with :func:`prosthesis_rig_cosim.csvformat.block_bytes`.  Until

@@ -30,7 +30,8 @@ def _run(script, *args):
 
 
 def test_every_benchmark_is_covered_here():
-    covered = {"adapter_get_set.py", "components_bench.py", "floor_instructions.py",
+    covered = {"adapter_get_set.py", "components_bench.py", "csv_format.py",
+               "floor_instructions.py",
                "planning_bench.py",
                "plant_dostep.py", "python_floor.py", "run_memory.py", "sweep_bench.py",
                "tune_bench.py"}
@@ -45,6 +46,17 @@ def test_adapter_get_set_splits_a_call_into_its_parts():
     for _, total, *split in parts:
         assert all(float(v) > 0 for v in split), out
         assert math.isclose(float(total), sum(map(float, split)), abs_tol=2e-3), out
+
+
+def test_csv_format_times_both_formatters_on_the_same_bytes():
+    out = _run("csv_format.py", "--duration", "0.2", "--repeat", "1")
+    assert "401 rows of 40 columns and the time, in 2 blocks" in out, out
+    python = re.search(rf"python\s+{NUMBER} us per row", out)
+    assert python and float(python[1]) > 0, out
+    from prosthesis_rig_cosim import csvformat
+    if csvformat.NATIVE is not None:
+        c = re.search(rf"c\s+{NUMBER} us per row \(the same ([0-9,]+) bytes\)", out)
+        assert c and float(c[1]) > 0, out
 
 
 def test_components_bench_measures_every_component_call():

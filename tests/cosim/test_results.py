@@ -8,6 +8,7 @@ mid-file (killed, hung), the file is the same and no row is lost or repeated.
 """
 
 import errno
+import math
 import os
 import signal
 import subprocess
@@ -266,6 +267,43 @@ _EDGE_REALS = [0.0, -0.0, float("inf"), float("-inf"), float("nan"), 5e-324, -5e
                2.2250738585072014e-308, 1.7976931348623157e308, -1.7976931348623157e308,
                1e16, 9999999999999998.0, 1e-4, 1e-5, 0.1, 1 / 3, 2 / 3, 123456789012345678.0,
                0.30000000000000004, 100.0, 1e22, 1e23, 2.0 ** 52, 2.0 ** -1074 * 3]
+
+
+def _doubles_to_check(rng):
+    """Doubles of every kind, for the C formatter's shortest digits against repr."""
+    bits = rng.integers(0, 2 ** 63, 500_000, dtype=np.int64).astype(np.uint64)
+    anywhere = bits.view(np.float64)   # every exponent, subnormals included
+    chosen = [anywhere[np.isfinite(anywhere)]]
+    for low, high in ((-10.0, 10.0), (0.0, 1e-3), (1e14, 1e18)):   # the rig's, and repr's switch-overs
+        chosen.append(rng.uniform(low, high, 50_000))
+    few_digits = [float(f"{rng.integers(1, 10 ** digits)}e{exponent}")
+                  for digits in range(1, 18) for exponent in range(-30, 30, 3)]
+    powers = [2.0 ** k for k in range(-1074, 1024)] + [10.0 ** k for k in range(-323, 309)]
+    neighbours = [math.nextafter(x, direction) for x in powers for direction in (0.0, math.inf)]
+    small = [float(i) for i in range(1, 3000)] + [i * 0.1 for i in range(1, 3000)]
+    chosen.append(np.array(few_digits + powers + neighbours + small + _EDGE_REALS))
+    every = np.concatenate(chosen)
+    return np.concatenate([every, -every])
+
+
+def test_the_c_formatter_writes_each_doubles_repr():
+    """cosim._csvtext's own shortest digits (Ryu, where the compiler has 128-bit
+    integers) give repr's text for ~1.4 million doubles: random bit patterns (with
+    exact ties, rounded to even), the rig's magnitudes, short decimals, powers of
+    2 and 10 and their neighbours, subnormals, the extremes and repr's switch to
+    and from an exponent at 1e-4 and 1e16."""
+    from prosthesis_rig_cosim import csvformat
+
+    if csvformat.NATIVE is None:
+        pytest.skip("cosim._csvtext is not built here (no C compiler at install)")
+    from prosthesis_rig_cosim import _csvtext
+
+    values = _doubles_to_check(np.random.default_rng(20261224))
+    lines = _csvtext.format_block(b"", values.tobytes(), b"", b"").split(b"\n")
+    assert lines[-1] == b"" and len(lines) == len(values) + 1
+    wrong = [(x, line) for x, line in zip(values.tolist(), lines) if line != repr(x).encode()]
+    assert not wrong, f"{len(wrong)} of {len(values)} differ, e.g. {wrong[:5]}"
+    assert _csvtext.SHORTEST in (0, 1)
 
 
 def test_the_c_formatter_writes_the_bytes_of_the_python_one():
