@@ -244,4 +244,6 @@ def _main(fd):
 
 
 if __name__ == "__main__":
-    sys.exit(_main(int(sys.argv[1])))
+    # Every block is on disk (unbuffered writes) and every record sent: end at once,
+    # without the interpreter's teardown, which the master's run waits for.
+    os._exit(_main(int(sys.argv[1])))
