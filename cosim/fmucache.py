@@ -153,18 +153,20 @@ def _remember(root: Path, key: str, digest: str) -> None:
         pass
 
 
-def _member_digest(fmu: Path, root: Path, origin: tuple) -> str:
+def _member_digest(fmu: Path, root: Path, origin: tuple, written) -> str:
     """The digest of `fmu`, extracted from the member ``origin = (archive, name)``:
     remembered for the archive as it is, else computed (and remembered once the
-    archive has settled)."""
+    archive has settled).  ``written()`` makes sure `fmu` is on disk before it is read."""
     archive, member = origin
     before = _identity(archive)
     if before is None:
+        written()
         return _digest(fmu)
     key = f"{before[0]}:{member}"
     known = _read_memo(root).get(key)
     if isinstance(known, str):
         return known
+    written()
     digest = _digest(fmu)
     settled = time.time_ns() - before[1] > SETTLED_SECONDS * 1e9
     if settled and _identity(archive) == before:
@@ -263,21 +265,24 @@ def _extract_entry(fmu: Path, root: Path, entry: Path, budget) -> bool:
     return _intact(entry) is not None
 
 
-def place_fmu(fmu, dest, *, budget=None, origin=None) -> None:
+def place_fmu(fmu, dest, *, budget=None, origin=None, extract=None) -> None:
     """Make the folder `dest` (not existing yet) hold the FMU archive `fmu` extracted.
 
     From the cache when there is one (`dest` becomes a symbolic link to the
     entry), else by extracting into `dest`.  Extraction errors are those of
     :func:`prosthesis_rig_cosim.ssp.extract_ssp`; `budget` is charged with the extracted
     size in both cases.  `origin`, ``(archive, member name)``, says that `fmu`
-    was just extracted from that SSP archive: its digest is then remembered
-    for the archive (see the module docstring).
+    is that member of an SSP archive: its digest is then remembered for the
+    archive (see the module docstring).  `extract`, when given, writes the
+    file `fmu` (the member, not yet extracted); it is called only when the
+    file is read, so never when the cache holds the FMU of a member it knows.
     """
     fmu, dest = Path(fmu), Path(dest)
+    written = _once(extract)
     root = cache_root()
     if root is not None:
         try:
-            entry = root / (_member_digest(fmu, root, origin) if origin else _digest(fmu))
+            entry = root / _fmu_digest(fmu, root, origin, written)
         except OSError:
             entry = None
         if entry is not None:
@@ -286,7 +291,10 @@ def place_fmu(fmu, dest, *, budget=None, origin=None) -> None:
                 _discard(entry)
             if size is not None and budget is not None:
                 budget.take(fmu, size)
-            ready = size is not None or _extract_entry(fmu, root, entry, budget)
+            ready = size is not None
+            if not ready:
+                written()
+                ready = _extract_entry(fmu, root, entry, budget)
             budget = None   # charged: the fallback below extracts the same bytes again
             if ready:
                 try:
@@ -296,7 +304,27 @@ def place_fmu(fmu, dest, *, budget=None, origin=None) -> None:
                 except OSError:
                     pass
     dest.mkdir()
+    written()
     extract_ssp(fmu, dest, budget=budget)
+
+
+def _fmu_digest(fmu: Path, root: Path, origin, written) -> str:
+    if origin:
+        return _member_digest(fmu, root, origin, written)
+    written()
+    return _digest(fmu)
+
+
+def _once(extract):
+    """A callable that runs `extract` (if any) the first time it is called; returns None."""
+    done = []
+
+    def written():
+        if extract is not None and not done:
+            extract()
+            done.append(True)
+
+    return written
 
 
 def _entry_of(dest: Path) -> Path | None:

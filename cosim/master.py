@@ -22,6 +22,7 @@ import logging
 import math
 import numbers
 import os
+import posixpath
 import shutil
 import tempfile
 import time as _time
@@ -46,7 +47,7 @@ from .results import (CsvWriter, MemoryStore, ResultFiles, ResultsError,
                       write_text_atomically)
 from .ownership import OWNER_FILE, remove_orphaned_workdirs
 from .fmucache import URI_SAFE, place_fmu, remembered
-from .ssp import ExtractionBudget, extract_ssp, read_ssd, resolve_source
+from .ssp import ExtractionBudget, extract_member, extract_ssp, read_ssd, resolve_source
 from .stepping import Runner
 from .guardian import announce
 from .watchdog import GRACE, PENDING, Watchdog, pending
@@ -308,6 +309,7 @@ def _load_system(path, workdir, root):
     if not path.exists():
         raise SspError([f"{path}: no such file or folder"])
     contained = False   # a loose SSD's relative sources may leave its folder
+    deferred = {}       # an archive's FMU members, written only if read: path -> name
     if path.is_dir():
         ssd_file = path / "SystemStructure.ssd"
     elif path.suffix == ".ssd":
@@ -315,7 +317,7 @@ def _load_system(path, workdir, root):
     else:
         contained = True
         root.mkdir()
-        extract_ssp(path, root, budget=budget)
+        extract_ssp(path, root, budget=budget, defer=_deferring(root, deferred))
         ssd_file = root / "SystemStructure.ssd"
         if not ssd_file.exists():
             raise SspError([f"{path}: archive has no SystemStructure.ssd at "
@@ -331,16 +333,18 @@ def _load_system(path, workdir, root):
                     what=f"component {comp.name!r} source",
                     contained=contained)
             fmu = sources[comp.source]
-            if not fmu.is_file():
+            if fmu not in deferred and not fmu.is_file():
                 raise SspError([f"component {comp.name!r}: FMU {comp.source!r}"
                                 + (" is a folder, not a file" if fmu.is_dir()
                                    else " not found")])
             if fmu not in seen:
                 d = Path(workdir) / f"fmu{i}"
-                place_fmu(fmu, d, budget=budget, origin=_member_of(path, root, fmu, contained))
-                md = _model_description(fmu, f"component {comp.name!r}: ", d)
+                written = _writer_of(path, root, fmu, deferred.get(fmu))
+                place_fmu(fmu, d, budget=budget, origin=_member_of(path, root, fmu, contained),
+                          extract=written)
+                md = _model_description(fmu, f"component {comp.name!r}: ", d, written)
                 check_binary(comp.name, d, md)
-                seen[fmu] = (d, md, _interface(comp.name, fmu, md))
+                seen[fmu] = (d, md, _interface(comp.name, fmu, md, written))
             dirs[comp.name], models[comp.name], interfaces[comp.name] = seen[fmu]
         except SspError as e:
             problems.extend(e.problems)
@@ -349,11 +353,47 @@ def _load_system(path, workdir, root):
     return _System(ssd, interfaces, dirs, models)
 
 
-def _model_description(fmu, where, folder):
+def _deferring(root, deferred):
+    """The `defer` of :func:`extract_ssp` for an archive extracted into `root`: its FMUs
+    (plain member names ending in ``.fmu``), noted in `deferred` (path -> name).
+
+    The FMU cache usually holds them already, unpacked, under digests it
+    remembers for the archive; a run then never reads the members' copies."""
+    base = Path(root).resolve()
+
+    def defer(name):
+        plain = (name.lower().endswith(".fmu") and "\\" not in name
+                 and posixpath.normpath(name) == name and not name.startswith("/"))
+        if plain:
+            deferred[base / name] = name
+        return plain
+
+    return defer
+
+
+def _writer_of(archive, root, fmu, member):
+    """What writes the deferred member `member` as the file `fmu` once (None: it is on disk)."""
+    if member is None:
+        return None
+
+    def written():
+        if not fmu.exists():
+            extract_member(archive, root, member)
+
+    return written
+
+
+def _model_description(fmu, where, folder, written=None):
     """:func:`load_model_description` of the FMU extracted in `folder`, kept in the FMU
-    cache with its files (see :func:`prosthesis_rig_cosim.fmucache.remembered`)."""
-    return remembered(folder, "model_description", _MODEL_DESCRIPTION_VERSION,
-                      lambda: load_model_description(fmu, where, unzip_dir=folder))
+    cache with its files (see :func:`prosthesis_rig_cosim.fmucache.remembered`);
+    ``written()`` first puts a deferred FMU file on disk, for a folder without
+    the description."""
+    def read():
+        if written is not None:
+            written()
+        return load_model_description(fmu, where, unzip_dir=folder)
+
+    return remembered(folder, "model_description", _MODEL_DESCRIPTION_VERSION, read)
 
 
 def _reader_version():
@@ -380,11 +420,13 @@ def _member_of(archive, root, fmu, contained):
         return None
 
 
-def _interface(name, fmu, md):
+def _interface(name, fmu, md, written=None):
     """:func:`read_interface`, with a malformed number named by line and attribute."""
     try:
         return read_interface(md)
     except (ValueError, TypeError) as e:
+        if written is not None:
+            written()
         detail = number_problem(fmu) or str(e)
         raise SspError([f"component {name!r}: {fmu}: {detail}"]) from None
 

@@ -112,6 +112,7 @@ __all__ = [
     "read_ssv",
     "read_ssm",
     "extract_ssp",
+    "extract_member",
     "ExtractionBudget",
     "resolve_source",
 ]
@@ -515,7 +516,7 @@ class ExtractionBudget:
         self.used += size
 
 
-def extract_ssp(archive, dest, *, max_size=MAX_UNCOMPRESSED_SIZE, budget=None):
+def extract_ssp(archive, dest, *, max_size=MAX_UNCOMPRESSED_SIZE, budget=None, defer=None):
     """Extract an ``.ssp`` (or ``.fmu``) archive safely into `dest`.
 
     Parameters
@@ -528,6 +529,15 @@ def extract_ssp(archive, dest, *, max_size=MAX_UNCOMPRESSED_SIZE, budget=None):
         Cap on the total uncompressed size in bytes.
     budget : ExtractionBudget, optional
         Shared with other extractions (their sum is capped too).
+    defer : callable, optional
+        ``defer(member name)`` true: the member is checked and counted like
+        every other but not written; :func:`extract_member` writes it later,
+        when it is needed.
+
+    Returns
+    -------
+    Path
+        `dest`, resolved.
 
     Raises
     ------
@@ -536,12 +546,7 @@ def extract_ssp(archive, dest, *, max_size=MAX_UNCOMPRESSED_SIZE, budget=None):
         archive that is too large, encrypted or not a zip file.
     """
     archive, dest = Path(archive), Path(dest).resolve()
-    try:
-        zf = zipfile.ZipFile(archive)
-    except (OSError, zipfile.BadZipFile) as e:
-        raise SspError([f"{archive}: not a readable zip archive "
-                        f"({_os_reason(e)})"]) from None
-    with zf:
+    with _open_archive(archive) as zf:
         infos = zf.infolist()
         problems = _check_members(archive, infos, dest, max_size)
         if problems:
@@ -549,15 +554,36 @@ def extract_ssp(archive, dest, *, max_size=MAX_UNCOMPRESSED_SIZE, budget=None):
         if budget is not None:
             budget.take(archive, sum(i.file_size for i in infos))
         for info in infos:
-            try:
-                zf.extract(info, dest)
-            except (zipfile.BadZipFile, zlib.error, EOFError) as e:
-                raise SspError([f"{Path(archive).name}: member {info.filename!r} is "
-                                f"corrupt ({e})"]) from None
-            except OSError as e:
-                raise SspError([f"{archive}: cannot extract member "
-                                f"{info.filename!r} ({_os_reason(e)})"]) from None
+            if defer is None or not defer(info.filename):
+                _extract_one(archive, zf, info, dest)
     return dest
+
+
+def extract_member(archive, dest, name):
+    """Write the member `name` of `archive` into `dest`, as :func:`extract_ssp`
+    would have (which has checked it, and the folder, already)."""
+    archive = Path(archive)
+    with _open_archive(archive) as zf:
+        _extract_one(archive, zf, zf.getinfo(name), Path(dest).resolve())
+
+
+def _open_archive(archive):
+    try:
+        return zipfile.ZipFile(archive)
+    except (OSError, zipfile.BadZipFile) as e:
+        raise SspError([f"{archive}: not a readable zip archive "
+                        f"({_os_reason(e)})"]) from None
+
+
+def _extract_one(archive, zf, info, dest):
+    try:
+        zf.extract(info, dest)
+    except (zipfile.BadZipFile, zlib.error, EOFError) as e:
+        raise SspError([f"{Path(archive).name}: member {info.filename!r} is "
+                        f"corrupt ({e})"]) from None
+    except OSError as e:
+        raise SspError([f"{archive}: cannot extract member "
+                        f"{info.filename!r} ({_os_reason(e)})"]) from None
 
 
 def _os_reason(error):

@@ -230,6 +230,31 @@ def test_an_archive_changed_just_now_is_not_remembered(tmp_path, cache, monkeypa
     assert len(fmucache._read_memo(cache)) == 1
 
 
+def test_a_member_not_yet_written_is_written_only_when_its_file_is_read(tmp_path, cache,
+                                                                        monkeypatch):
+    """`extract` of place_fmu: a member the memo knows, in the cache, is never written;
+    unknown, or outside the cache, it is written (once) before it is read."""
+    monkeypatch.setattr(fmucache, "SETTLED_SECONDS", 0.0)
+    ssp, ready = _ssp_with(tmp_path, "s.ssp", FILES)
+    missing = tmp_path / "not-yet" / "m.fmu"
+    writes = []
+
+    def extract():
+        writes.append(1)
+        missing.parent.mkdir(exist_ok=True)
+        missing.write_bytes(ready.read_bytes())
+
+    place_fmu(missing, tmp_path / "run0", origin=(ssp, "resources/m.fmu"), extract=extract)
+    assert writes == [1] and _tree(tmp_path / "run0") == FILES, "unknown: written, then hashed"
+    missing.unlink()
+    place_fmu(missing, tmp_path / "run1", origin=(ssp, "resources/m.fmu"), extract=extract)
+    assert writes == [1] and not missing.exists(), "remembered and cached: never written"
+    assert os.readlink(tmp_path / "run0") == os.readlink(tmp_path / "run1")
+    monkeypatch.setenv(fmucache.ENV, "off")
+    place_fmu(missing, tmp_path / "run2", origin=(ssp, "resources/m.fmu"), extract=extract)
+    assert writes == [1, 1] and _tree(tmp_path / "run2") == FILES, "no cache: extracted"
+
+
 def test_a_value_derived_from_an_entry_is_kept_with_it(tmp_path, cache):
     fmu = _archive(tmp_path / "m.fmu", FILES)
     for k in range(2):

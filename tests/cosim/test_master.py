@@ -324,6 +324,34 @@ def test_fmi_prototypes_kept_from_the_first_fmu_are_fmpys_own(tmp_path, fmus):
         theirs.freeLibrary()
 
 
+def test_a_run_writes_an_archives_fmus_only_where_the_cache_does_not_know_them(
+        tmp_path, fmus, monkeypatch):
+    """The FMU members of an SSP archive are written into the run's folder only to be
+    hashed or unpacked: the first run writes each, the second (digests remembered,
+    entries cached) none, a run without the cache each again; the results are the same."""
+    from prosthesis_rig_cosim import fmucache, master
+
+    monkeypatch.setenv("COSIM_FMU_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(fmucache, "SETTLED_SECONDS", 0.0)
+    written = []
+    real = master.extract_member
+
+    def counting(archive, dest, name):
+        written.append(name)
+        return real(archive, dest, name)
+    monkeypatch.setattr(master, "extract_member", counting)
+    ssp = _timing_system(tmp_path, fmus)
+    first = _run(ssp, tmp_path, output_dir=tmp_path / "a")
+    assert first.success and len(written) == 3 and all(n.endswith(".fmu") for n in written)
+    second = _run(ssp, tmp_path, output_dir=tmp_path / "b")
+    assert second.success and len(written) == 3, "remembered and cached: none written"
+    monkeypatch.setenv("COSIM_FMU_CACHE", "off")
+    third = _run(ssp, tmp_path, output_dir=tmp_path / "c")
+    assert third.success and len(written) == 6
+    for run in (second, third):
+        np.testing.assert_array_equal(run.data["plant.x"], first.data["plant.x"])
+
+
 def test_a_second_run_takes_the_model_descriptions_kept_in_the_fmu_cache(tmp_path, fmus,
                                                                          monkeypatch):
     """The second run of the same archive reads no modelDescription.xml: each FMU's is
