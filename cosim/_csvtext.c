@@ -87,6 +87,25 @@ static inline uint64_t mul_shift(uint64_t m, const uint64_t *multiplier, int32_t
     return (uint64_t)(((low >> 64) + high) >> (j - 64));
 }
 
+/* The value (vr) and its bounds (vp, vm) on a decimal scale, while digits are dropped:
+ * the last digit dropped from vr, whether every one before it was 0, how many. */
+typedef struct {
+    uint64_t vr, vp, vm;
+    uint32_t last;
+    int vr_zeros;
+    int removed;
+} Scaled;
+
+static inline void drop_digit(Scaled *v)
+{
+    v->vr_zeros &= v->last == 0;
+    v->last = (uint32_t)(v->vr % 10);
+    v->vr /= 10;
+    v->vp /= 10;
+    v->vm /= 10;
+    v->removed++;
+}
+
 /* The shortest decimal digits of a finite, nonzero, positive double given by its
  * bits: value = *digits * 10^*exponent, *digits without trailing zeros.
  *
@@ -101,8 +120,7 @@ static void shortest_digits(uint64_t bits, uint64_t *digits, int32_t *exponent)
     const uint32_t biased = (uint32_t)(bits >> 52) & 0x7ffu;
     int32_t e2, e10;
     uint64_t m2, vr, vp, vm, output;
-    int vm_trailing_zeros = 0, vr_trailing_zeros = 0, removed = 0;
-    uint32_t last_removed = 0;
+    int vm_trailing_zeros = 0, vr_trailing_zeros = 0;
     if (biased == 0) {
         e2 = 1 - 1023 - 52 - 2;
         m2 = fraction;
@@ -146,41 +164,23 @@ static void shortest_digits(uint64_t bits, uint64_t *digits, int32_t *exponent)
             vr_trailing_zeros = multiple_of_pow2(mv, q);
         }
     }
+    Scaled v = {vr, vp, vm, 0, vr_trailing_zeros, 0};
     if (vm_trailing_zeros || vr_trailing_zeros) {   /* an exact bound or value: rare */
-        while (vp / 10 > vm / 10) {
-            vm_trailing_zeros &= vm % 10 == 0;
-            vr_trailing_zeros &= last_removed == 0;
-            last_removed = (uint32_t)(vr % 10);
-            vr /= 10;
-            vp /= 10;
-            vm /= 10;
-            removed++;
+        while (v.vp / 10 > v.vm / 10) {
+            vm_trailing_zeros &= v.vm % 10 == 0;
+            drop_digit(&v);
         }
-        if (vm_trailing_zeros) {
-            while (vm % 10 == 0) {
-                vr_trailing_zeros &= last_removed == 0;
-                last_removed = (uint32_t)(vr % 10);
-                vr /= 10;
-                vp /= 10;
-                vm /= 10;
-                removed++;
-            }
-        }
-        if (vr_trailing_zeros && last_removed == 5 && vr % 2 == 0)
-            last_removed = 4;   /* exactly halfway: round to even */
-        output = vr + ((vr == vm && (!accept_bounds || !vm_trailing_zeros)) || last_removed >= 5);
+        while (vm_trailing_zeros && v.vm % 10 == 0)
+            drop_digit(&v);
+        if (v.vr_zeros && v.last == 5 && v.vr % 2 == 0)
+            v.last = 4;   /* exactly halfway: round to even */
+        output = v.vr + ((v.vr == v.vm && (!accept_bounds || !vm_trailing_zeros)) || v.last >= 5);
     } else {
-        int round_up = 0;
-        while (vp / 10 > vm / 10) {
-            round_up = vr % 10 >= 5;
-            vr /= 10;
-            vp /= 10;
-            vm /= 10;
-            removed++;
-        }
-        output = vr + (vr == vm || round_up);
+        while (v.vp / 10 > v.vm / 10)
+            drop_digit(&v);
+        output = v.vr + (v.vr == v.vm || v.last >= 5);
     }
-    e10 += removed;
+    e10 += v.removed;
     while (output % 10 == 0) {   /* a round-up can leave a trailing zero */
         output /= 10;
         e10++;
