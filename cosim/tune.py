@@ -422,6 +422,7 @@ def tune(spec, *, output_dir=None, storage: str | None = None, scheduler: str | 
     if systems:
         spec = replace(spec, systems=[replace(s, path=Path(p)) for s, p in zip(spec.systems, systems)])
     own = validate(spec)
+    _load_plotting()
     out = Path(output_dir) if output_dir else Path("results") / spec.path.stem
     out.mkdir(parents=True, exist_ok=True)
     url = storage or f"sqlite:///{(out / STORAGE_NAME).resolve()}"
@@ -813,6 +814,19 @@ def _write_set(out: Path, system: TuneSystem, row: dict) -> Path:
               for r in system.parameters}
     path.write_bytes(ssv_bytes(name, values))
     return path
+
+
+def _load_plotting() -> None:
+    """Import what :func:`_plot` needs, pyplot aside, before the study starts.
+
+    The modules take over half a second to import on the 2-core development
+    machine; a study ended by a signal writes its tables and figure
+    (:func:`write_outputs`) within the command's grace
+    (``sweeps.SIGNAL_GRACE``) only if they are loaded already.  The backend
+    is not chosen here.
+    """
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import matplotlib.figure  # noqa: F401
 
 
 def _plot(spec: TuneSpec, rows, front, path: Path):
