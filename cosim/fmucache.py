@@ -153,23 +153,20 @@ def _remember(root: Path, key: str, digest: str) -> None:
         pass
 
 
-def _member_digest(fmu: Path, root: Path, origin: tuple, written) -> str:
-    """The digest of `fmu`, extracted from the member ``origin = (archive, name)``:
-    remembered for the archive as it is, else computed (and remembered once the
-    archive has settled).  ``written()`` makes sure `fmu` is on disk before it is read."""
-    archive, member = origin
-    before = _identity(archive)
-    if before is None:
-        written()
-        return _digest(fmu)
-    key = f"{before[0]}:{member}"
-    known = _read_memo(root).get(key)
+def _fmu_digest(fmu: Path, root: Path, origin, written) -> str:
+    """The digest of `fmu`.  For an FMU extracted from the member ``origin = (archive,
+    name)`` of an SSP archive: remembered for the archive as it is, else computed
+    (and remembered once the archive has settled).  ``written()`` makes sure `fmu`
+    is on disk before it is read."""
+    before = _identity(origin[0]) if origin else None
+    key = None if before is None else f"{before[0]}:{origin[1]}"
+    known = _read_memo(root).get(key) if key else None
     if isinstance(known, str):
         return known
     written()
     digest = _digest(fmu)
-    settled = time.time_ns() - before[1] > SETTLED_SECONDS * 1e9
-    if settled and _identity(archive) == before:
+    settled = key is not None and time.time_ns() - before[1] > SETTLED_SECONDS * 1e9
+    if settled and _identity(origin[0]) == before:
         _remember(root, key, digest)
     return digest
 
@@ -306,13 +303,6 @@ def place_fmu(fmu, dest, *, budget=None, origin=None, extract=None) -> None:
     dest.mkdir()
     written()
     extract_ssp(fmu, dest, budget=budget)
-
-
-def _fmu_digest(fmu: Path, root: Path, origin, written) -> str:
-    if origin:
-        return _member_digest(fmu, root, origin, written)
-    written()
-    return _digest(fmu)
 
 
 def _once(extract):
