@@ -288,8 +288,8 @@ class SampledPaths:
         self.outputs: tuple = tuple(slave.OUTPUTS)
         self.read_inputs = slave._read_real_inputs
         self.schedule: Any = None   # the slave's SampleSchedule (use_schedule)
-        self.counter: Any = None    # and its counter, whose methods are bound once:
-        self.at_sample: Any = None  # a call of a bound method skips the lookup by name
+        # its counter's methods, bound once: a call skips the lookup by name
+        self.at_sample: Any = None
         self.at_start: Any = None
         self.advance_count: Any = None
         self.immediate = False      # the schedule's, kept here: read on every sample
@@ -303,7 +303,6 @@ class SampledPaths:
         self.values["_schedule"] = schedule
         self.schedule = schedule
         counter = schedule.counter
-        self.counter = counter
         self.at_sample = counter.at_sample
         self.at_start = counter.at_start
         self.advance_count = counter.advance
