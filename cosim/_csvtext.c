@@ -44,7 +44,6 @@ typedef unsigned __int128 uint128;
 #define POW5_INVERSE_COUNT 342
 static uint64_t pow5[POW5_COUNT][2];
 static uint64_t pow5_inverse[POW5_INVERSE_COUNT][2];
-static int tables_made = 0;
 
 /* ceil(log2(5^e)) (1 for e = 0), for 0 <= e <= 3528. */
 static inline int32_t pow5_bits(int32_t e)
@@ -264,7 +263,8 @@ static int split_words(PyObject *value, uint64_t words[2])
     return status;
 }
 
-/* pow5 and pow5_inverse from Python's exact integers (once, at import). */
+/* pow5 and pow5_inverse from Python's exact integers (once, at import: the module
+ * does not load without them). */
 static int make_tables(void)
 {
     PyObject *power = PyLong_FromLong(1), *five = PyLong_FromLong(5), *one = PyLong_FromLong(1);
@@ -306,7 +306,6 @@ static int make_tables(void)
         if (power == NULL)
             goto done;
     }
-    tables_made = 1;
     status = 0;
 done:
     Py_XDECREF(power);
@@ -321,7 +320,7 @@ static int append_real(char **at, double x)
     char *text;
     size_t n;
 #ifdef HAVE_SHORTEST
-    if (tables_made && x != 0.0 && x - x == 0.0) {   /* finite and nonzero */
+    if (x != 0.0 && x - x == 0.0) {   /* finite and nonzero */
         *at += shortest_repr(x, *at);
         return 0;
     }
@@ -448,19 +447,17 @@ PyMODINIT_FUNC PyInit__csvtext(void)
 {
     PyObject *made = PyModule_Create(&module);
 #ifdef HAVE_SHORTEST
+    const int shortest = 1;
     if (made != NULL && make_tables() < 0) {
         Py_DECREF(made);
         return NULL;
     }
-    if (made != NULL && PyModule_AddIntConstant(made, "SHORTEST", 1) < 0) {
-        Py_DECREF(made);
-        return NULL;
-    }
 #else
-    if (made != NULL && PyModule_AddIntConstant(made, "SHORTEST", 0) < 0) {
+    const int shortest = 0;
+#endif
+    if (made != NULL && PyModule_AddIntConstant(made, "SHORTEST", shortest) < 0) {
         Py_DECREF(made);
         return NULL;
     }
-#endif
     return made;
 }
