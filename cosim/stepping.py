@@ -94,7 +94,7 @@ __all__ = ["Runner", "MAX_HALVINGS", "CHUNK_ROWS", "FEED_ROWS", "COMPILED_LOOP",
 MAX_HALVINGS = 4
 #: Rows of the recording block handed to the writer at once.  The writer formats
 #: a block while the loop fills the next, so a run ends by waiting for about one
-#: block's text (~4 ms at 256 rows of the rig, ~17 ms at 1024, docs/speed.md).
+#: block's text (docs/speed.md).
 CHUNK_ROWS = 256
 #: Rows of an analyser's block (:meth:`prosthesis_rig_cosim.analysers.Analyser.update_block`).
 FEED_ROWS = 1024
