@@ -50,15 +50,24 @@ from prosthesis_rig_cosim.rig.build import build_fmu  # noqa: E402
 OUTPUTS = ("q1", "q2", "q3", "q1_dot", "q2_dot", "q3_dot", "Fe", "Fx", "z_foot", "energy")
 
 
+def _best_of_each(functions, calls, repeat):
+    """Best time of one call of each function (us) over `repeat` rounds of `calls` calls.
+
+    The functions take turns within a round, so a change of the host's speed during
+    the measurement touches all of them alike."""
+    best = [float("inf")] * len(functions)
+    for _ in range(repeat):
+        for i, call in enumerate(functions):
+            t0 = time.process_time()
+            for _ in range(calls):
+                call()
+            best[i] = min(best[i], (time.process_time() - t0) / calls)
+    return [b * 1e6 for b in best]
+
+
 def _best(call, calls, repeat):
     """Best time of one call in microseconds over `repeat` rounds of `calls` calls."""
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.process_time()
-        for _ in range(calls):
-            call()
-        best = min(best, (time.process_time() - t0) / calls)
-    return best * 1e6
+    return _best_of_each([call], calls, repeat)[0]
 
 
 def _python_side(vr, calls, repeat):
@@ -174,7 +183,7 @@ def _crossing(folder, calls, repeat):
         "doStep": (lambda: f["fmi2DoStep"](c, 0.0, 5e-4, 1),
                    lambda: no_op.do_step(c, 0.0, 5e-4, 1), lambda: idle.do_step(0.0, 5e-4)),
     }
-    return {name: tuple(_best(call, calls, repeat) for call in three)
+    return {name: tuple(_best_of_each(three, calls, repeat))
             for name, three in calls_by_name.items()}
 
 

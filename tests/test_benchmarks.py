@@ -39,13 +39,16 @@ def test_every_benchmark_is_covered_here():
 
 
 def test_adapter_get_set_splits_a_call_into_its_parts():
-    out = _run("adapter_get_set.py", "--calls", "300", "--repeat", "1")
+    out = _run("adapter_get_set.py", "--calls", "300", "--repeat", "3")
+    # pythonfmu's part is what is left of the call through the binary: a difference of
+    # measured times, which the host's noise can push below zero.
     parts = re.findall(rf"crossing (\w+)\s*: {NUMBER} us through pythonfmu's binary = "
-                       rf"{NUMBER} ctypes \+ {NUMBER} Python \+ {NUMBER} pythonfmu", out)
+                       rf"{NUMBER} ctypes \+ {NUMBER} Python \+ (-?[0-9.]+) pythonfmu", out)
     assert [p[0] for p in parts] == ["get", "set", "doStep"], out
-    for _, total, *split in parts:
-        assert all(float(v) > 0 for v in split), out
-        assert math.isclose(float(total), sum(map(float, split)), abs_tol=2e-3), out
+    for _, total, ctypes_only, python, remainder in parts:
+        assert float(total) > 0 and float(ctypes_only) > 0 and float(python) > 0, out
+        assert math.isclose(float(total), float(ctypes_only) + float(python)
+                            + float(remainder), abs_tol=2e-3), out
 
 
 def test_csv_format_times_both_formatters_on_the_same_bytes():
