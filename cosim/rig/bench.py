@@ -47,7 +47,9 @@ simulated.
 Figures of each configuration in ``bench.json`` (``compiled``,
 ``interpreted``): ``real_time_factor`` = simulated time / master wall,
 ``vs_fmpy`` = master wall / fmpy wall, ``vs_floor`` = master loop / floor
-loop, ``vs_monolithic`` = master loop / monolithic loop, and
+loop (the median of each master run over the floor run that follows it;
+``vs_floor_of_medians``: the ratio of the two medians), ``vs_monolithic`` =
+master loop / monolithic loop, and
 ``time_split_s``: the master's wall time cut into setup and teardown, the
 FMI calls (the floor, per FMU and call) and the master's own work in the loop
 (recording, CSV hand-over, analysers, progress: master loop - floor).
@@ -473,6 +475,19 @@ def _ratio(a, b):
     return a / b if (a is not None and b) else None
 
 
+def _paired_ratio(a, b):
+    """The median of ``a[i] / b[i]``: runs taken in turns compared with their neighbour.
+
+    A ratio of two medians takes its numerator and denominator from different
+    moments of the bench; when the machine changes speed between them (as the
+    shared host does within seconds, docs/speed.md) it moves with that change.
+    A pair of adjacent runs shares the moment, and the median drops the pair
+    a change fell between.
+    """
+    ratios = [x / y for x, y in zip(a or [], b or []) if x is not None and y]
+    return _median(ratios)
+
+
 def _max_diff(a, b):
     keys = sorted(set(a or {}) & set(b or {}))
     return max((abs(a[k] - b[k]) for k in keys), default=None), len(keys)
@@ -606,7 +621,8 @@ def _master_and_floor(ssp, duration, step, repeats, out, env):
 
     Taking turns (master, floor, master, floor, ...) lets a change of the
     machine's speed during the bench (a neighbour on the other core) weigh on
-    both alike, so that their ratio ``vs_floor`` holds still.  The last floor
+    both alike: ``vs_floor`` compares each master run with the floor run right
+    after it (:func:`_paired_ratio`).  The last floor
     process also times each FMI call (``calls_s``).  Returns the two workers'
     outputs merged: lists of every run's figures, the last run's final values.
     """
@@ -651,7 +667,9 @@ def _figures(m, f, mono, fp, duration):
         "real_time_factor": _ratio(duration, wall),
         "real_time_factor_loop": _ratio(duration, loop),
         "floor_loop_s": floor, "fmpy_wall_s": fp_wall,
-        "vs_fmpy": _ratio(wall, fp_wall), "vs_floor": _ratio(loop, floor),
+        "vs_fmpy": _ratio(wall, fp_wall),
+        "vs_floor": _paired_ratio(m.get("loop_s"), f.get("loop_s")),
+        "vs_floor_of_medians": _ratio(loop, floor),
         "vs_monolithic": _ratio(loop, mono_loop),
         "peak_rss_mb": m.get("peak_rss_mb"),
         "cpu_s": _cpu_figures(m, f, duration),
@@ -672,7 +690,8 @@ def _cpu_figures(m, f, duration):
     cpu, loop = _median(m.get("cpu_s", [])), _median(m.get("loop_cpu_s", []))
     floor = _median(f.get("loop_cpu_s", []))
     return {"master": cpu, "master_loop": loop, "floor_loop": floor,
-            "real_time_factor": _ratio(duration, cpu), "vs_floor": _ratio(loop, floor)}
+            "real_time_factor": _ratio(duration, cpu),
+            "vs_floor": _paired_ratio(m.get("loop_cpu_s"), f.get("loop_cpu_s"))}
 
 
 def _split(wall, loop, floor, f):
@@ -813,8 +832,8 @@ def register(subparsers):
     p = subparsers.add_parser(
         "bench", help="measure the master's speed and memory",
         description="Benchmark the master on an SSP archive, compiled and interpreted, against "
-                    "FMPy, a minimal C loop making the same FMI calls (the floor) and the same "
-                    "closed loop without FMI; write bench.json.",
+                    "FMPy, a minimal C loop making the exchange's FMI calls without recording "
+                    "(the floor) and the same closed loop without FMI; write bench.json.",
         epilog="examples:\n  cosim bench\n  cosim bench --duration 2 --repeats 1 "
                "--no-memory --output-dir /tmp/bench\n  cosim bench --soak",
         formatter_class=HelpFormatter)

@@ -100,6 +100,19 @@ def test_master_and_floor_take_turns_and_merge(monkeypatch, tmp_path):
         "error": "worker floor exited with 1: boom"}
 
 
+def test_vs_floor_pairs_each_master_run_with_the_floor_run_after_it():
+    """A change of the machine's speed between two pairs moves the ratio of the
+    medians, not the median of the pairs' ratios."""
+    from prosthesis_rig_cosim.rig.bench import _figures
+
+    master = {"loop_s": [0.33, 0.66, 0.66], "wall_s": [0.5, 0.8, 0.8]}
+    floor = {"loop_s": [0.30, 0.30, 0.60]}   # slowed down before the third pair
+    figures = _figures(master, floor, {}, {}, 10.0)
+    assert figures["vs_floor"] == pytest.approx(1.1)
+    assert figures["vs_floor_of_medians"] == pytest.approx(2.2)
+    assert _figures({"loop_s": [0.4]}, {"loop_s": []}, {}, {}, 10.0)["vs_floor"] is None
+
+
 def _check_instructions(b, lines, names):
     """The instruction split of each configuration adds up; the interpreted one is pythonfmu's."""
     assert not any("prosthesis_rig_hot_compiled" in n for n in names), "hot paths interpreted"
