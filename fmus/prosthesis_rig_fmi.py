@@ -587,6 +587,10 @@ HOT_PATHS, HOT_NOTE, HOT_IDENTITY = hot_paths_module(os.path.dirname(os.path.abs
 _SETS_INPUT = HOT_PATHS.SETS_INPUT
 _SETS_TUNABLE = HOT_PATHS.SETS_TUNABLE
 _SETS_FIXED = HOT_PATHS.SETS_FIXED
+#: The flags of the direct path of this project's runtime, per value reference (the
+#: ``DIRECT_*`` of ``fmus/runtime/rig_fmi2.c``; see ``RigSlave._direct_offer``).
+_DIRECT_REAL, _DIRECT_BOOLEAN, _DIRECT_GET, _DIRECT_FEEDTHROUGH = 1, 2, 4, 8
+_DIRECT_SET, _DIRECT_MARKS_INPUT = 16, 32
 #: Readers cached per slave (one per distinct list of value references asked for).
 _MAX_READERS = 64
 #: A doStep may end this much past the stop time, relative to the run's length.
@@ -775,6 +779,7 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
         hot = HOT_PATHS.HotPaths(self, None if read_io is _NO_VALUES else read_io)
         self._hot = hot
         cls = type(self)
+        bound = set()
         for name, method in (("get_real", hot.get_real), ("get_boolean", hot.get_real),
                              ("get_integer", hot.get_integer), ("get_string", hot.get_string),
                              ("set_real", hot.set), ("set_integer", hot.set),
@@ -782,6 +787,34 @@ class RigSlave(_pythonfmu()[0].Fmi2Slave):
                              ("do_step", hot.do_step)):
             if getattr(cls, name) is getattr(RigSlave, name):
                 setattr(self, name, method)
+                bound.add(name)
+        if bound >= {"get_real", "get_boolean", "set_real"}:   # what the direct path replaces
+            self._fmi2_direct = self._direct_offer()
+
+    def _direct_offer(self) -> tuple:
+        """What this project's runtime may read and store itself in stepping mode
+        (the direct path of ``fmus/runtime/rig_fmi2.c``): (the ``__dict__``, the
+        variables' names by value reference, their ``_DIRECT_*`` flags, the hot paths).
+
+        Every Real and Boolean is read there as the hot paths read it, an output
+        that depends on an input only while no input was set since
+        ``feedthrough()`` ran; a Real input whose set implies no more than that
+        (``_SETS_INPUT`` or nothing) is stored there as the hot paths store it,
+        when finite.  pythonfmu's binary ignores the offer.
+        """
+        kinds = bytearray(len(self.VARIABLES))
+        for vr, var in enumerate(self.VARIABLES):
+            kind = {"Real": _DIRECT_REAL, "Boolean": _DIRECT_BOOLEAN}.get(var.type, 0)
+            if not kind:
+                continue
+            kind |= _DIRECT_GET
+            if vr in self._feedthrough_vrs:
+                kind |= _DIRECT_FEEDTHROUGH
+            flags = self._set_flags[vr]
+            if var.type == "Real" and var.causality == "input" and flags in (0, _SETS_INPUT):
+                kind |= _DIRECT_SET | (_DIRECT_MARKS_INPUT if flags else 0)
+            kinds[vr] = kind
+        return (self.__dict__, tuple(self._names), bytes(kinds), self._hot)
 
     # The class's own get, set and doStep methods call the hot paths too (the
     # instance attributes above skip this level).  The hooks store Booleans as

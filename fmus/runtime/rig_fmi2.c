@@ -19,6 +19,9 @@
  *   built directly (value references as a tuple of ints, values as floats,
  *   ints, bools or strings), with no format string parsed per call;
  * - an empty log queue costs one length check;
+ * - a slave that offers a direct path (`_fmi2_direct`, below) has the common
+ *   case of a get or set of Reals and Booleans in stepping mode done here,
+ *   without a call of its Python; every other case still goes to its methods;
  * - warnings, errors and fatal errors reach the host's logger whatever
  *   loggingOn says (FMI 2.0, section 2.1.3), debug messages only with it on
  *   (and within the categories of fmi2SetDebugLogging, if any);
@@ -37,6 +40,7 @@
 #include <Python.h>
 
 #include <dlfcn.h>
+#include <math.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -95,6 +99,12 @@ typedef struct {
     int terminated;                  /* a doStep was discarded: the slave asks to stop */
     VrTuple vr_tuples[VR_TUPLES];    /* the value reference tuples made last (vr_tuple) */
     int vr_next;                     /* the entry the next new tuple replaces */
+    PyObject *direct;                /* the slave's _fmi2_direct (see the direct path), or NULL */
+    PyObject *direct_values;         /* its parts, borrowed from it */
+    PyObject *direct_names;
+    PyObject *direct_paths;
+    const unsigned char *direct_kinds;
+    Py_ssize_t direct_count;
 } Instance;
 
 /* ---- the interpreter ------------------------------------------------------- */
@@ -360,10 +370,13 @@ static int load_class(Instance *c)
 }
 
 static void clear_vr_tuples(Instance *c);
+static void take_direct(Instance *c);
+static void drop_direct(Instance *c);
 
 static void drop_slave(Instance *c)
 {
     clear_vr_tuples(c);
+    drop_direct(c);
     for (int m = 0; m < M_COUNT; ++m)
         Py_CLEAR(c->methods[m]);
     Py_CLEAR(c->log_queue);
@@ -399,6 +412,7 @@ static int make_slave(Instance *c)
         if (!c->methods[m])
             PyErr_Clear();
     }
+    take_direct(c);
     return 0;
 }
 
@@ -530,10 +544,205 @@ static PyObject *value_list(const void *values, size_t nvr, ToPython convert)
     return list;
 }
 
+/* ---- the direct path ------------------------------------------------------- */
+/* A slave may offer the attribute `_fmi2_direct`: a tuple (values, names, kinds,
+ * paths) where
+ *   values  is the dict its variables live in (a pythonfmu slave's __dict__),
+ *   names   a tuple with, for each value reference, the variable's key in values,
+ *   kinds   a bytes object with, for each value reference, the DIRECT_* flags below,
+ *   paths   an object whose attribute `mode` is "stepping" in stepping mode and
+ *           whose attribute `dirty_inputs` is true while an input was set since
+ *           the outputs that depend on inputs were last computed.
+ * In stepping mode a get whose value references are all DIRECT_GET of the type
+ * asked for reads values[name] here, unless one of them is DIRECT_FEEDTHROUGH
+ * while dirty_inputs is true; a set of finite Reals whose value references are
+ * all DIRECT_SET stores them as floats here and sets dirty_inputs where one is
+ * DIRECT_MARKS_INPUT.  Either does exactly what the slave's method would do in
+ * that case; every other call (another mode, an unknown value reference, a
+ * non-finite value, a value that does not convert) goes to the slave's method,
+ * which checks and reports it as always.  A slave without the attribute, or with
+ * one of another shape, has every call go to its methods. */
+enum {
+    DIRECT_REAL = 1,             /* a Real variable */
+    DIRECT_BOOLEAN = 2,          /* a Boolean variable */
+    DIRECT_GET = 4,              /* read here in stepping mode */
+    DIRECT_FEEDTHROUGH = 8,      /* ... unless dirty_inputs: it depends on an input */
+    DIRECT_SET = 16,             /* stored here in stepping mode (a Real input) */
+    DIRECT_MARKS_INPUT = 32      /* ... and dirty_inputs set */
+};
+
+static PyObject *direct_mode_name, *direct_dirty_name, *direct_stepping;
+
+/* How many gets and sets the direct path did in this library (for tests and benchmarks). */
+EXPORT unsigned long rigFmi2DirectCalls;
+
+static void drop_direct(Instance *c)
+{
+    Py_CLEAR(c->direct);
+    c->direct_values = c->direct_names = c->direct_paths = NULL;
+    c->direct_kinds = NULL;
+    c->direct_count = 0;
+}
+
+/* Keep the slave's _fmi2_direct if it has one of the shape described above. */
+static void take_direct(Instance *c)
+{
+    if (!direct_mode_name) {
+        direct_mode_name = PyUnicode_InternFromString("mode");
+        direct_dirty_name = PyUnicode_InternFromString("dirty_inputs");
+        direct_stepping = PyUnicode_InternFromString("stepping");
+        if (!direct_mode_name || !direct_dirty_name || !direct_stepping) {
+            Py_CLEAR(direct_mode_name);
+            PyErr_Clear();
+            return;
+        }
+    }
+    PyObject *offer = PyObject_GetAttrString(c->slave, "_fmi2_direct");
+    if (!offer) {
+        PyErr_Clear();
+        return;
+    }
+    PyObject *values = NULL, *names = NULL, *kinds = NULL;
+    int fits = PyTuple_Check(offer) && PyTuple_Size(offer) == 4
+        && PyDict_Check(values = PyTuple_GetItem(offer, 0))
+        && PyTuple_Check(names = PyTuple_GetItem(offer, 1))
+        && PyBytes_Check(kinds = PyTuple_GetItem(offer, 2))
+        && PyBytes_Size(kinds) == PyTuple_Size(names);
+    for (Py_ssize_t i = 0; fits && i < PyTuple_Size(names); ++i) {
+        PyObject *name = PyTuple_GetItem(names, i);
+        fits = PyUnicode_Check(name) || name == Py_None;
+    }
+    if (!fits) {
+        Py_DECREF(offer);
+        PyErr_Clear();
+        return;
+    }
+    c->direct = offer;
+    c->direct_values = values;
+    c->direct_names = names;
+    c->direct_paths = PyTuple_GetItem(offer, 3);
+    c->direct_kinds = (const unsigned char *)PyBytes_AsString(kinds);
+    c->direct_count = PyTuple_Size(names);
+}
+
+/* The truth of the paths' attribute `name` (-1, with no error set, where it cannot be read). */
+static int direct_flag(Instance *c, PyObject *name)
+{
+    PyObject *value = PyObject_GetAttr(c->direct_paths, name);
+    int truth = value ? PyObject_IsTrue(value) : -1;
+    Py_XDECREF(value);
+    if (truth < 0)
+        PyErr_Clear();
+    return truth;
+}
+
+/* Whether the slave is in stepping mode (no error set either way). */
+static int direct_stepping_mode(Instance *c)
+{
+    PyObject *mode = PyObject_GetAttr(c->direct_paths, direct_mode_name);
+    int stepping = mode && (mode == direct_stepping
+                            || (PyUnicode_Check(mode)
+                                && PyUnicode_CompareWithASCIIString(mode, "stepping") == 0));
+    Py_XDECREF(mode);
+    PyErr_Clear();
+    return stepping;
+}
+
+/* Whether every one of `vr` has all the flags `need`; *any_of is set when one has `note`. */
+static int direct_all(const Instance *c, const fmi2ValueReference vr[], size_t nvr,
+                      unsigned char need, unsigned char note, int *any_of)
+{
+    *any_of = 0;
+    for (size_t i = 0; i < nvr; ++i) {
+        if ((Py_ssize_t)vr[i] >= c->direct_count)
+            return 0;
+        unsigned char kind = c->direct_kinds[vr[i]];
+        if ((kind & need) != need)
+            return 0;
+        *any_of |= (kind & note) != 0;
+    }
+    return 1;
+}
+
+/* A get of Reals (`type` DIRECT_REAL) or Booleans done here: 1, or 0 where the slave's
+ * method must do it (nothing is left set then; `values` may have been written). */
+static int direct_get(Instance *c, const fmi2ValueReference vr[], size_t nvr, void *values,
+                      unsigned char type)
+{
+    int any_feedthrough;
+    if (!c->direct || nvr == 0
+        || !direct_all(c, vr, nvr, type | DIRECT_GET, DIRECT_FEEDTHROUGH, &any_feedthrough)
+        || !direct_stepping_mode(c)
+        || (any_feedthrough && direct_flag(c, direct_dirty_name) != 0))
+        return 0;
+    for (size_t i = 0; i < nvr; ++i) {
+        PyObject *item = PyDict_GetItemWithError(c->direct_values,
+                                                 PyTuple_GetItem(c->direct_names, vr[i]));
+        if (!item) {
+            PyErr_Clear();
+            return 0;
+        }
+        if (type == DIRECT_REAL) {
+            double x = PyFloat_AsDouble(item);
+            if (x == -1.0 && PyErr_Occurred()) {
+                PyErr_Clear();
+                return 0;
+            }
+            ((fmi2Real *)values)[i] = x;
+        } else {
+            int truth = PyObject_IsTrue(item);
+            if (truth < 0) {
+                PyErr_Clear();
+                return 0;
+            }
+            ((fmi2Boolean *)values)[i] = truth > 0;
+        }
+    }
+    ++rigFmi2DirectCalls;
+    return 1;
+}
+
+/* A set of Reals done here: 1, or 0 where the slave's method must do it (then
+ * anything stored here is stored again by it). */
+static int direct_set(Instance *c, const fmi2ValueReference vr[], size_t nvr,
+                      const fmi2Real values[])
+{
+    int marks_input;
+    if (!c->direct || nvr == 0
+        || !direct_all(c, vr, nvr, DIRECT_REAL | DIRECT_SET, DIRECT_MARKS_INPUT, &marks_input))
+        return 0;
+    for (size_t i = 0; i < nvr; ++i)
+        if (!isfinite(values[i]))
+            return 0;
+    if (!direct_stepping_mode(c))
+        return 0;
+    for (size_t i = 0; i < nvr; ++i) {
+        PyObject *number = PyFloat_FromDouble(values[i]);
+        int failed = !number || PyDict_SetItem(c->direct_values,
+                                               PyTuple_GetItem(c->direct_names, vr[i]),
+                                               number) != 0;
+        Py_XDECREF(number);
+        if (failed) {
+            PyErr_Clear();
+            return 0;
+        }
+    }
+    if (marks_input && PyObject_SetAttr(c->direct_paths, direct_dirty_name, Py_True) != 0) {
+        PyErr_Clear();
+        return 0;
+    }
+    ++rigFmi2DirectCalls;
+    return 1;
+}
+
+/* A set by the slave's method `m`; Reals (`direct`) by the direct path where it can. */
 static fmi2Status set_values(fmi2Component component, int m, const fmi2ValueReference vr[],
-                             size_t nvr, const void *values, ToPython convert, const char *where)
+                             size_t nvr, const void *values, ToPython convert, const char *where,
+                             int direct)
 {
     ENTER(c);
+    if (direct && direct_set(c, vr, nvr, (const fmi2Real *)values))
+        LEAVE(fmi2OK);
     LEAVE(done(c, call(c, m, 2, vr_tuple(c, vr, nvr), value_list(values, nvr, convert)), where));
 }
 
@@ -569,10 +778,15 @@ static int string_from_python(PyObject *o, void *v, size_t i, Instance *c)
     return 0;
 }
 
+/* A get by the slave's method `m`; of a `direct` type (DIRECT_REAL, DIRECT_BOOLEAN; 0:
+ * none) by the direct path where it can. */
 static fmi2Status get_values(fmi2Component component, int m, const fmi2ValueReference vr[],
-                             size_t nvr, void *values, FromPython convert, const char *where)
+                             size_t nvr, void *values, FromPython convert, const char *where,
+                             unsigned char direct)
 {
     ENTER(c);
+    if (direct && direct_get(c, vr, nvr, values, direct))
+        LEAVE(fmi2OK);
     PyObject *result = call(c, m, 1, vr_tuple(c, vr, nvr), NULL);
     if (!result)
         LEAVE(python_failure(c, where));
@@ -763,17 +977,18 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicat
 
 EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
 {
-    return get_values(c, M_GET_REAL, vr, nvr, value, real_from_python, "getReal");
+    return get_values(c, M_GET_REAL, vr, nvr, value, real_from_python, "getReal", DIRECT_REAL);
 }
 
 EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[])
 {
-    return get_values(c, M_GET_INTEGER, vr, nvr, value, integer_from_python, "getInteger");
+    return get_values(c, M_GET_INTEGER, vr, nvr, value, integer_from_python, "getInteger", 0);
 }
 
 EXPORT fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[])
 {
-    return get_values(c, M_GET_BOOLEAN, vr, nvr, value, boolean_from_python, "getBoolean");
+    return get_values(c, M_GET_BOOLEAN, vr, nvr, value, boolean_from_python, "getBoolean",
+                      DIRECT_BOOLEAN);
 }
 
 EXPORT fmi2Status fmi2GetString(fmi2Component component, const fmi2ValueReference vr[], size_t nvr, fmi2String value[])
@@ -787,27 +1002,27 @@ EXPORT fmi2Status fmi2GetString(fmi2Component component, const fmi2ValueReferenc
     PyGILState_Release(gil);
     if (!c->strings)
         return fmi2Error;
-    return get_values(c, M_GET_STRING, vr, nvr, (void *)value, string_from_python, "getString");
+    return get_values(c, M_GET_STRING, vr, nvr, (void *)value, string_from_python, "getString", 0);
 }
 
 EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
 {
-    return set_values(c, M_SET_REAL, vr, nvr, value, real_to_python, "setReal");
+    return set_values(c, M_SET_REAL, vr, nvr, value, real_to_python, "setReal", 1);
 }
 
 EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[])
 {
-    return set_values(c, M_SET_INTEGER, vr, nvr, value, integer_to_python, "setInteger");
+    return set_values(c, M_SET_INTEGER, vr, nvr, value, integer_to_python, "setInteger", 0);
 }
 
 EXPORT fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[])
 {
-    return set_values(c, M_SET_BOOLEAN, vr, nvr, value, boolean_to_python, "setBoolean");
+    return set_values(c, M_SET_BOOLEAN, vr, nvr, value, boolean_to_python, "setBoolean", 0);
 }
 
 EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[])
 {
-    return set_values(c, M_SET_STRING, vr, nvr, value, string_to_python, "setString");
+    return set_values(c, M_SET_STRING, vr, nvr, value, string_to_python, "setString", 0);
 }
 
 EXPORT fmi2Status fmi2GetFMUstate(fmi2Component component, fmi2FMUstate *state)
