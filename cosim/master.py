@@ -1074,6 +1074,8 @@ class _CheckedSink:
         if self.run.allow_non_finite:
             return writer.write_block(times, columns)
         n = len(times)
+        if earlier is None and self.run.runner.recorder.reals_finite(n):
+            return writer.write_block(times, columns)
         if earlier is not None:   # an exchanged value went bad at that time
             n = int(np.searchsorted(np.asarray(times, dtype=float),
                                     earlier.time))

@@ -380,7 +380,7 @@ class _Recorder:
         self.n_buf = len(from_buf)
         for j, (i, _) in enumerate(from_buf):
             self.where[i] = ("r", j)
-        n_real = self.n_buf + sum(map(len, real.values()))
+        self.n_real = n_real = self.n_buf + sum(map(len, real.values()))
         n_int = sum(map(len, ints.values()))
         self.rblock = np.zeros((rows, max(n_real, 1)))
         # each row's head that the buffer's recorded Reals go to, and the rows' addresses
@@ -466,6 +466,12 @@ class _Recorder:
             return
         self.row = 0
         self.sink(self.times[:n], self._columns(n))
+
+    def reals_finite(self, n):
+        """True if every Real of the first `n` rows is finite (one pass over the
+        block when all is well); the rows are those the sink is handed."""
+        with np.errstate(over="ignore"):   # a sum of large finite values may overflow
+            return not _non_finite(self.rblock[:n, :self.n_real].reshape(-1))
 
     def _columns(self, n):
         out = []

@@ -217,3 +217,17 @@ def test_rows_flushed_between_steps_are_neither_lost_nor_repeated(fmus, tmp_path
         runner.run(0.0, 0.25, 8, sink, progress=progress)
         assert runner.uses_compiled_loop() is compiled
     assert sink.times == [0.25 * k for k in range(9)]
+
+
+def test_the_recorders_finite_check_reads_only_the_rows_handed_over_and_survives_a_sum_overflow():
+    from prosthesis_rig_cosim.plan import Column
+
+    columns = [Column("a", "x", "Real", 0), Column("a", "y", "Real", 1)]
+    buf = np.zeros(2)
+    rec = stepping._Recorder({}, columns, {("a", "x"): 0, ("a", "y"): 1}, buf, rows=4)
+    rec.rblock[:] = [[1.0, 2.0], [1e308, 1e308], [3.0, 4.0], [np.nan, 5.0]]
+    assert rec.reals_finite(3)          # the sum overflows; every value is finite
+    assert not rec.reals_finite(4)      # row 3 holds a NaN
+    rec.rblock[1, 0] = -np.inf
+    assert not rec.reals_finite(2)
+    assert stepping._Recorder({}, [], {}, buf, rows=4).reals_finite(4)   # no Real recorded
