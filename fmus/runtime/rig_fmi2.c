@@ -105,6 +105,8 @@ typedef struct {
     PyObject *direct_paths;
     const unsigned char *direct_kinds;
     Py_ssize_t direct_count;
+    Py_ssize_t *direct_at;           /* per value reference: where PyDict_Next gives its entry, or -1 */
+    PyObject **direct_keys;          /* ... and the key found there (a reference held) */
 } Instance;
 
 /* ---- the interpreter ------------------------------------------------------- */
@@ -578,6 +580,12 @@ EXPORT unsigned long rigFmi2DirectCalls;
 
 static void drop_direct(Instance *c)
 {
+    for (Py_ssize_t i = 0; c->direct_keys && i < c->direct_count; ++i)
+        Py_XDECREF(c->direct_keys[i]);
+    PyMem_Free(c->direct_keys);
+    PyMem_Free(c->direct_at);
+    c->direct_keys = NULL;
+    c->direct_at = NULL;
     Py_CLEAR(c->direct);
     c->direct_values = c->direct_names = c->direct_paths = NULL;
     c->direct_kinds = NULL;
@@ -617,12 +625,78 @@ static void take_direct(Instance *c)
         PyErr_Clear();
         return;
     }
+    Py_ssize_t count = PyTuple_Size(names);
+    c->direct_at = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)(count ? count : 1));
+    c->direct_keys = PyMem_Calloc((size_t)(count ? count : 1), sizeof(PyObject *));
+    if (!c->direct_at || !c->direct_keys) {
+        PyMem_Free(c->direct_at);
+        PyMem_Free(c->direct_keys);
+        c->direct_at = NULL;
+        c->direct_keys = NULL;
+        Py_DECREF(offer);
+        PyErr_Clear();
+        return;
+    }
+    for (Py_ssize_t i = 0; i < count; ++i)
+        c->direct_at[i] = -1;
     c->direct = offer;
     c->direct_values = values;
     c->direct_names = names;
     c->direct_paths = PyTuple_GetItem(offer, 3);
     c->direct_kinds = (const unsigned char *)PyBytes_AsString(kinds);
-    c->direct_count = PyTuple_Size(names);
+    c->direct_count = count;
+}
+
+/* The position PyDict_Next goes on from to give the entry of `name` in `values`, with
+ * that entry's key; -1 where there is none. */
+static Py_ssize_t direct_place(PyObject *values, PyObject *name, PyObject **key_found)
+{
+    Py_ssize_t at = 0, before = 0;
+    PyObject *key, *value;
+    while (PyDict_Next(values, &at, &key, &value)) {
+        int same = key == name || PyObject_RichCompareBool(key, name, Py_EQ);
+        if (same < 0) {
+            PyErr_Clear();
+            return -1;
+        }
+        if (same) {
+            *key_found = key;
+            return before;
+        }
+        before = at;
+    }
+    return -1;
+}
+
+/* The value of the variable `vr` (a borrowed reference), or NULL with no error set.
+ *
+ * A dict keeps its entries in place while their values change, so the entry
+ * found once is read again from the same position of PyDict_Next, without
+ * hashing or probing: the key held from it tells whether the entry it gives is
+ * still the variable's (a key is in a dict once, and holding it, no other
+ * object can take its address).  Where it is not (entries deleted and the dict
+ * packed), the position is looked up again. */
+static PyObject *direct_value(Instance *c, fmi2ValueReference vr)
+{
+    PyObject *key, *value;
+    Py_ssize_t at = c->direct_at[vr];
+    if (at >= 0 && PyDict_Next(c->direct_values, &at, &key, &value) && key == c->direct_keys[vr])
+        return value;
+    PyObject *name = PyTuple_GetItem(c->direct_names, vr);
+    value = name ? PyDict_GetItemWithError(c->direct_values, name) : NULL;
+    if (!value) {
+        PyErr_Clear();
+        return NULL;
+    }
+    PyObject *found = NULL;
+    Py_ssize_t place = direct_place(c->direct_values, name, &found);
+    Py_CLEAR(c->direct_keys[vr]);
+    c->direct_at[vr] = place;
+    if (place >= 0) {
+        Py_INCREF(found);
+        c->direct_keys[vr] = found;
+    }
+    return value;
 }
 
 /* The truth of the paths' attribute `name` (-1, with no error set, where it cannot be read). */
@@ -676,12 +750,9 @@ static int direct_get(Instance *c, const fmi2ValueReference vr[], size_t nvr, vo
         || (any_feedthrough && direct_flag(c, direct_dirty_name) != 0))
         return 0;
     for (size_t i = 0; i < nvr; ++i) {
-        PyObject *item = PyDict_GetItemWithError(c->direct_values,
-                                                 PyTuple_GetItem(c->direct_names, vr[i]));
-        if (!item) {
-            PyErr_Clear();
+        PyObject *item = direct_value(c, vr[i]);
+        if (!item)
             return 0;
-        }
         if (type == DIRECT_REAL) {
             double x = PyFloat_AsDouble(item);
             if (x == -1.0 && PyErr_Occurred()) {
@@ -717,10 +788,11 @@ static int direct_set(Instance *c, const fmi2ValueReference vr[], size_t nvr,
     if (!direct_stepping_mode(c))
         return 0;
     for (size_t i = 0; i < nvr; ++i) {
+        /* the key found by a get, where there was one: the same string, matched by identity */
+        PyObject *key = c->direct_keys[vr[i]] ? c->direct_keys[vr[i]]
+                                              : PyTuple_GetItem(c->direct_names, vr[i]);
         PyObject *number = PyFloat_FromDouble(values[i]);
-        int failed = !number || PyDict_SetItem(c->direct_values,
-                                               PyTuple_GetItem(c->direct_names, vr[i]),
-                                               number) != 0;
+        int failed = !number || !key || PyDict_SetItem(c->direct_values, key, number) != 0;
         Py_XDECREF(number);
         if (failed) {
             PyErr_Clear();

@@ -10,6 +10,7 @@ on the last line of standard output (the slave's messages may come before it).
 """
 
 import ctypes
+import gc
 import json
 import math
 import sys
@@ -20,6 +21,26 @@ from fmpy.fmi2 import FMU2Slave
 
 U, X_LOAD, V_LOAD, EFFORT, U_APPLIED, X_DRIVE, V_DRIVE, ENGAGED, GAIN = range(9)
 STEPS = 6
+
+
+def _move_every_entry(model: str) -> None:
+    """Shift every entry of the slave's ``__dict__`` one place down (the values kept).
+
+    The direct path finds a variable by its entry's place once and reads it there
+    again; after this each of those places holds another key, so a read must
+    notice and find the variable anew.  The first entry is taken out, the dict is
+    made to grow (which packs its entries, closing the gap) and the entry is put
+    back last.
+    """
+    slave, = (o for o in gc.get_objects() if type(o).__name__ == model)
+    entries = slave.__dict__
+    first = next(iter(entries))
+    value = entries.pop(first)
+    for i in range(4 * len(entries)):
+        entries[f"_filler_{i}"] = i
+    for i in range(4 * len(entries)):
+        entries.pop(f"_filler_{i}", None)
+    entries[first] = value
 
 
 def main(directory: str, model: str, guid: str) -> None:
@@ -42,6 +63,11 @@ def main(directory: str, model: str, guid: str) -> None:
         t += h
         after_step = list(fmu.getReal([EFFORT, U_APPLIED]))
         readings.append(["step", inputs, after_set, again, engaged, after_step])
+    _move_every_entry(model)
+    inputs = [3.0, 0.02, -0.1]
+    fmu.setReal([U, X_LOAD, V_LOAD], inputs)
+    readings.append(["moved", inputs, list(fmu.getReal([EFFORT, U_APPLIED, X_DRIVE, V_DRIVE])),
+                     list(fmu.getReal([X_DRIVE, V_DRIVE]))])
     fmu.setReal([GAIN], [100.0])                  # a tunable parameter: the slave's method
     fmu.doStep(t, h)
     t += h

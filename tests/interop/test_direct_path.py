@@ -32,7 +32,7 @@ def test_direct_gets_and_sets_read_and_store_what_the_slave_would(built_fmus, ru
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr[-2000:]
     out = json.loads(run.stdout.splitlines()[-1])
-    (_, init_inputs, init_read), *steps, (_, after_gain) = out["readings"]
+    (_, init_inputs, init_read), *steps, moved, (_, after_gain) = out["readings"]
     assert init_read == _drive(*init_inputs)[:2]
     saturated = set()
     for _, inputs, after_set, again, engaged, after_step in steps:
@@ -42,11 +42,15 @@ def test_direct_gets_and_sets_read_and_store_what_the_slave_would(built_fmus, ru
         assert after_step == expected[:2]
         saturated.add((inputs[0] > U_MAX) - (inputs[0] < -U_MAX))
     assert saturated == {-1, 0, 1}, "inputs inside and past the saturation, both ways"
-    assert after_gain == _drive(*steps[-1][1], gain=100.0)[:2], "the tunable gain took effect"
+    _, inputs, refreshed, read_again = moved
+    assert refreshed == _drive(*inputs), "the entries moved: the set still reached the slave"
+    assert read_again == _drive(*inputs)[2:], "the entries moved: read where they are now"
+    assert after_gain == _drive(*inputs, gain=100.0)[:2], "the tunable gain took effect"
     assert out["nan_step_status"] == FMI2_DISCARD, "a NaN input fails the step after it"
     if runtime == "lean":
         # per step: the set, the second get, the Boolean get and the get after the step;
-        # then the get after the gain's step (the first get after each set refreshes)
-        assert out["direct_calls"] == 4 * len(steps) + 1
+        # after the entries moved, the set and the second get; then the get after the
+        # gain's step (the first get after each set refreshes)
+        assert out["direct_calls"] == 4 * len(steps) + 2 + 1
     else:
         assert out["direct_calls"] is None
