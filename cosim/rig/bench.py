@@ -48,7 +48,8 @@ Figures of each configuration in ``bench.json`` (``compiled``,
 ``interpreted``): ``real_time_factor`` = simulated time / master wall,
 ``vs_fmpy`` = master wall / fmpy wall, ``vs_floor`` = master loop / floor
 loop (the median of each master run over the floor run that follows it;
-``vs_floor_of_medians``: the ratio of the two medians), ``vs_monolithic`` =
+``vs_floor_of_medians``: the ratio of the two medians; ``runs_loop_s``: every
+run's loop, in the order they ran), ``vs_monolithic`` =
 master loop / monolithic loop, and
 ``time_split_s``: the master's wall time cut into setup and teardown, the
 FMI calls (the floor, per FMU and call) and the master's own work in the loop
@@ -670,6 +671,7 @@ def _figures(m, f, mono, fp, duration):
         "vs_fmpy": _ratio(wall, fp_wall),
         "vs_floor": _paired_ratio(m.get("loop_s"), f.get("loop_s")),
         "vs_floor_of_medians": _ratio(loop, floor),
+        "runs_loop_s": {"master": m.get("loop_s", []), "floor": f.get("loop_s", [])},
         "vs_monolithic": _ratio(loop, mono_loop),
         "peak_rss_mb": m.get("peak_rss_mb"),
         "cpu_s": _cpu_figures(m, f, duration),

@@ -110,6 +110,7 @@ def test_vs_floor_pairs_each_master_run_with_the_floor_run_after_it():
     figures = _figures(master, floor, {}, {}, 10.0)
     assert figures["vs_floor"] == pytest.approx(1.1)
     assert figures["vs_floor_of_medians"] == pytest.approx(2.2)
+    assert figures["runs_loop_s"] == {"master": master["loop_s"], "floor": floor["loop_s"]}
     assert _figures({"loop_s": [0.4]}, {"loop_s": []}, {}, {}, 10.0)["vs_floor"] is None
 
 
