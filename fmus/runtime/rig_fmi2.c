@@ -629,10 +629,7 @@ static void take_direct(Instance *c)
     c->direct_at = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)(count ? count : 1));
     c->direct_keys = PyMem_Calloc((size_t)(count ? count : 1), sizeof(PyObject *));
     if (!c->direct_at || !c->direct_keys) {
-        PyMem_Free(c->direct_at);
-        PyMem_Free(c->direct_keys);
-        c->direct_at = NULL;
-        c->direct_keys = NULL;
+        drop_direct(c);
         Py_DECREF(offer);
         PyErr_Clear();
         return;
