@@ -63,7 +63,8 @@ def main(argv=None) -> int:
     parser.add_argument("--repeat", type=int, default=3, help="rounds, the best counts (default 3)")
     args = parser.parse_args(argv)
     blocks, rows, cols = rig_blocks(args.duration)
-    print(f"{rows} rows of {cols} columns and the time, in {len(blocks)} blocks")
+    print(f"{rows} rows of {cols} columns and the time, in {len(blocks)} "
+          f"block{'s' if len(blocks) != 1 else ''}")
     python_s, python_text = best_time(lambda b: csvformat.block_text(b).encode("utf-8"),
                                       blocks, args.repeat)
     print(f"  python  {python_s / rows * 1e6:6.2f} us per row")

@@ -92,10 +92,12 @@ __all__ = ["Runner", "MAX_HALVINGS", "CHUNK_ROWS", "FEED_ROWS", "COMPILED_LOOP",
 
 #: Retries of a discarded step by halving (2**MAX_HALVINGS sub-steps at most).
 MAX_HALVINGS = 4
-#: Rows of the recording block handed to the writer at once.  The writer formats
-#: a block while the loop fills the next, so a run ends by waiting for about one
-#: block's text (docs/speed.md).
-CHUNK_ROWS = 256
+#: Rows of the recording block handed to the writer at once.  Each hand-over has
+#: a fixed cost in the loop (the Python of the sink, a pipe write that wakes the
+#: writer process), so fewer, larger blocks cost the loop less; the writer formats
+#: a block while the loop fills the next, so a run ends by waiting for the last
+#: block's text, about 1 ms per 500 rows with the C formatter (docs/speed.md).
+CHUNK_ROWS = 1024
 #: Rows of an analyser's block (:meth:`prosthesis_rig_cosim.analysers.Analyser.update_block`).
 FEED_ROWS = 1024
 #: True when the compiled inner loop (``prosthesis_rig_cosim._loop``, built by setup.py) loaded.
@@ -351,15 +353,15 @@ class _Recorder:
         ``(instance, variable)`` -> index in `buf` of the exchanged Reals.
     buf : numpy.ndarray
         The exchange buffer.
-    rows : int
-        Rows of the block.
+    rows : int, optional
+        Rows of the block; None: :data:`CHUNK_ROWS` (read at construction).
     """
 
-    def __init__(self, instances, columns, slots, buf, rows=CHUNK_ROWS):
+    def __init__(self, instances, columns, slots, buf, rows=None):
         self.columns = list(columns)
         self.n = len(columns)
         self.buf = buf
-        self.rows = rows
+        self.rows = rows = rows or CHUNK_ROWS
         self.row = 0
         self.sink = None
         from_buf, real, ints, self.strings = [], {}, {}, []

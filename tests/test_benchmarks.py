@@ -32,7 +32,7 @@ def _run(script, *args):
 def test_every_benchmark_is_covered_here():
     covered = {"adapter_get_set.py", "components_bench.py", "csv_format.py",
                "floor_instructions.py",
-               "planning_bench.py",
+               "planning_bench.py", "recording_blocks.py",
                "plant_dostep.py", "python_floor.py", "run_memory.py", "sweep_bench.py",
                "tune_bench.py"}
     assert {p.name for p in BENCHMARKS.glob("*.py")} == covered
@@ -52,8 +52,11 @@ def test_adapter_get_set_splits_a_call_into_its_parts():
 
 
 def test_csv_format_times_both_formatters_on_the_same_bytes():
+    from prosthesis_rig_cosim.stepping import CHUNK_ROWS
+
     out = _run("csv_format.py", "--duration", "0.2", "--repeat", "1")
-    assert "401 rows of 40 columns and the time, in 2 blocks" in out, out
+    blocks = -(-401 // CHUNK_ROWS)
+    assert f"401 rows of 40 columns and the time, in {blocks} block" in out, out
     python = re.search(rf"python\s+{NUMBER} us per row", out)
     assert python and float(python[1]) > 0, out
     from prosthesis_rig_cosim import csvformat
@@ -147,6 +150,19 @@ def test_floor_instructions_parses_callgrind_annotate(entry, runtime):
 def test_planning_bench_meets_its_goal_for_a_small_system():
     out = _run("planning_bench.py", "--sizes", "50")
     assert re.search(r"goal 5 s \(wall\) for 50 components: met", out), out
+
+
+def test_recording_blocks_compares_two_sizes_on_the_same_bytes():
+    out = _run("recording_blocks.py", "--a", "3", "--b", "50", "--rounds", "2",
+               "--duration", "0.2")
+    assert re.search(r"blocks of 3 \(A\) and 50 \(B\) rows: the same CSV, md5 [0-9a-f]{32}",
+                     out), out
+    sandwiches = re.findall(rf"loop A {NUMBER} s, B {NUMBER} s, A {NUMBER} s: B / A {NUMBER}",
+                            out)
+    assert len(sandwiches) == 2, out
+    assert all(float(x) > 0 for sandwich in sandwiches for x in sandwich), out
+    median = re.search(rf"median B / A over 2 sandwiches: {NUMBER}", out)
+    assert median and float(median[1]) > 0, out
 
 
 def test_plant_dostep_reports_contact():
