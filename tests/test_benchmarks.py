@@ -157,12 +157,25 @@ def test_recording_blocks_compares_two_sizes_on_the_same_bytes():
                "--duration", "0.2")
     assert re.search(r"blocks of 3 \(A\) and 50 \(B\) rows: the same CSV, md5 [0-9a-f]{32}",
                      out), out
-    sandwiches = re.findall(rf"loop A {NUMBER} s, B {NUMBER} s, A {NUMBER} s: B / A {NUMBER}",
-                            out)
+    run = rf"{NUMBER} s \(([0-9]+) hand-overs? {NUMBER} ms\)"
+    sandwiches = re.findall(rf"loop A {run}, B {run}, A {run}: B / A {NUMBER}", out)
     assert len(sandwiches) == 2, out
-    assert all(float(x) > 0 for sandwich in sandwiches for x in sandwich), out
+    for a1, n_a1, _, b, n_b, _, a2, n_a2, _, ratio in sandwiches:
+        # 401 rows: a hand-over per full block and the last one (and one more for
+        # each second of wall time, were the host to stall the run that long)
+        assert 134 <= int(n_a1) <= 136 and 134 <= int(n_a2) <= 136, out
+        assert 9 <= int(n_b) <= 11, out
+        assert min(float(a1), float(b), float(a2), float(ratio)) > 0, out
     median = re.search(rf"median B / A over 2 sandwiches: {NUMBER}", out)
     assert median and float(median[1]) > 0, out
+
+
+def test_recording_blocks_compares_four_masters_with_the_floor():
+    out = _run("recording_blocks.py", "--floor", "--rounds", "1", "--duration", "0.2")
+    medians = re.findall(rf"median master / floor, ([a-z-]+): {NUMBER}", out)
+    assert [name for name, _ in medians] == ["all", "no-metrics", "one-column",
+                                             "one-column-no-metrics"], out
+    assert all(float(ratio) > 0 for _, ratio in medians), out
 
 
 def test_plant_dostep_reports_contact():
