@@ -11,6 +11,8 @@ resolve to a file, and its ``#anchor`` to a heading of that file.
 from __future__ import annotations
 
 import re
+import subprocess
+import sys
 from functools import lru_cache
 from pathlib import Path
 
@@ -39,6 +41,7 @@ _FENCE = re.compile(r"^```(\w*)\n(.*?)^```", re.S | re.M)
 _INLINE = re.compile(r"`([^`\n]+)`")
 _COMMAND = re.compile(r"(?<![\w.-])cosim((?:\s+--\w[\w-]*)*)\s+([a-z][a-z-]*)(.*)")
 _OPTION = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]*")
+_BENCHMARK = re.compile(r"(?<![\w/.-])python3?\s+benchmarks/([\w-]+\.py)(.*)")
 _LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
 _SHELL_CODE = {"sh", "bash", "console", "shell", ""}
 
@@ -72,16 +75,29 @@ def _invocations(piece: str) -> list[tuple[str, list[str]]]:
     return found
 
 
+def _benchmark_invocations(piece: str) -> list[tuple[str, list[str]]]:
+    """``(script, options)`` of each ``python benchmarks/SCRIPT.py ...`` in a line of code."""
+    found = []
+    for part in re.split(r"&&|\|\||[|;]|\s#\s", piece):
+        match = _BENCHMARK.search(part)
+        if match:
+            found.append((match.group(1), _OPTION.findall(match.group(2))))
+    return found
+
+
 def _quoted():
-    """Every (page, command, options) and every (page, lone option) the pages quote."""
-    invocations, lone = [], []
+    """Every (page, command, options), every (page, benchmark script, options) and every
+    (page, lone option) the pages quote."""
+    invocations, scripts, lone = [], [], []
     for page in PAGES:
         for piece in _code(page):
             calls = _invocations(piece)
             invocations.extend((_name(page), c, o) for c, o in calls)
-            if not calls and "cosim env --" not in piece:
+            runs = _benchmark_invocations(piece)
+            scripts.extend((_name(page), b, o) for b, o in runs)
+            if not calls and not runs and "cosim env --" not in piece:
                 lone.extend((_name(page), o) for o in _OPTION.findall(piece))
-    return invocations, lone
+    return invocations, scripts, lone
 
 
 @lru_cache(maxsize=None)
@@ -102,7 +118,7 @@ def _commands() -> set[str]:
     return set(re.findall(r"^    ([a-z][a-z-]*)", block, re.M))
 
 
-INVOCATIONS, LONE_OPTIONS = _quoted()
+INVOCATIONS, BENCHMARK_RUNS, LONE_OPTIONS = _quoted()
 
 
 def test_the_pages_quote_commands():
@@ -117,6 +133,23 @@ def test_every_quoted_command_and_its_options_exist(page, command, options):
     text = _help(command)
     missing = [o for o in options if not re.search(rf"(?<![\w-]){re.escape(o)}(?![\w-])", text)]
     assert not missing, f"{page}: `cosim {command}` has no option {', '.join(missing)}"
+
+
+@lru_cache(maxsize=None)
+def _benchmark_help(script: str) -> str:
+    run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), "--help"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, f"benchmarks/{script} --help failed:\n{run.stderr}"
+    return run.stdout
+
+
+@pytest.mark.parametrize("page, script, options", sorted(set(
+    (p, s, tuple(o)) for p, s, o in BENCHMARK_RUNS)), ids=lambda v: str(v))
+def test_every_quoted_benchmark_and_its_options_exist(page, script, options):
+    assert (ROOT / "benchmarks" / script).is_file(), f"{page} quotes benchmarks/{script}"
+    text = _benchmark_help(script)
+    missing = [o for o in options if not re.search(rf"(?<![\w-]){re.escape(o)}(?![\w-])", text)]
+    assert not missing, f"{page}: benchmarks/{script} has no option {', '.join(missing)}"
 
 
 def test_every_option_quoted_alone_belongs_to_some_command():
