@@ -96,7 +96,7 @@ MAX_HALVINGS = 4
 #: a fixed cost in the loop (the Python of the sink, a pipe write that wakes the
 #: writer process), so fewer, larger blocks cost the loop less; the writer formats
 #: a block while the loop fills the next, so a run ends by waiting for the last
-#: block's text, about 1 ms per 500 rows with the C formatter (docs/speed.md).
+#: block's text, a few milliseconds with the C formatter (docs/speed.md).
 CHUNK_ROWS = 1024
 #: Rows of an analyser's block (:meth:`prosthesis_rig_cosim.analysers.Analyser.update_block`).
 FEED_ROWS = 1024
