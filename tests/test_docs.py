@@ -62,10 +62,20 @@ def _code(page: Path) -> list[str]:
     return pieces
 
 
+def _commands_of(piece: str) -> list[str]:
+    """The commands of a line of code: split at ``&&``, ``||``, ``|``, ``;`` and comments."""
+    return re.split(r"&&|\|\||[|;]|\s#\s", piece)
+
+
+def _has_option(text: str, option: str) -> bool:
+    """True if a help text names `option` (not as part of a longer one)."""
+    return re.search(rf"(?<![\w-]){re.escape(option)}(?![\w-])", text) is not None
+
+
 def _invocations(piece: str) -> list[tuple[str, list[str]]]:
     """``(command, options)`` of each ``cosim COMMAND ...`` in a line of code."""
     found = []
-    for part in re.split(r"&&|\|\||[|;]|\s#\s", piece):
+    for part in _commands_of(piece):
         match = _COMMAND.search(part)
         if not match:
             continue
@@ -78,7 +88,7 @@ def _invocations(piece: str) -> list[tuple[str, list[str]]]:
 def _benchmark_invocations(piece: str) -> list[tuple[str, list[str]]]:
     """``(script, options)`` of each ``python benchmarks/SCRIPT.py ...`` in a line of code."""
     found = []
-    for part in re.split(r"&&|\|\||[|;]|\s#\s", piece):
+    for part in _commands_of(piece):
         match = _BENCHMARK.search(part)
         if match:
             found.append((match.group(1), _OPTION.findall(match.group(2))))
@@ -131,7 +141,7 @@ def test_the_pages_quote_commands():
 def test_every_quoted_command_and_its_options_exist(page, command, options):
     assert command in _commands(), f"{page} quotes `cosim {command}`, which is no command"
     text = _help(command)
-    missing = [o for o in options if not re.search(rf"(?<![\w-]){re.escape(o)}(?![\w-])", text)]
+    missing = [o for o in options if not _has_option(text, o)]
     assert not missing, f"{page}: `cosim {command}` has no option {', '.join(missing)}"
 
 
@@ -148,7 +158,7 @@ def _benchmark_help(script: str) -> str:
 def test_every_quoted_benchmark_and_its_options_exist(page, script, options):
     assert (ROOT / "benchmarks" / script).is_file(), f"{page} quotes benchmarks/{script}"
     text = _benchmark_help(script)
-    missing = [o for o in options if not re.search(rf"(?<![\w-]){re.escape(o)}(?![\w-])", text)]
+    missing = [o for o in options if not _has_option(text, o)]
     assert not missing, f"{page}: benchmarks/{script} has no option {', '.join(missing)}"
 
 
@@ -156,7 +166,7 @@ def test_every_option_quoted_alone_belongs_to_some_command():
     everything = "\n".join(_help(c) for c in sorted(_commands())) + _help(None)
     unknown = sorted({(page, o) for page, o in LONE_OPTIONS
                       if o not in FOREIGN_OPTIONS
-                      and not re.search(rf"(?<![\w-]){re.escape(o)}(?![\w-])", everything)})
+                      and not _has_option(everything, o)})
     assert not unknown, f"options no command has: {unknown}"
 
 
