@@ -9,7 +9,7 @@ B run's loop with the mean of the two A runs around it.  The shared host changes
 speed within seconds (docs/speed.md), but rarely within one sandwich, so the
 median of the sandwiches' ratios measures the code where the ratio of two
 medians would measure the host.  The loop is timed from the first to the last
-progress call, as ``cosim bench`` times the master's; the hand-overs
+progress call, by ``cosim bench``'s own timing (``master_once``); the hand-overs
 (``_Recorder.flush``) are timed too.  Both sizes must give the same CSV bytes
 (checked).
 
@@ -36,9 +36,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from prosthesis_rig_cosim import simulate, stepping  # noqa: E402
+from prosthesis_rig_cosim import stepping  # noqa: E402
 from prosthesis_rig_cosim.rig.artefacts import ensure_built  # noqa: E402
-from prosthesis_rig_cosim.rig.bench import floor_run  # noqa: E402
+from prosthesis_rig_cosim.rig.bench import floor_run, master_once  # noqa: E402
 
 #: The communication step of every run (s): the archive's own.
 STEP = 0.0005
@@ -80,24 +80,13 @@ def master_run(ssp: Path, duration: float, folder: Path, rows: int | None = None
     """One master run: its loop's wall time (s), its hand-overs' (s, count), the CSV's md5."""
     kept = stepping.CHUNK_ROWS
     stepping.CHUNK_ROWS = rows or kept
-    marks: list[tuple[int, float]] = []
-
-    def progress(k, total):
-        if not marks or k == total:
-            marks.append((k, time.perf_counter()))
-
     try:
         with _HandOverClock() as clock:
-            result = simulate(ssp, stop_time=duration, step_size=STEP, output_dir=folder,
-                              progress=progress, **options)
+            run = master_once(ssp, duration, STEP, folder, **options)
     finally:
         stepping.CHUNK_ROWS = kept
-    if not result.success:
-        raise SystemExit(f"recording_blocks: the run failed: {result.message}")
-    (k0, t0), (k1, t1) = marks[0], marks[-1]
-    return {"loop": (t1 - t0) * result.summary["steps"] / max(k1 - k0, 1),
-            "hand_overs": clock.seconds, "blocks": clock.calls,
-            "md5": hashlib.md5(result.csv_path.read_bytes()).hexdigest()}
+    return {"loop": run["loop_s"], "hand_overs": clock.seconds, "blocks": clock.calls,
+            "md5": hashlib.md5(Path(run["csv"]).read_bytes()).hexdigest()}
 
 
 def _shown(run: dict) -> str:

@@ -307,7 +307,11 @@ def build_interpreted(ssp, folder, report=None):
 
 # -- workers (each in a fresh subprocess) ------------------------------------------
 
-def _master_once(ssp, duration, step, out_dir):
+def master_once(ssp, duration, step, out_dir, **options) -> dict:
+    """One master run as the bench times it: ``wall_s`` (the whole ``simulate``
+    call), ``loop_s`` (from the first to the last progress call, scaled to every
+    step), their processor times ``cpu_s`` and ``loop_cpu_s``, and the ``csv``.
+    `options` go to :func:`~prosthesis_rig_cosim.master.simulate`."""
     from prosthesis_rig_cosim import simulate
 
     marks = []   # (step, wall, cpu) at the first and the last progress call
@@ -318,7 +322,7 @@ def _master_once(ssp, duration, step, out_dir):
 
     t0, c0 = time.perf_counter(), time.process_time()
     res = simulate(ssp, stop_time=duration, step_size=step, output_dir=out_dir,
-                   progress=progress)
+                   progress=progress, **options)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if not res.success:
         raise RuntimeError(f"master run failed: {res.message}")
@@ -337,7 +341,7 @@ def _final_values(csv_path):
 
 
 def _worker_master(a):
-    runs = [_master_once(a.ssp, a.duration, a.step, Path(a.out) / f"master{i}")
+    runs = [master_once(a.ssp, a.duration, a.step, Path(a.out) / f"master{i}")
             for i in range(a.repeats)]
     final, _ = _final_values(runs[-1]["csv"])
     return {key: [r[key] for r in runs] for key in ("wall_s", "loop_s", "cpu_s", "loop_cpu_s")} | {
@@ -393,7 +397,7 @@ def _worker_monolithic(a):
 
 
 def _worker_memory(a):
-    _master_once(a.ssp, a.duration, a.step, Path(a.out) / f"mem{a.duration:g}")
+    master_once(a.ssp, a.duration, a.step, Path(a.out) / f"mem{a.duration:g}")
     return {"peak_rss_mb": peak_rss_mb()}
 
 
